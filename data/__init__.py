@@ -1,0 +1,1 @@
+"""Bundled floorplans and small assets."""

@@ -1,0 +1,1 @@
+"""Command line and shared plumbing of the congestion-aware evacuation system."""

@@ -1,0 +1,9 @@
+"""The one exception type that carries a message meant for the user."""
+
+
+class EvacError(Exception):
+    """Bad input or an unmet precondition, with a message a user can act on.
+
+    The CLI prints it as one line on stderr and exits with code 2; the server
+    turns it into a 4xx reply. Raise a subclass for a specific domain.
+    """
