@@ -16,7 +16,22 @@ import sys
 from evac.errors import EvacError
 
 COMMAND_MODULES: list[str] = [
+    "evac.demo",
 ]
+
+
+def subcommand_group(subparsers: argparse._SubParsersAction, name: str, *,
+                     help: str) -> argparse._SubParsersAction:
+    """The subparsers of a parent command such as ``bench``, created on first use.
+
+    Lets several packages add e.g. ``evac bench routing`` and ``evac bench localize``.
+    """
+    if name not in subparsers.choices:
+        group = subparsers.add_parser(name, help=help, description=help)
+        children = group.add_subparsers(dest=f"{name}_command", metavar="TARGET")
+        children.required = True
+        group.set_defaults(_children=children)
+    return subparsers.choices[name].get_default("_children")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -3,17 +3,18 @@
 After each density update the field gives, for every free cell, the optimal
 cost to the best exit, which exit that is, and the next cell on the way; a
 user's route is read off by following next cells, and all users' routes are
-followed at once.
+followed at once (compiled, :func:`routing.search.follow_all`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import csgraph
 
 from routing.grid import GridGraph
+from routing.search import follow_all, reverse_field
 
 
 @dataclass(frozen=True)
@@ -39,33 +40,32 @@ class CostField:
             (walk, length): ``walk`` is (len(starts), L) node indices, each row the
             optimal path padded with its last node; ``length`` the nodes per path.
         """
-        current = np.asarray(starts, dtype=int).copy()
-        steps = [current]
-        while True:
-            ahead = self.next_node[current]
-            moving = ahead >= 0
-            if not moving.any():
-                break
-            current = np.where(moving, ahead, current)
-            steps.append(current)
-        walk = np.stack(steps, axis=1)
-        length = 1 + np.count_nonzero(walk[:, 1:] != walk[:, :-1], axis=1)
-        return walk, length
+        return follow_all(self.next_node, np.ascontiguousarray(starts, dtype=np.int64))
 
 
-def compute_field(graph: GridGraph, density: np.ndarray | None = None, *, beta: float = 0.5) -> CostField:
-    """One reverse multi-source Dijkstra from every exit cell.
+def compute_field(graph: GridGraph, density: np.ndarray | None = None, *, beta: float = 0.5,
+                  exits: Sequence[int] | None = None) -> CostField:
+    """One reverse multi-source Dijkstra from the exit cells.
 
     Arguments:
         graph: the floorplan's grid graph.
-        density: (rows, cols) density map, or None for distance only.
+        density: (rows, cols) density map or (n,) per node, or None for distance only.
         beta: weight of distance against density in the step cost.
+        exits: indices of the exits to route to (default: all).
     """
-    reverse = graph.adjacency(graph.step_costs(density, beta), reverse=True)
-    exits = graph.exit_nodes()
-    cost, predecessor, source = csgraph.dijkstra(
-        reverse, directed=True, indices=exits, min_only=True, return_predecessors=True
+    if exits is None:
+        sources = graph.exit_nodes()
+    else:
+        sources = np.flatnonzero(np.isin(graph.exit_of_node, np.asarray(exits, dtype=int)))
+    cost, next_node, source = reverse_field(
+        graph.backward.ptr, graph.backward.other, graph.backward.length_m,
+        graph.node_costs(density, beta), float(beta), sources.astype(np.int64),
     )
-    next_node = np.where(predecessor >= 0, predecessor, -1)
     exit_index = np.where(source >= 0, graph.exit_of_node[np.maximum(source, 0)], -1)
     return CostField(graph=graph, cost=cost, next_node=next_node, exit_index=exit_index)
+
+
+def exit_fields(graph: GridGraph, density: np.ndarray | None = None, *,
+                beta: float = 0.5) -> list[CostField]:
+    """One field per exit, in exit order: the cost of every node to each exit (for hysteresis)."""
+    return [compute_field(graph, density, beta=beta, exits=[k]) for k in range(len(graph.plan.exits))]

@@ -23,6 +23,30 @@ MIN_STEP_COST = 1e-9
 
 
 @dataclass(frozen=True)
+class Csr:
+    """Edges grouped by one endpoint (compressed sparse rows), for the compiled searches.
+
+    Attributes:
+        ptr: (n + 1,) edges of node ``u`` are ``ptr[u]:ptr[u + 1]``.
+        other: (m,) the edge's other endpoint.
+        length_m: (m,) edge length in metres.
+    """
+
+    ptr: np.ndarray
+    other: np.ndarray
+    length_m: np.ndarray
+
+
+def _csr(by: np.ndarray, other: np.ndarray, length_m: np.ndarray, nodes: int) -> Csr:
+    """Group edges by node ``by``."""
+    order = np.argsort(by, kind="stable")
+    ptr = np.zeros(nodes + 1, dtype=np.int64)
+    np.cumsum(np.bincount(by, minlength=nodes), out=ptr[1:])
+    return Csr(ptr=ptr, other=np.ascontiguousarray(other[order], dtype=np.int64),
+               length_m=np.ascontiguousarray(length_m[order], dtype=np.float64))
+
+
+@dataclass(frozen=True)
 class GridGraph:
     """Free cells of a floorplan as graph nodes with their 8-connected moves.
 
@@ -33,6 +57,8 @@ class GridGraph:
         src, dst: (m,) int, edge endpoints (a move from ``src`` into ``dst``).
         length_m: (m,) float, edge length in metres.
         exit_of_node: (n,) int, index of the exit a node belongs to, or -1.
+        forward: out-edges of each node (``other`` = the node entered).
+        backward: in-edges of each node (``other`` = the node left).
     """
 
     plan: Floorplan
@@ -42,6 +68,8 @@ class GridGraph:
     dst: np.ndarray
     length_m: np.ndarray
     exit_of_node: np.ndarray
+    forward: Csr
+    backward: Csr
 
     @property
     def nodes(self) -> int:
@@ -54,12 +82,21 @@ class GridGraph:
             return np.flatnonzero(self.exit_of_node >= 0)
         return np.flatnonzero(self.exit_of_node == exit_index)
 
+    def node_costs(self, density: np.ndarray | None, beta: float) -> np.ndarray:
+        """Density part of the step cost of entering each node, ``(1 - beta) * resolution * density``.
+
+        ``density`` is a (rows, cols) grid, an (n,) array per node, or None (no density).
+        """
+        if density is None:
+            return np.zeros(self.nodes)
+        density = np.asarray(density, dtype=float)
+        if density.shape != (self.nodes,):
+            density = density[self.cell_rc[:, 0], self.cell_rc[:, 1]]
+        return (1.0 - beta) * self.plan.resolution * density
+
     def step_costs(self, density: np.ndarray | None, beta: float) -> np.ndarray:
-        """Cost of every edge for a density grid of the floorplan's shape (None = no density)."""
-        cost = beta * self.length_m
-        if density is not None:
-            entered = density[self.cell_rc[self.dst, 0], self.cell_rc[self.dst, 1]]
-            cost = cost + (1.0 - beta) * self.plan.resolution * entered
+        """Cost of every edge for a density grid or per-node array (None = no density)."""
+        cost = beta * self.length_m + self.node_costs(density, beta)[self.dst]
         return np.maximum(cost, MIN_STEP_COST)
 
     def adjacency(self, costs: np.ndarray, *, reverse: bool = False) -> sparse.csr_matrix:
@@ -100,12 +137,15 @@ def build_graph(plan: Floorplan) -> GridGraph:
         dst.append(node_of_cell[r + dr, c + dc])
         length.append(np.full(len(r), np.hypot(dr, dc) * plan.resolution))
     exit_mask = plan.exit_mask()
+    src, dst, length_m = np.concatenate(src), np.concatenate(dst), np.concatenate(length)
     return GridGraph(
         plan=plan,
         node_of_cell=node_of_cell,
         cell_rc=cell_rc,
-        src=np.concatenate(src),
-        dst=np.concatenate(dst),
-        length_m=np.concatenate(length),
+        src=src,
+        dst=dst,
+        length_m=length_m,
         exit_of_node=exit_mask[cell_rc[:, 0], cell_rc[:, 1]],
+        forward=_csr(src, dst, length_m, len(cell_rc)),
+        backward=_csr(dst, src, length_m, len(cell_rc)),
     )
