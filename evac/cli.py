@@ -17,6 +17,7 @@ from evac.errors import EvacError
 
 COMMAND_MODULES: list[str] = [
     "evac.demo",
+    "routing.commands",
 ]
 
 

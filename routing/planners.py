@@ -125,3 +125,16 @@ def pad_walks(flat: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     index = offsets[:-1, None] + np.minimum(np.arange(width), np.maximum(length - 1, 0)[:, None])
     walk = flat[np.minimum(index, max(len(flat) - 1, 0))] if len(flat) else np.full(index.shape, -1)
     return np.where(length[:, None] > 0, walk, -1)
+
+
+def concat_plans(parts: list[Plans]) -> Plans:
+    """Join the plans of consecutive groups of users (e.g. from several workers)."""
+    if not parts:
+        return Plans(cost=np.zeros(0), exit_index=np.zeros(0, dtype=int),
+                     walk=np.zeros((0, 1), dtype=np.int64), length=np.zeros(0, dtype=int))
+    width = max(p.walk.shape[1] for p in parts)
+    walks = [np.pad(p.walk, ((0, 0), (0, width - p.walk.shape[1])), mode="edge") if p.walk.size
+             else np.zeros((0, width), dtype=np.int64) for p in parts]
+    return Plans(cost=np.concatenate([p.cost for p in parts]),
+                 exit_index=np.concatenate([p.exit_index for p in parts]),
+                 walk=np.concatenate(walks), length=np.concatenate([p.length for p in parts]))

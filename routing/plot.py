@@ -1,4 +1,4 @@
-"""Pictures of a floor: walls, density heatmap, routes coloured by exit, exits labelled."""
+"""Pictures: a floor with walls, density heatmap, routes and exits; the routing benchmark's chart."""
 
 from __future__ import annotations
 
@@ -14,6 +14,8 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
 from floorplan.model import Floorplan  # noqa: E402
+from routing.bench import BenchResult  # noqa: E402
+from routing.planners import Algorithm  # noqa: E402
 from routing.route import Route  # noqa: E402
 
 WALL_RGBA = (0.15, 0.15, 0.15, 1.0)
@@ -79,3 +81,32 @@ def render_png(plan: Floorplan, *, density: np.ndarray | None = None, routes: Se
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         Path(out).write_bytes(data)
     return data
+
+
+def plot_benchmark(results: list[BenchResult], out: str | Path, *, title: str = "") -> Path:
+    """Log-scale run time vs agents, one panel with and one without density (as the paper's Fig. 9)."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5), sharey=True)
+    colours = {a.value: plt.get_cmap("tab10")(k) for k, a in enumerate(Algorithm)}
+    for ax, use_density in zip(axes, (True, False)):
+        for algorithm in Algorithm:
+            for n_workers in sorted({r.workers for r in results}):
+                rows = sorted((r for r in results if r.algorithm == algorithm.value and r.workers == n_workers
+                               and r.density == use_density), key=lambda r: r.agents)
+                if rows:
+                    ax.plot([r.agents for r in rows], [r.seconds_median for r in rows], marker="o",
+                            color=colours[algorithm.value], ls="-" if n_workers == 1 else "--",
+                            label=f"{algorithm.value}, {n_workers} worker{'s' if n_workers > 1 else ''}")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("agents")
+        ax.set_title(("with" if use_density else "without") + " density")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("seconds per update (median)")
+    axes[1].legend(fontsize=8, loc="upper left")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return Path(out)

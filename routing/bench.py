@@ -1,0 +1,83 @@
+"""The routing benchmark, after the paper's Fig. 9: run time vs number of agents per planner.
+
+One timed update = what the server does when the density map changes: build the
+density map from every agent's position (when density is on), then plan every
+agent's route (paths included). Agents stand on random free cells (seeded).
+Each configuration is warmed up once (compiled code, worker start-up) before timing.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+from density import kernel_for, node_density
+from floorplan.model import Floorplan
+from routing.planners import Algorithm
+from routing.workers import Mode, WorkerPool
+
+
+@dataclass(frozen=True)
+class BenchResult:
+    """Timing of one configuration, seconds per update."""
+
+    algorithm: str
+    agents: int
+    workers: int
+    density: bool
+    seconds_median: float
+    seconds_min: float
+    seconds_max: float
+
+    def to_json(self) -> dict:
+        """The record with the keys of the benchmark's JSON."""
+        return asdict(self)
+
+
+def random_agents(plan: Floorplan, count: int, *, seed: int = 0) -> np.ndarray:
+    """World positions (count, 2) uniformly over the free floor, away from exit cells."""
+    rng = np.random.default_rng(seed)
+    cells = np.argwhere(plan.free & (plan.exit_mask() < 0))
+    pick = cells[rng.integers(len(cells), size=count)]
+    jitter = rng.uniform(-0.45, 0.45, size=(count, 2)) * plan.resolution
+    return plan.cell_to_world(pick[:, 0], pick[:, 1]) + jitter
+
+
+def time_update(pool: WorkerPool, xy: np.ndarray, *, algorithm: Algorithm, use_density: bool,
+                beta: float = 0.5) -> float:
+    """Seconds for one update: density map (if on), push to workers, every agent's route."""
+    kernel = kernel_for(pool.planner.graph.plan)
+    starts = pool.planner.graph.node_at(xy)
+    started = time.perf_counter()
+    pool.push_density(node_density(kernel, xy) if use_density else None)
+    mode = Mode.FIELD if algorithm is Algorithm.FIELD else Mode.PER_USER
+    pool.plan(starts, mode=mode, algorithm=algorithm, beta=beta)
+    return time.perf_counter() - started
+
+
+def run_benchmark(plan: Floorplan, *, agents: list[int], workers: list[int], repeats: int = 3,
+                  algorithms: list[Algorithm] = list(Algorithm), densities: tuple[bool, ...] = (True, False),
+                  seed: int = 0) -> list[BenchResult]:
+    """Time every (workers, algorithm, density, agents) configuration ``repeats`` times."""
+    results: list[BenchResult] = []
+    crowd = {n: random_agents(plan, n, seed=seed + n) for n in agents}
+    todo = len(workers) * len(algorithms) * len(densities) * len(agents)
+    with tqdm(total=todo, desc="bench routing", unit="config", leave=False) as bar:
+        for n_workers in workers:
+            with WorkerPool(plan, workers=n_workers) as pool:
+                for algorithm in algorithms:
+                    for use_density in densities:
+                        for n in agents:
+                            time_update(pool, crowd[n][:2], algorithm=algorithm, use_density=use_density)
+                            seconds = [time_update(pool, crowd[n], algorithm=algorithm, use_density=use_density)
+                                       for _ in range(repeats)]
+                            results.append(BenchResult(
+                                algorithm=algorithm.value, agents=n, workers=n_workers, density=use_density,
+                                seconds_median=float(np.median(seconds)), seconds_min=float(np.min(seconds)),
+                                seconds_max=float(np.max(seconds))))
+                            bar.update()
+    return results
+
