@@ -1,0 +1,1 @@
+"""The localization and routing server: FastAPI master, localization workers, dashboard, replay client."""

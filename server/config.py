@@ -1,0 +1,35 @@
+"""Settings of one server instance."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """Everything a server instance is built from.
+
+    Attributes:
+        floorplan: floorplan YAML the routes are planned on.
+        map_dir: map bundle for frame localization; None serves poses only.
+        workers: localization worker processes.
+        queue_per_worker: frames waiting or running per worker before the server answers 503.
+        tick_hz: rate at which density map and cost-to-go field are recomputed.
+        client_ttl_s: a client that has not reported for this long expires.
+        max_image_bytes: larger uploads are refused with 413.
+        beta: distance-versus-density weight of the step cost.
+        gamma: density kernel strength.
+        retry_after_s: the Retry-After a client is told when the server is overloaded.
+    """
+
+    floorplan: Path
+    map_dir: Path | None = None
+    workers: int = 2
+    queue_per_worker: int = 4
+    tick_hz: float = 5.0
+    client_ttl_s: float = 10.0
+    max_image_bytes: int = 4 * 1024 * 1024
+    beta: float = 0.5
+    gamma: float = 5.0
+    retry_after_s: int = 1

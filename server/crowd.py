@@ -1,0 +1,48 @@
+"""Pose-only recordings for a crowd: synth's evacuee-like query walks, without rendering any frame.
+
+Each walk folder holds ``groundtruth.txt`` (camera-to-floorplan, TUM) and ``camera.yaml``, which is
+all a pose-only replay needs; they are kept in the cache, keyed by floor, count, rate and seed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+from evac.cache import cache_dir
+from evac.camera import Camera, write_camera
+from evac.trajectory import write_tum
+from floorplan.io import load
+from synth.building import build_building
+from synth.footage import SYNTH_VERSION
+from synth.walk import WalkKind, make_walk
+
+DONE = "walks.done"
+
+
+def pose_walks(floorplan_yaml: str | Path, *, count: int = 8, fps: float = 10.0, seed: int = 0) -> list[Path]:
+    """Folders of ``count`` query walks through a floor (made once, then read from the cache).
+
+    Arguments:
+        floorplan_yaml: the floorplan.
+        count: number of different walks (seeds ``seed .. seed + count - 1``).
+        fps: pose rate of the walks.
+        seed: first walk seed.
+
+    Returns:
+        The walk folders, each replayable with ``evac replay --mode poses``.
+    """
+    plan = load(floorplan_yaml)
+    key = hashlib.sha256(f"{plan.checksum()}-{count}-{fps}-{seed}-{SYNTH_VERSION}".encode()).hexdigest()[:12]
+    root = cache_dir("pose-walks", f"{plan.name}-{key}")
+    folders = [root / f"walk{i:03d}" for i in range(count)]
+    if (root / DONE).is_file():
+        return folders
+    building = build_building(plan, seed=seed)
+    camera = Camera.from_hfov(640, 480, 65.0)
+    for i, folder in enumerate(folders):
+        folder.mkdir(parents=True, exist_ok=True)
+        write_tum(folder / "groundtruth.txt", make_walk(building, WalkKind.QUERY, fps=fps, seed=seed + i))
+        write_camera(folder / "camera.yaml", camera)
+    (root / DONE).write_text(f"{count}\n")
+    return folders

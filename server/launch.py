@@ -1,0 +1,85 @@
+"""Running the server: blocking for ``evac serve``, or in a background thread for tests and the demo."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+
+import uvicorn
+
+from server.app import create_app
+from server.config import ServerConfig
+from server.localization import BackendFactory, LocalizationPool
+from server.service import EvacService
+
+STARTUP_TIMEOUT_S = 120.0
+
+
+def build_service(config: ServerConfig, *, backend: BackendFactory | None = None, backend_args: tuple = ()) -> EvacService:
+    """The service of a config: with localization workers when there is a map (or an explicit backend).
+
+    Arguments:
+        config: server settings.
+        backend: picklable factory of the workers' frame backend; default: the map bundle's localizer.
+        backend_args: its arguments; default ``(config.map_dir,)``.
+    """
+    pool = None
+    if backend is not None or config.map_dir is not None:
+        from server.backends import map_localizer
+
+        pool = LocalizationPool(factory=backend or map_localizer, args=backend_args or (str(config.map_dir),),
+                                workers=config.workers, queue_per_worker=config.queue_per_worker,
+                                retry_after_s=config.retry_after_s)
+    return EvacService(config=config, pool=pool)
+
+
+def uvicorn_config(service: EvacService, *, host: str, port: int) -> uvicorn.Config:
+    """uvicorn settings: one process, uvloop + httptools when installed, no access log."""
+    return uvicorn.Config(create_app(service), host=host, port=port, log_level="warning", access_log=False,
+                          loop="auto", http="auto", ws="websockets-sansio", lifespan="on", ws_max_size=8 * 1024 * 1024)
+
+
+def serve(service: EvacService, *, host: str = "127.0.0.1", port: int = 8000) -> None:
+    """Serve until interrupted."""
+    uvicorn.Server(uvicorn_config(service, host=host, port=port)).run()
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port nobody listens on right now."""
+    with socket.socket() as probe:
+        probe.bind((host, 0))
+        return probe.getsockname()[1]
+
+
+@dataclass
+class BackgroundServer:
+    """A server on a loopback port in a thread: ``with BackgroundServer(service) as url: ...``."""
+
+    service: EvacService
+    host: str = "127.0.0.1"
+    port: int = field(default_factory=free_port)
+    _server: uvicorn.Server | None = None
+    _thread: threading.Thread | None = None
+
+    @property
+    def url(self) -> str:
+        """Base URL, e.g. ``http://127.0.0.1:8123``."""
+        return f"http://{self.host}:{self.port}"
+
+    def __enter__(self) -> str:
+        self._server = uvicorn.Server(uvicorn_config(self.service, host=self.host, port=self.port))
+        self._thread = threading.Thread(target=lambda: asyncio.run(self._server.serve()), daemon=True)
+        self._thread.start()
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        while not self._server.started:
+            if not self._thread.is_alive() or time.monotonic() > deadline:
+                raise RuntimeError("the server did not start (see the log above)")
+            time.sleep(0.05)
+        return self.url
+
+    def __exit__(self, *exc) -> None:
+        self._server.should_exit = True
+        self._thread.join(timeout=30)

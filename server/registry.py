@@ -1,0 +1,105 @@
+"""The master's record of connected devices: identity, token, last pose and its source, expiry."""
+
+from __future__ import annotations
+
+import enum
+import secrets
+import time
+from dataclasses import dataclass, field
+from itertools import count
+
+from localize.alignment import DeviceFrameAlignment
+from server.errors import Unauthorized
+from server.poses import Pose
+
+
+class PoseSource(enum.Enum):
+    """Where a client's latest position came from."""
+
+    NONE = "none"
+    FRAME = "frame"
+    POSE = "pose"
+
+
+@dataclass
+class Client:
+    """One registered device.
+
+    Attributes:
+        id: public identifier.
+        name: label given at registration.
+        token: bearer secret.
+        worker: localization worker its frames go to (keeps trackers on one process).
+        last_seen: monotonic time of the last report (any kind).
+        pose: latest camera-to-floorplan pose, None before the first.
+        frame_ts: device timestamp of that pose.
+        source: where the pose came from.
+        localized_at: monotonic time of the last frame that localized.
+        exit_index: exit of the latest route (-1 before the first).
+        route_changes: times the assigned exit changed.
+        alignment: device-frame to floorplan transform, fed by localized frames with device poses.
+    """
+
+    id: str
+    name: str
+    token: str
+    worker: int
+    last_seen: float = field(default_factory=time.monotonic)
+    pose: Pose | None = None
+    frame_ts: float | None = None
+    source: PoseSource = PoseSource.NONE
+    localized_at: float | None = None
+    exit_index: int = -1
+    route_changes: int = 0
+    alignment: DeviceFrameAlignment = field(default_factory=DeviceFrameAlignment)
+
+    def update_pose(self, pose: Pose, *, frame_ts: float, source: PoseSource) -> None:
+        """Record a new position (from a localized frame or a pose report)."""
+        self.pose, self.frame_ts, self.source = pose, frame_ts, source
+        if source is PoseSource.FRAME:
+            self.localized_at = time.monotonic()
+
+    def assign_exit(self, exit_index: int) -> None:
+        """Record the exit of the latest route, counting changes."""
+        if self.exit_index >= 0 and exit_index != self.exit_index:
+            self.route_changes += 1
+        self.exit_index = exit_index
+
+
+@dataclass
+class Registry:
+    """All registered clients, found by token; frames spread round-robin over ``workers``."""
+
+    workers: int = 1
+    clients: dict[str, Client] = field(default_factory=dict)
+    by_token: dict[str, Client] = field(default_factory=dict)
+    serial: count = field(default_factory=count)
+
+    def register(self, name: str | None = None) -> Client:
+        """A new client with a fresh id and token."""
+        number = next(self.serial)
+        client = Client(id=f"c{number}-{secrets.token_hex(3)}", name=name or f"device {number}",
+                        token=secrets.token_urlsafe(24), worker=number % max(self.workers, 1))
+        self.clients[client.id] = client
+        self.by_token[client.token] = client
+        return client
+
+    def authenticate(self, authorization: str | None) -> Client:
+        """The client owning an ``Authorization: Bearer <token>`` header value; Unauthorized otherwise."""
+        scheme, _, token = (authorization or "").partition(" ")
+        if scheme.lower() != "bearer" or not token:
+            raise Unauthorized("missing bearer token: send 'Authorization: Bearer <token>' from POST /v1/clients")
+        client = self.by_token.get(token.strip())
+        if client is None:
+            raise Unauthorized("unknown or expired token: register again with POST /v1/clients")
+        client.last_seen = time.monotonic()
+        return client
+
+    def expire(self, *, ttl_s: float) -> list[Client]:
+        """Remove and return the clients that have not reported for ``ttl_s`` seconds."""
+        cutoff = time.monotonic() - ttl_s
+        gone = [c for c in self.clients.values() if c.last_seen < cutoff]
+        for client in gone:
+            del self.clients[client.id]
+            del self.by_token[client.token]
+        return gone

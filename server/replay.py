@@ -1,0 +1,258 @@
+"""``evac replay``: N simulated headsets stream recorded walks to a server at once.
+
+Each headset registers, then sends one message every 1/rate seconds (frames or poses of its walk,
+played in real time from its own starting point), and times every answer. Over the WebSocket the
+sending never waits for answers (the server's latest-frame-wins policy answers stale frames as
+``dropped``); over HTTP each headset sends its next request when the previous one is answered or
+its next slot comes, whichever is later.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
+import msgpack
+import numpy as np
+from websockets.asyncio.client import connect
+
+from evac.errors import EvacError
+from evac.trajectory import quaternion_xyzw
+from server.footage import Recording, load_recording
+
+DRAIN_TIMEOUT_S = 10.0
+GOLDEN = 0.6180339887498949
+
+
+class ReplayError(EvacError):
+    """The replay cannot run (server unreachable, registration refused)."""
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """What to replay and how.
+
+    Attributes:
+        server: base URL.
+        footage: footage directories; headsets take them in turn.
+        clients: number of simulated headsets.
+        rate_hz: messages per second per headset.
+        mode: ``frames`` (camera frames with their device poses) or ``poses`` (floorplan-frame poses).
+        transport: ``ws`` (``/v1/stream``) or ``http`` (one POST per message).
+        seconds: how long to stream.
+    """
+
+    server: str
+    footage: list[Path]
+    clients: int = 1
+    rate_hz: float = 5.0
+    mode: str = "frames"
+    transport: str = "ws"
+    seconds: float = 10.0
+
+
+@dataclass
+class HeadsetStats:
+    """What one headset saw."""
+
+    sent: int = 0
+    latencies_ms: list[float] = field(default_factory=list)
+    answers: Counter = field(default_factory=Counter)
+    errors: Counter = field(default_factory=Counter)
+    localized: int = 0
+    exits: list[str] = field(default_factory=list)
+
+    def record(self, answer: dict, latency_s: float) -> None:
+        """One answer (a reply, or dropped / throttle / error)."""
+        kind = answer.get("type", "reply")
+        self.answers[kind] += 1
+        self.latencies_ms.append(latency_s * 1000.0)
+        if kind == "error":
+            self.errors[str(answer.get("status"))] += 1
+        if kind != "reply":
+            return
+        self.localized += bool(answer.get("success"))
+        route = answer.get("route")
+        if route and (not self.exits or self.exits[-1] != route["exit"]):
+            self.exits.append(route["exit"])
+
+    @property
+    def route_changes(self) -> int:
+        """Times the assigned exit changed."""
+        return max(len(self.exits) - 1, 0)
+
+
+def frame_message(recording: Recording, index: int) -> dict:
+    """Fields of a frame upload (the image as recorded, intrinsics, timestamp, the device's own pose)."""
+    stamp, _, device = recording.poses_at(index)
+    camera = recording.camera
+    message = {"image": recording.image_bytes(index), "fx": camera.fx, "fy": camera.fy, "cx": camera.cx,
+               "cy": camera.cy, "timestamp": stamp}
+    if camera.has_distortion:
+        message["dist"] = [float(v) for v in camera.dist]
+    if device is not None:
+        message["device_pose"] = [float(v) for v in (*device[:3, 3], *quaternion_xyzw(device))]
+    return message
+
+
+def pose_message(recording: Recording, index: int) -> dict:
+    """Fields of a pose report in the floorplan frame."""
+    stamp, pose, _ = recording.poses_at(index)
+    return {"timestamp": stamp, "position": [float(v) for v in pose[:3, 3]],
+            "orientation": [float(v) for v in quaternion_xyzw(pose)], "frame": "floorplan"}
+
+
+@dataclass
+class Headset:
+    """One simulated device: its walk, where in the walk it starts, its token and its statistics."""
+
+    recording: Recording
+    offset_s: float
+    token: str
+    stats: HeadsetStats = field(default_factory=HeadsetStats)
+
+    def message(self, mode: str, walk_time_s: float) -> dict:
+        """The message for the moment ``walk_time_s`` into this headset's replay."""
+        index = self.recording.index_at(self.offset_s + walk_time_s)
+        return frame_message(self.recording, index) if mode == "frames" else pose_message(self.recording, index)
+
+
+async def stream_ws(headset: Headset, config: ReplayConfig, start: float, phase_s: float) -> None:
+    """Send on ``/v1/stream`` on schedule; a reader task matches answers to messages by ``seq``."""
+    url = config.server.replace("http", "ws", 1).rstrip("/") + "/v1/stream"
+    loop = asyncio.get_running_loop()
+    sent_at: dict[int, float] = {}
+    async with connect(url, additional_headers={"Authorization": f"Bearer {headset.token}"}, compression=None,
+                       max_size=2**24, open_timeout=30) as websocket:
+        async def read_answers() -> None:
+            async for data in websocket:
+                answer = msgpack.unpackb(data, raw=False)
+                sent = sent_at.pop(answer.get("seq"), None)
+                if sent is not None:
+                    headset.stats.record(answer, time.perf_counter() - sent)
+
+        reader = asyncio.create_task(read_answers())
+        kind = "frame" if config.mode == "frames" else "pose"
+        for k in range(int(config.seconds * config.rate_hz)):
+            due = start + phase_s + k / config.rate_hz
+            await asyncio.sleep(max(0.0, due - loop.time()))
+            message = {"type": kind, "seq": k, **headset.message(config.mode, k / config.rate_hz)}
+            sent_at[k] = time.perf_counter()
+            await websocket.send(msgpack.packb(message, use_bin_type=True))
+            headset.stats.sent += 1
+        deadline = loop.time() + DRAIN_TIMEOUT_S
+        while sent_at and loop.time() < deadline:
+            await asyncio.sleep(0.05)
+        reader.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await reader
+
+
+async def stream_http(headset: Headset, config: ReplayConfig, start: float, phase_s: float,
+                      http: httpx.AsyncClient) -> None:
+    """POST one message per slot (never two at once from one headset)."""
+    loop = asyncio.get_running_loop()
+    headers = {"Authorization": f"Bearer {headset.token}"}
+    k = 0
+    while k < int(config.seconds * config.rate_hz):
+        due = start + phase_s + k / config.rate_hz
+        await asyncio.sleep(max(0.0, due - loop.time()))
+        message = headset.message(config.mode, k / config.rate_hz)
+        sent = time.perf_counter()
+        headset.stats.sent += 1
+        if config.mode == "frames":
+            image = message.pop("image")
+            form = {key: ",".join(map(str, v)) if isinstance(v, list) else str(v) for key, v in message.items()}
+            response = await http.post("/v1/frames", headers=headers, data=form,
+                                       files={"image": ("frame.jpg", image, "image/jpeg")})
+        else:
+            response = await http.post("/v1/poses", headers=headers, json=message)
+        answer = response.json() if response.status_code == 200 else {
+            "type": "throttle" if response.status_code == 503 else "error", "status": response.status_code}
+        headset.stats.record(answer, time.perf_counter() - sent)
+        k = max(k + 1, int((loop.time() - start - phase_s) * config.rate_hz))  # skip slots already missed
+
+
+async def register(http: httpx.AsyncClient, count: int) -> list[str]:
+    """Register ``count`` headsets; their tokens."""
+    tokens = []
+    for number in range(count):
+        response = await http.post("/v1/clients", json={"name": f"replay {number}"})
+        if response.status_code != 200:
+            raise ReplayError(f"registration refused: HTTP {response.status_code} {response.text[:200]}")
+        tokens.append(response.json()["token"])
+    return tokens
+
+
+async def server_rss_mb(http: httpx.AsyncClient) -> float | None:
+    """Resident memory of the server's processes, from ``/metrics``."""
+    for line in (await http.get("/metrics")).text.splitlines():
+        if line.startswith("evac_rss_bytes "):
+            return round(float(line.split()[1]) / 2**20, 1)
+    return None
+
+
+async def run_replay(config: ReplayConfig) -> dict:
+    """Register the headsets, stream, and summarise (see :func:`summarise`)."""
+    recordings = [load_recording(p, with_frames=config.mode == "frames") for p in config.footage]
+    limits = httpx.Limits(max_connections=config.clients + 4, max_keepalive_connections=config.clients + 4)
+    async with httpx.AsyncClient(base_url=config.server, limits=limits, timeout=30.0) as http:
+        try:
+            tokens = await register(http, config.clients)
+        except httpx.HTTPError as err:
+            raise ReplayError(f"cannot reach the server at {config.server}: {err}") from None
+        headsets = [Headset(recording=recordings[i % len(recordings)], token=token,
+                            offset_s=(i * GOLDEN % 1.0) * recordings[i % len(recordings)].duration_s)
+                    for i, token in enumerate(tokens)]
+        rss_before = await server_rss_mb(http)
+        start = asyncio.get_running_loop().time() + 0.5
+        phases = [(i * GOLDEN % 1.0) / config.rate_hz for i in range(len(headsets))]
+        if config.transport == "ws":
+            runs = [stream_ws(h, config, start, p) for h, p in zip(headsets, phases)]
+        else:
+            runs = [stream_http(h, config, start, p, http) for h, p in zip(headsets, phases)]
+        began = time.perf_counter()
+        await asyncio.gather(*runs)
+        elapsed = time.perf_counter() - began
+        rss_after = await server_rss_mb(http)
+    return summarise(config, [h.stats for h in headsets], elapsed_s=elapsed,
+                     rss_mb={"start": rss_before, "end": rss_after})
+
+
+def summarise(config: ReplayConfig, stats: list[HeadsetStats], *, elapsed_s: float, rss_mb: dict) -> dict:
+    """The replay report: latency percentiles, throughput, localized fraction, errors, route changes."""
+    latencies = np.concatenate([s.latencies_ms for s in stats]) if stats else np.zeros(0)
+    answers = sum((s.answers for s in stats), Counter())
+    errors = sum((s.errors for s in stats), Counter())
+    replies = answers["reply"]
+    changes = np.array([s.route_changes for s in stats]) if stats else np.zeros(1)
+    percentile = lambda q: round(float(np.percentile(latencies, q)), 2) if len(latencies) else None
+    sent = sum(s.sent for s in stats)
+    return {
+        "mode": config.mode, "transport": config.transport, "clients": config.clients, "rate_hz": config.rate_hz,
+        "seconds": round(elapsed_s, 2), "sent": sent, "replies": replies,
+        "throughput_per_s": round(replies / elapsed_s, 2) if elapsed_s > 0 else 0.0,
+        "latency_ms": {"p50": percentile(50), "p95": percentile(95), "p99": percentile(99),
+                       "max": round(float(latencies.max()), 2) if len(latencies) else None},
+        "localized_fraction": round(sum(s.localized for s in stats) / replies, 4) if replies else 0.0,
+        "dropped": answers["dropped"], "throttled": answers["throttle"],
+        "unanswered": sent - int(sum(answers.values())),
+        "errors": dict(errors), "errors_total": int(sum(errors.values())),
+        "route_changes_per_client": {"mean": round(float(changes.mean()), 3), "max": int(changes.max()),
+                                     "total": int(changes.sum())},
+        "server_rss_mb": rss_mb,
+    }
+
+
+def replay(config: ReplayConfig) -> dict:
+    """Run a replay to completion (uvloop when installed) and return its report."""
+    try:
+        import uvloop
+    except ImportError:
+        return asyncio.run(run_replay(config))
+    return uvloop.run(run_replay(config))

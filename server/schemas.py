@@ -1,0 +1,65 @@
+"""Request and reply models of the HTTP API (they document it in OpenAPI at /docs)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, Field
+
+
+class ClientCreate(BaseModel):
+    """Registration of a device."""
+
+    name: str | None = Field(None, max_length=100, description="a label shown on the dashboard")
+
+
+class ClientCreated(BaseModel):
+    """A registered device: send ``Authorization: Bearer <token>`` from now on."""
+
+    id: str
+    token: str
+
+
+class PoseIn(BaseModel):
+    """A camera-to-world pose tracked on the device (OpenCV camera axes)."""
+
+    timestamp: float = Field(description="device time of the pose, seconds")
+    position: list[float] = Field(description="[x, y, z] metres", min_length=3, max_length=3)
+    orientation: list[float] = Field(description="unit quaternion [qx, qy, qz, qw]", min_length=4, max_length=4)
+    frame: Literal["floorplan", "device"] = Field("floorplan", description="floorplan frame, or the device's own "
+                                                  "frame once its frames have been localized")
+
+
+class PoseOut(BaseModel):
+    """A camera-to-floorplan pose."""
+
+    position: list[float]
+    orientation: list[float]
+    heading_deg: float = Field(description="viewing direction on the floor, degrees counter-clockwise from +x")
+
+
+class RouteOut(BaseModel):
+    """The best route to an exit from the latest cost-to-go field."""
+
+    exit: str
+    waypoints: list[list[float]]
+    eta_s: float
+    instructions: list[str]
+
+
+class Reply(BaseModel):
+    """Answer to a frame or a pose."""
+
+    success: bool = Field(description="False when the frame could not be localized (no pose is guessed)")
+    pose: PoseOut | None
+    frame_ts: float = Field(description="the timestamp of the frame or pose this answer refers to")
+    route: RouteOut | None = Field(description="from the client's latest known position; null before the first "
+                                   "or when it is off the walkable floor")
+    density_version: int
+
+
+class RouteReply(BaseModel):
+    """Answer to ``GET /v1/route``."""
+
+    route: RouteOut
+    density_version: int

@@ -1,0 +1,94 @@
+"""Shared pieces of the server tests: an oracle frame backend, footage, servers on loopback.
+
+The oracle stands in for the map localizer where the server's own behaviour is under test: it
+answers each rendered frame with its ground-truth pose (looked up by the image's digest), takes a
+set time per frame like a real localizer, and says ``success=False`` for any image it never saw.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from evac.camera import Camera
+from evac.trajectory import read_tum
+from floorplan.bundled import path as bundled_path
+from server.config import ServerConfig
+from server.launch import BackgroundServer, build_service
+from server.localization import Localized
+
+FOOTAGE_SECONDS = 3.0
+FOOTAGE_FPS = 5.0
+
+
+def digest(data: bytes) -> str:
+    """Identity of an encoded image."""
+    return hashlib.sha1(data).hexdigest()
+
+
+@dataclass
+class OracleBackend:
+    """Ground-truth poses of known frames, after ``delay_s`` of pretend work."""
+
+    poses: dict[str, np.ndarray]
+    delay_s: float
+    forgotten: int = 0
+
+    def localize(self, image: np.ndarray, camera: Camera, *, client_id: str, timestamp: float) -> Localized:
+        time.sleep(self.delay_s)
+        pose = self.poses.get(digest(image.tobytes()))
+        return Localized(success=pose is not None, pose=pose, inliers=100 if pose is not None else 0)
+
+    def forget(self, client_id: str) -> None:
+        self.forgotten += 1
+
+
+def oracle_backend(poses: dict[str, np.ndarray], delay_s: float) -> OracleBackend:
+    """Worker-side factory of the oracle (module level, so worker processes can unpickle it)."""
+    return OracleBackend(poses=poses, delay_s=delay_s)
+
+
+def decoded_digests(footage: Path) -> dict[str, np.ndarray]:
+    """Digest of each decoded frame of a footage folder -> its ground-truth pose."""
+    import cv2
+
+    truth = read_tum(footage / "groundtruth.txt")
+    frames = sorted((footage / "frames").iterdir())
+    poses = {}
+    for frame, pose in zip(frames, truth.poses):
+        grey = cv2.imdecode(np.frombuffer(frame.read_bytes(), np.uint8), cv2.IMREAD_GRAYSCALE)
+        poses[digest(grey.tobytes())] = pose
+    return poses
+
+
+@pytest.fixture(scope="session")
+def small_yaml() -> Path:
+    """The bundled small floor's YAML."""
+    return bundled_path("small")
+
+
+@pytest.fixture(scope="session")
+def query_footage(small_yaml) -> Path:
+    """A short rendered query walk of the small floor (cached by synth)."""
+    from synth.footage import cached_walk
+
+    return cached_walk(small_yaml, walk="query", seconds=FOOTAGE_SECONDS, fps=FOOTAGE_FPS, seed=11, progress=False)
+
+
+def oracle_server(floorplan: Path, footage: Path, *, delay_s: float, **config) -> BackgroundServer:
+    """A loopback server whose worker localizes ``footage``'s frames by oracle."""
+    service = build_service(ServerConfig(floorplan=floorplan, **config), backend=oracle_backend,
+                            backend_args=(decoded_digests(footage), delay_s))
+    return BackgroundServer(service)
+
+
+def register(http, name: str = "test") -> dict[str, str]:
+    """Register a client; its Authorization header."""
+    response = http.post("/v1/clients", json={"name": name})
+    assert response.status_code == 200, response.text
+    return {"Authorization": f"Bearer {response.json()['token']}"}
