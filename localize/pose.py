@@ -136,8 +136,10 @@ def refine_pose(cam_from_world: np.ndarray, points2d: np.ndarray, points3d: np.n
                 camera: Camera, *, config: PnPConfig = PnPConfig()) -> PoseEstimate:
     """Motion-only refinement in rounds, as ORB-SLAM's ``Optimizer::PoseOptimization``.
 
-    Each round refines the pose on the current inliers (``pycolmap.refine_absolute_pose``), then
-    re-classifies every correspondence by its chi-square test, so outliers may come back.
+    The first round uses every correspondence (the robust loss absorbs outliers, and a pose guess
+    from a motion model may be pixels off); each round refines the pose on the current inliers
+    (``pycolmap.refine_absolute_pose``, Cauchy loss at ``sqrt(chi2)`` pixels), then re-classifies every
+    correspondence by its chi-square test, so outliers may come back.
 
     Arguments:
         cam_from_world: 4x4 initial pose.
@@ -148,14 +150,16 @@ def refine_pose(cam_from_world: np.ndarray, points2d: np.ndarray, points3d: np.n
         config: rounds, iterations and chi-square threshold.
 
     Returns:
-        The refined pose and its chi-square inliers (the initial pose when there is nothing to refine).
+        The refined pose and its chi-square inliers (the initial pose when there are fewer than
+        4 correspondences).
     """
     points2d = np.ascontiguousarray(points2d, dtype=float)
     points3d = np.ascontiguousarray(points3d, dtype=float)
     pose = np.array(cam_from_world, dtype=float)
-    inliers = chi2_inliers(pose, points2d, points3d, octaves, camera, config=config)
+    inliers = np.ones(len(points2d), dtype=bool)
     options = pycolmap.AbsolutePoseRefinementOptions()
     options.max_num_iterations = config.refine_iterations
+    options.loss_function_scale = float(np.sqrt(config.chi2_threshold))
     colmap_cam = colmap_camera(camera)
     for _ in range(config.refine_rounds):
         if inliers.sum() < 4:
@@ -166,4 +170,5 @@ def refine_pose(cam_from_world: np.ndarray, points2d: np.ndarray, points3d: np.n
             break
         pose = rigid_matrix(result["cam_from_world"])
         inliers = chi2_inliers(pose, points2d, points3d, octaves, camera, config=config)
-    return PoseEstimate(cam_from_world=pose, inliers=inliers)
+    return PoseEstimate(cam_from_world=pose, inliers=chi2_inliers(pose, points2d, points3d, octaves, camera,
+                                                                  config=config))

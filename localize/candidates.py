@@ -1,0 +1,58 @@
+"""Relocalization candidates, as ORB-SLAM2's ``KeyFrameDatabase::DetectRelocalizationCandidates``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from localize.mapview import LocalizationMap
+from mapping.vocabulary import BowVector
+
+
+@dataclass(frozen=True)
+class CandidateConfig:
+    """Thresholds of the candidate search.
+
+    Attributes:
+        min_common_ratio: keep keyframes sharing more than this fraction of the best word count.
+        covisible: covisible keyframes whose scores accumulate into a candidate's group score.
+        min_group_ratio: keep groups scoring above this fraction of the best group.
+    """
+
+    min_common_ratio: float = 0.8
+    covisible: int = 10
+    min_group_ratio: float = 0.75
+
+
+def relocalization_candidates(bow: BowVector, world: LocalizationMap, *,
+                              config: CandidateConfig = CandidateConfig()) -> np.ndarray:
+    """Keyframes worth matching a query against, best group first.
+
+    Keyframes sharing words with the query (inverted index) -> those sharing more than
+    ``min_common_ratio`` x the maximum -> L1 score -> each one's score accumulated over its best
+    covisible keyframes that also qualified -> groups above ``min_group_ratio`` x the best group,
+    each represented by its best-scoring keyframe.
+
+    Returns:
+        (c,) keyframe ids, unique, in decreasing group score.
+    """
+    keyframes, shared = world.database.words_shared(bow)
+    if len(keyframes) == 0:
+        return np.zeros(0, dtype=np.int64)
+    keyframes = keyframes[shared > config.min_common_ratio * shared.max()]
+    score_of = dict(zip(keyframes.tolist(), world.database.scores(bow, keyframes).tolist()))
+    groups: dict[int, float] = {}
+    for keyframe, score in score_of.items():
+        total, best_score, best = score, score, keyframe
+        for neighbour in world.best_covisible(keyframe, count=config.covisible).tolist():
+            if neighbour in score_of:
+                total += score_of[neighbour]
+                if score_of[neighbour] > best_score:
+                    best_score, best = score_of[neighbour], neighbour
+        groups[best] = max(groups.get(best, 0.0), total)
+    threshold = config.min_group_ratio * max(groups.values())
+    ranked = sorted((kf for kf, total in groups.items() if total > threshold), key=lambda kf: -groups[kf])
+    if not ranked:  # every group at zero score: nothing resembles the query
+        return np.zeros(0, dtype=np.int64)
+    return np.array(ranked, dtype=np.int64)

@@ -1,0 +1,258 @@
+"""Single-image localization against a map bundle (ORB-SLAM2 ``Tracking::Relocalization``).
+
+    localizer = Localizer("MAPDIR")
+    result = localizer.localize(image, camera)          # or prior=camera_to_world 4x4
+    if result.success: result.pose, result.x, result.y, result.heading
+
+Pipeline: ORB features -> BoW vector -> relocalization candidates (inverted index, covisibility
+groups) -> per candidate: BoW-guided matching -> PnP RANSAC -> motion-only refinement -> more matches
+by projecting the map points of the candidate and its covisible keyframes -> refinement -> accepted
+at >= ``min_inliers`` inliers; otherwise ``success`` is False and there is no pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from evac.camera import Camera
+from localize.candidates import CandidateConfig, relocalization_candidates
+from localize.errors import LocalizeError
+from localize.mapview import LocalizationMap
+from localize.matching import (BowMatchConfig, Matches, ProjectionConfig, QueryFrame, match_by_bow,
+                               match_by_projection)
+from localize.pose import PnPConfig, estimate_pose, refine_pose
+from localize.timing import StageTimer
+from mapping.bundle import MapBundle, load_bundle
+from mapping.features import OrbConfig, extract
+
+
+@dataclass(frozen=True)
+class LocalizerConfig:
+    """Thresholds of single-image localization (ORB-SLAM2's where it has them).
+
+    Attributes:
+        orb: detector settings for query images; None: those the map was built with.
+        candidates: candidate keyframe search.
+        bow_matching: BoW-guided matching.
+        pnp: PnP RANSAC and refinement.
+        projection: search by projection of the covisible keyframes' points after the first pose.
+        min_bow_matches: a candidate needs this many BoW matches to try PnP.
+        min_pnp_inliers: and this many inliers after the first refinement.
+        min_inliers: inliers needed to accept a pose.
+        max_candidates: candidates verified at most per frame.
+        covisible: covisible keyframes whose points are projected.
+    """
+
+    orb: OrbConfig | None = None
+    candidates: CandidateConfig = field(default_factory=CandidateConfig)
+    bow_matching: BowMatchConfig = field(default_factory=BowMatchConfig)
+    pnp: PnPConfig = field(default_factory=PnPConfig)
+    projection: ProjectionConfig = field(default_factory=ProjectionConfig)
+    min_bow_matches: int = 15
+    min_pnp_inliers: int = 10
+    min_inliers: int = 50
+    max_candidates: int = 8
+    covisible: int = 10
+
+
+@dataclass
+class LocalizationResult:
+    """The outcome for one image.
+
+    Attributes:
+        success: a pose was found and verified.
+        pose: 4x4 camera-to-world in the floorplan frame (None on failure).
+        inliers: supporting 2D-3D correspondences.
+        keyframe: the matched keyframe (None when none was).
+        confidence: in [0, 1]: the inlier count over 2 x ``min_inliers``, capped at 1 (0 on failure).
+        timings_ms: milliseconds per stage.
+        matches: the inlier correspondences (query feature, map point); for trackers.
+    """
+
+    success: bool
+    pose: np.ndarray | None = None
+    inliers: int = 0
+    keyframe: int | None = None
+    confidence: float = 0.0
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    matches: Matches = field(default_factory=Matches.empty, repr=False)
+
+    @property
+    def x(self) -> float | None:
+        """Floor position x (m)."""
+        return None if self.pose is None else float(self.pose[0, 3])
+
+    @property
+    def y(self) -> float | None:
+        """Floor position y (m)."""
+        return None if self.pose is None else float(self.pose[1, 3])
+
+    @property
+    def heading(self) -> float | None:
+        """Direction of the optical axis on the floor, radians counter-clockwise from +x."""
+        return None if self.pose is None else float(np.arctan2(self.pose[1, 2], self.pose[0, 2]))
+
+    def to_json(self) -> dict:
+        """JSON-ready summary (no arrays other than the pose as nested lists)."""
+        return {"success": self.success, "pose": None if self.pose is None else self.pose.tolist(),
+                "x": self.x, "y": self.y, "heading": self.heading, "inliers": self.inliers,
+                "keyframe": self.keyframe, "confidence": self.confidence, "timings_ms": dict(self.timings_ms)}
+
+
+@dataclass
+class PoseHypothesis:
+    """A refined world-to-camera pose with its inlier correspondences."""
+
+    cam_from_world: np.ndarray
+    matches: Matches
+    keyframe: int
+
+
+def refine_with_matches(frame: QueryFrame, world: LocalizationMap, cam_from_world: np.ndarray, matches: Matches, *,
+                        config: PnPConfig) -> tuple[np.ndarray, Matches]:
+    """Motion-only refinement on a set of matches; returns the pose and the inlier matches."""
+    features = frame.features
+    refined = refine_pose(cam_from_world, features.xy[matches.features], world.bundle.points_xyz[matches.points],
+                          features.octave[matches.features], frame.camera, config=config)
+    return refined.cam_from_world, matches.subset(refined.inliers)
+
+
+def taken_mask(frame: QueryFrame, matches: Matches) -> np.ndarray:
+    """(n,) bool: query features already matched."""
+    taken = np.zeros(len(frame.features), dtype=bool)
+    taken[matches.features] = True
+    return taken
+
+
+def extend_by_projection(frame: QueryFrame, world: LocalizationMap, cam_from_world: np.ndarray, matches: Matches,
+                         keyframes: np.ndarray, *, projection: ProjectionConfig, pnp: PnPConfig
+                         ) -> tuple[np.ndarray, Matches]:
+    """Add matches by projecting the keyframes' unmatched map points, then refine again."""
+    candidates = np.setdiff1d(world.local_points(keyframes), matches.points, assume_unique=True)
+    extra = match_by_projection(frame, world, candidates, cam_from_world, taken=taken_mask(frame, matches),
+                                config=projection)
+    if len(extra) == 0:
+        return cam_from_world, matches
+    return refine_with_matches(frame, world, cam_from_world, matches.merged(extra), config=pnp)
+
+
+class Localizer:
+    """Localizes single images against one map bundle (loaded once).
+
+    Picklable: only the map directory and the configuration travel; the bundle is reloaded
+    where it is unpickled (e.g. in a worker process).
+    """
+
+    def __init__(self, map_dir: str | Path, *, config: LocalizerConfig = LocalizerConfig(),
+                 bundle: MapBundle | None = None):
+        """Arguments:
+            map_dir: the map bundle folder.
+            config: thresholds.
+            bundle: an already loaded bundle of ``map_dir`` (skips reading it again).
+        """
+        self.map_dir = Path(map_dir)
+        self.config = config
+        self.world = LocalizationMap(bundle if bundle is not None else load_bundle(self.map_dir))
+        self.orb = config.orb or self.world.bundle.orb
+
+    def __getstate__(self) -> dict:
+        return {"map_dir": str(self.map_dir), "config": self.config}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["map_dir"], config=state["config"])
+
+    def query_frame(self, image: np.ndarray, camera: Camera, *, timer: StageTimer) -> QueryFrame:
+        """ORB features of an image (undistorted with ``camera``) quantised with the map's vocabulary."""
+        image = np.asarray(image)
+        if image.ndim < 2 or image.shape[:2] != (camera.height, camera.width):
+            raise LocalizeError(f"image of shape {image.shape[:2]} does not match the camera's "
+                                f"{camera.height}x{camera.width}")
+        with timer.stage("extract"):
+            features = extract(image, self.orb, camera=camera)
+        with timer.stage("bow"):
+            return QueryFrame.from_features(features, camera, self.world.bundle.vocabulary)
+
+    def localize(self, image: np.ndarray, camera: Camera, *, prior: np.ndarray | None = None) -> LocalizationResult:
+        """Localize one image.
+
+        Arguments:
+            image: (h, w) grey or (h, w, 3) BGR uint8 image, of the camera's size.
+            camera: the image's intrinsics (distortion is removed from the keypoints).
+            prior: optional 4x4 camera-to-world guess; tried first by projecting the map points of the
+                keyframes near it, relocalization follows if that does not verify.
+
+        Returns:
+            The result; ``success`` False (and no pose) when no pose reaches ``min_inliers``.
+        """
+        timer = StageTimer()
+        frame = self.query_frame(image, camera, timer=timer)
+        if prior is not None:
+            result = self.localize_near(frame, np.linalg.inv(np.asarray(prior, dtype=float)), timer=timer)
+            if result.success:
+                return result
+        return self.relocalize(frame, timer=timer)
+
+    def relocalize(self, frame: QueryFrame, *, timer: StageTimer) -> LocalizationResult:
+        """Place a query frame from scratch (no pose guess), or report failure."""
+        config = self.config
+        with timer.stage("candidates"):
+            candidates = relocalization_candidates(frame.bow, self.world, config=config.candidates)
+        for keyframe in candidates[:config.max_candidates].tolist():
+            hypothesis = self.verify_candidate(frame, keyframe, timer=timer)
+            if hypothesis is not None and len(hypothesis.matches) >= config.min_inliers:
+                return self.result(hypothesis, timer=timer)
+        return LocalizationResult(success=False, keyframe=int(candidates[0]) if len(candidates) else None,
+                                  timings_ms=dict(timer.stages))
+
+    def verify_candidate(self, frame: QueryFrame, keyframe: int, *, timer: StageTimer) -> PoseHypothesis | None:
+        """BoW matching, PnP RANSAC, refinement, projection of the covisible keyframes' points, refinement."""
+        config, world = self.config, self.world
+        with timer.stage("bow_matching"):
+            matches = match_by_bow(frame, world, keyframe, config=config.bow_matching)
+        if len(matches) < config.min_bow_matches:
+            return None
+        with timer.stage("pnp"):
+            estimate = estimate_pose(frame.features.xy[matches.features], world.bundle.points_xyz[matches.points],
+                                     frame.camera, config=config.pnp)
+        if estimate is None or estimate.num_inliers < config.min_pnp_inliers:
+            return None
+        with timer.stage("refine"):
+            pose, matches = refine_with_matches(frame, world, estimate.cam_from_world, matches, config=config.pnp)
+        if len(matches) < config.min_pnp_inliers:
+            return None
+        local = np.r_[keyframe, world.best_covisible(keyframe, count=config.covisible)]
+        with timer.stage("projection"):
+            pose, matches = extend_by_projection(frame, world, pose, matches, local, projection=config.projection,
+                                                 pnp=config.pnp)
+        return PoseHypothesis(cam_from_world=pose, matches=matches, keyframe=keyframe)
+
+    def localize_near(self, frame: QueryFrame, cam_from_world: np.ndarray, *, timer: StageTimer,
+                      keyframes: int = 3) -> LocalizationResult:
+        """Verify a pose guess: project the points of the keyframes nearest to it, refine, count inliers."""
+        world = self.world
+        centre = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
+        forward = cam_from_world[2, :3]
+        kf_centres = world.bundle.keyframe_poses[:, :3, 3]
+        kf_forward = world.bundle.keyframe_poses[:, :3, 2]
+        cost = np.linalg.norm(kf_centres - centre, axis=1) + (1.0 - kf_forward @ forward)
+        nearest = np.argsort(cost)[:keyframes]
+        local = np.unique(np.concatenate([nearest] + [world.best_covisible(k, count=self.config.covisible)
+                                                      for k in nearest]))
+        with timer.stage("projection"):
+            pose, matches = extend_by_projection(frame, world, cam_from_world, Matches.empty(), local,
+                                                 projection=self.config.projection, pnp=self.config.pnp)
+        hypothesis = PoseHypothesis(cam_from_world=pose, matches=matches, keyframe=int(nearest[0]))
+        if len(matches) < self.config.min_inliers:
+            return LocalizationResult(success=False, keyframe=int(nearest[0]), timings_ms=dict(timer.stages))
+        return self.result(hypothesis, timer=timer)
+
+    def result(self, hypothesis: PoseHypothesis, *, timer: StageTimer) -> LocalizationResult:
+        """A successful result from a verified hypothesis."""
+        inliers = len(hypothesis.matches)
+        confidence = min(1.0, inliers / (2.0 * self.config.min_inliers))
+        return LocalizationResult(success=True, pose=np.linalg.inv(hypothesis.cam_from_world), inliers=inliers,
+                                  keyframe=hypothesis.keyframe, confidence=confidence,
+                                  timings_ms=dict(timer.stages), matches=hypothesis.matches)

@@ -1,0 +1,100 @@
+"""The localizer's read-only view of a map bundle, with the lookups it needs per frame precomputed.
+
+Built once at load time from a :class:`mapping.bundle.MapBundle`: world-to-camera keyframe poses,
+the direct-index node of every keyframe feature, the keyframe database (inverted file), each
+keyframe's covisible neighbours (best first), the map points each keyframe observes and the
+keyframes observing each point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mapping.bundle import MapBundle
+from mapping.vocabulary import KeyframeDatabase
+
+
+@dataclass
+class LocalizationMap:
+    """A map bundle plus precomputed indexes.
+
+    Attributes:
+        bundle: the map (arrays in the floorplan frame).
+        keyframe_cam_from_world: (K, 4, 4) world-to-camera keyframe poses.
+        feature_node: (F,) vocabulary node at the direct-index level of every keyframe feature.
+        database: inverted file over the keyframes.
+        neighbours: per keyframe, covisible keyframes by decreasing shared points.
+        keyframe_points: per keyframe, the unique map points it observes.
+        point_keyframe_offsets: (P + 1,) CSR offsets into ``point_keyframes``.
+        point_keyframes: keyframes observing each point, point after point.
+    """
+
+    bundle: MapBundle
+    keyframe_cam_from_world: np.ndarray = field(init=False, repr=False)
+    feature_node: np.ndarray = field(init=False, repr=False)
+    database: KeyframeDatabase = field(init=False, repr=False)
+    neighbours: list[np.ndarray] = field(init=False, repr=False)
+    keyframe_points: list[np.ndarray] = field(init=False, repr=False)
+    point_keyframe_offsets: np.ndarray = field(init=False, repr=False)
+    point_keyframes: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        bundle = self.bundle
+        self.keyframe_cam_from_world = np.linalg.inv(bundle.keyframe_poses)
+        vocabulary = bundle.vocabulary
+        self.feature_node = vocabulary.ancestor_at_level(vocabulary.word_nodes(bundle.feature_word),
+                                                         vocabulary.direct_level)
+        self.database = bundle.keyframe_database()
+        self.neighbours = self._sorted_neighbours()
+        self.keyframe_points = []
+        for keyframe in range(bundle.num_keyframes):
+            points = bundle.feature_point[bundle.keyframe_slice(keyframe)]
+            self.keyframe_points.append(np.unique(points[points >= 0]))
+        obs_point, obs_keyframe, _ = bundle.observation_arrays()
+        self.point_keyframes = obs_keyframe
+        self.point_keyframe_offsets = np.searchsorted(obs_point, np.arange(bundle.num_points + 1))
+
+    @property
+    def scale_factor(self) -> float:
+        """ORB pyramid scale factor of the map's features."""
+        return float(self.bundle.orb.scale_factor)
+
+    @property
+    def nlevels(self) -> int:
+        """ORB pyramid levels."""
+        return int(self.bundle.orb.nlevels)
+
+    def best_covisible(self, keyframe: int, *, count: int = 10) -> np.ndarray:
+        """The ``count`` keyframes sharing most map points with ``keyframe`` (best first)."""
+        return self.neighbours[keyframe][:count]
+
+    def local_points(self, keyframes: np.ndarray) -> np.ndarray:
+        """Unique map points observed by any of the given keyframes."""
+        if len(keyframes) == 0:
+            return np.zeros(0, dtype=np.int64)
+        return np.unique(np.concatenate([self.keyframe_points[int(k)] for k in keyframes]))
+
+    def observing_keyframes(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Keyframes observing any of the points, and how many of the points each observes.
+
+        Returns:
+            (keyframe ids, counts), by decreasing count.
+        """
+        points = np.asarray(points, dtype=np.int64)
+        starts, stops = self.point_keyframe_offsets[points], self.point_keyframe_offsets[points + 1]
+        lengths = stops - starts
+        if lengths.sum() == 0:
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        index = np.repeat(starts - np.cumsum(lengths) + lengths, lengths) + np.arange(lengths.sum())
+        keyframes, counts = np.unique(self.point_keyframes[index], return_counts=True)
+        order = np.argsort(-counts, kind="stable")
+        return keyframes[order], counts[order]
+
+    def _sorted_neighbours(self) -> list[np.ndarray]:
+        edges = np.asarray(self.bundle.covisibility, dtype=np.int64).reshape(-1, 3)
+        both = np.concatenate([edges, edges[:, [1, 0, 2]]])
+        both = both[np.lexsort((-both[:, 2], both[:, 0]))]
+        starts = np.searchsorted(both[:, 0], np.arange(self.bundle.num_keyframes + 1))
+        return [both[starts[k]:starts[k + 1], 1] for k in range(self.bundle.num_keyframes)]

@@ -1,0 +1,150 @@
+"""Per-device tracking of an image stream (ORB-SLAM2 ``Tracking::Track`` without mapping).
+
+Each frame: constant-velocity prediction -> the previous frame's map points projected into a search
+window -> refinement -> local-map tracking (points of the keyframes that see the tracked points and of
+their covisible keyframes) -> refinement. When that fails, or before the first fix, the frame is
+relocalized from scratch by the :class:`Localizer`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from evac.camera import Camera
+from localize.localizer import (LocalizationResult, Localizer, PoseHypothesis, extend_by_projection,
+                                refine_with_matches)
+from localize.matching import Matches, ProjectionConfig, QueryFrame, match_by_projection
+from localize.timing import StageTimer
+
+
+class TrackingState(Enum):
+    """Where a tracker stands."""
+
+    NOT_INITIALIZED = "not_initialized"
+    OK = "ok"
+    LOST = "lost"
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Tracking thresholds (ORB-SLAM2 monocular values where it has them).
+
+    Attributes:
+        motion: projection of the previous frame's points around the predicted pose.
+        motion_wide: the retry with a doubled window when too few matched.
+        min_motion_matches: below this, retry with the wide window.
+        local_map: projection of the local map's points around the tracked pose.
+        local_keyframes: keyframes seeing the tracked points that seed the local map.
+        covisible: covisible keyframes added per seed keyframe.
+        min_inliers: inliers needed to keep tracking.
+        min_inliers_after_fix: inliers needed on the frame right after a (re)localization.
+        max_step_m: largest camera displacement from the predicted pose accepted as tracking.
+        max_turn_deg: largest rotation away from the predicted pose accepted as tracking.
+    """
+
+    motion: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=15.0, ratio=0.9))
+    motion_wide: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=30.0, ratio=0.9,
+                                                                                       neighbours=32))
+    min_motion_matches: int = 20
+    local_map: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=4.0, neighbours=6))
+    local_keyframes: int = 5
+    covisible: int = 5
+    min_inliers: int = 30
+    min_inliers_after_fix: int = 50
+    max_step_m: float = 0.5
+    max_turn_deg: float = 20.0
+
+
+@dataclass
+class Tracker:
+    """Keeps one device's state between frames.
+
+    Attributes:
+        localizer: the shared single-image localizer (its map is used for tracking).
+        config: thresholds.
+        state: tracking state.
+        cam_from_world: the last tracked world-to-camera pose.
+        velocity: last frame-to-frame motion (``T_cw(t) @ inv(T_cw(t-1))``); None right after a
+            (re)localization, when the motion is unknown and the wide window is searched.
+        tracked: map points matched in the last frame.
+    """
+
+    localizer: Localizer
+    config: TrackerConfig = field(default_factory=TrackerConfig)
+    state: TrackingState = TrackingState.NOT_INITIALIZED
+    cam_from_world: np.ndarray | None = None
+    velocity: np.ndarray | None = None
+    tracked: Matches = field(default_factory=Matches.empty)
+
+    def reset(self) -> None:
+        """Forget the device's motion (e.g. after a long gap)."""
+        self.state, self.cam_from_world, self.velocity, self.tracked = (
+            TrackingState.NOT_INITIALIZED, None, None, Matches.empty())
+
+    def track(self, image: np.ndarray, camera: Camera) -> LocalizationResult:
+        """Localize the next frame of the stream.
+
+        Arguments:
+            image: grey or BGR uint8 image of the camera's size.
+            camera: its intrinsics.
+
+        Returns:
+            The frame's result (``success`` False when neither tracking nor relocalization verified).
+        """
+        timer = StageTimer()
+        frame = self.localizer.query_frame(image, camera, timer=timer)
+        result = self.track_frame(frame, timer=timer) if self.state is TrackingState.OK else None
+        tracked = result is not None
+        if not tracked:
+            result = self.localizer.relocalize(frame, timer=timer)
+        self.update(result, tracked=tracked)
+        return result
+
+    def track_frame(self, frame: QueryFrame, *, timer: StageTimer) -> LocalizationResult | None:
+        """Motion-model and local-map tracking; None when the frame is lost."""
+        world, config, pnp = self.localizer.world, self.config, self.localizer.config.pnp
+        known_motion = self.velocity is not None
+        predicted = self.velocity @ self.cam_from_world if known_motion else self.cam_from_world
+        previous = self.tracked.points
+        with timer.stage("motion"):
+            matches = match_by_projection(frame, world, previous, predicted,
+                                          config=config.motion if known_motion else config.motion_wide)
+            if known_motion and len(matches) < config.min_motion_matches:
+                matches = match_by_projection(frame, world, previous, predicted, config=config.motion_wide)
+        if len(matches) < config.min_motion_matches:
+            return None
+        with timer.stage("refine"):
+            pose, matches = refine_with_matches(frame, world, predicted, matches, config=pnp)
+        if len(matches) < config.min_motion_matches // 2:
+            return None
+        seeds, _ = world.observing_keyframes(matches.points)
+        seeds = seeds[:config.local_keyframes]
+        local = np.unique(np.concatenate([seeds] + [world.best_covisible(k, count=config.covisible) for k in seeds]))
+        with timer.stage("local_map"):
+            pose, matches = extend_by_projection(frame, world, pose, matches, local, projection=config.local_map,
+                                                 pnp=pnp)
+        if len(matches) < (config.min_inliers if known_motion else config.min_inliers_after_fix):
+            return None
+        if not self.plausible_step(predicted, pose):
+            return None
+        return self.localizer.result(PoseHypothesis(cam_from_world=pose, matches=matches, keyframe=int(seeds[0])),
+                                     timer=timer)
+
+    def plausible_step(self, predicted: np.ndarray, cam_from_world: np.ndarray) -> bool:
+        """Whether a tracked pose stays within a frame's plausible motion of the prediction."""
+        relative = cam_from_world @ np.linalg.inv(predicted)
+        turn = np.degrees(np.arccos(np.clip((np.trace(relative[:3, :3]) - 1) / 2, -1.0, 1.0)))
+        step = np.linalg.norm(relative[:3, :3].T @ relative[:3, 3])
+        return bool(step <= self.config.max_step_m and turn <= self.config.max_turn_deg)
+
+    def update(self, result: LocalizationResult, *, tracked: bool) -> None:
+        """Advance the motion model with a frame's result (``tracked``: found by tracking, not relocalized)."""
+        if not result.success:
+            self.state, self.velocity, self.tracked = TrackingState.LOST, None, Matches.empty()
+            return
+        cam_from_world = np.linalg.inv(result.pose)
+        self.velocity = cam_from_world @ np.linalg.inv(self.cam_from_world) if tracked else None
+        self.state, self.cam_from_world, self.tracked = TrackingState.OK, cam_from_world, result.matches

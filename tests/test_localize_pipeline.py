@@ -1,0 +1,212 @@
+"""Relocalization, tracking and rejection on a synthetic map with exact geometry.
+
+The map is made without rendering: random 3D points on the walls of a 30 m x 8 m hall, each with
+its own random ORB descriptor; keyframes and queries observe the points they see through a pinhole
+camera, with pixel noise, a few flipped descriptor bits, orientation jitter and clutter features.
+So the poses and every correct correspondence are known exactly.
+"""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from evac.camera import Camera
+from evac.trajectory import pose_errors
+from localize.localizer import Localizer
+from localize.matching import QueryFrame, match_by_bow
+from localize.timing import StageTimer
+from localize.tracker import Tracker, TrackingState
+from mapping.bundle import MapBundle, save_bundle
+from mapping.features import Features, OrbConfig
+from mapping.points import covisibility_edges, representative_descriptors, viewing_geometry
+from mapping.vocabulary import Vocabulary
+
+CAMERA = Camera.from_hfov(640, 480, 70.0)
+ORB = OrbConfig()
+HALL = (30.0, 8.0, 2.8)
+
+
+def wall_points(rng: np.random.Generator, count: int) -> np.ndarray:
+    """Points on the four walls of the hall."""
+    length, width, height = HALL
+    side = rng.integers(0, 4, count)
+    along = rng.uniform(0, 1, count)
+    z = rng.uniform(0.1, height - 0.1, count)
+    x = np.select([side == 0, side == 1, side == 2], [along * length, along * length, 0.0], length)
+    y = np.select([side == 0, side == 1, side == 2], [0.0, width, along * width], along * width)
+    return np.column_stack([x, y, z])
+
+
+def camera_pose(x: float, y: float, yaw_deg: float) -> np.ndarray:
+    """Camera-to-world at 1.6 m, looking horizontally along ``yaw`` (0 = +x)."""
+    forward = np.array([np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg)), 0.0])
+    down = np.array([0.0, 0.0, -1.0])
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([np.cross(down, forward), down, forward])
+    pose[:3, 3] = [x, y, 1.6]
+    return pose
+
+
+def flip_bits(descriptors: np.ndarray, rng: np.random.Generator, *, max_bits: int) -> np.ndarray:
+    bits = np.unpackbits(descriptors, axis=1)
+    for row, count in enumerate(rng.integers(0, max_bits + 1, len(bits))):
+        bits[row, rng.choice(256, count, replace=False)] ^= 1
+    return np.packbits(bits, axis=1)
+
+
+def observe(pose: np.ndarray, points: np.ndarray, descriptors: np.ndarray, angles: np.ndarray,
+            rng: np.random.Generator, *, clutter: int = 150) -> tuple[Features, np.ndarray]:
+    """What a camera sees: features of the visible points (+ clutter); returns (features, point per feature).
+
+    Each point is detectable up to a distance of its own (6-20 m, from its index), at the octave
+    that distance implies, as ORB's scale pyramid would.
+    """
+    reach = 6.0 + 14.0 * np.random.default_rng(len(points)).random(len(points))
+    cam_from_world = np.linalg.inv(pose)
+    local = points @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
+    depth = local[:, 2]
+    uv = local[:, :2] / np.maximum(depth, 1e-9)[:, None] * [CAMERA.fx, CAMERA.fy] + [CAMERA.cx, CAMERA.cy]
+    seen = np.flatnonzero((depth > 0.5) & (depth < reach) & (uv[:, 0] >= 0) & (uv[:, 0] < 640) & (uv[:, 1] >= 0)
+                          & (uv[:, 1] < 480))
+    octave = np.clip(np.floor(np.log(reach[seen] / depth[seen]) / np.log(1.2)), 0, 7).astype(np.int32)
+    xy = uv[seen] + rng.normal(scale=0.7, size=(len(seen), 2)) * 1.2 ** octave[:, None]
+    descs = flip_bits(descriptors[seen], rng, max_bits=8)
+    noise_xy = rng.uniform([0, 0], [640, 480], size=(clutter, 2))
+    noise_desc = rng.integers(0, 256, size=(clutter, 32), dtype=np.uint8)
+    features = Features(
+        xy=np.concatenate([xy, noise_xy]).astype(np.float32),
+        octave=np.concatenate([octave, rng.integers(0, 4, clutter)]).astype(np.int32),
+        angle=np.concatenate([angles[seen] + rng.normal(scale=3.0, size=len(seen)),
+                              rng.uniform(0, 360, clutter)]).astype(np.float32),
+        response=np.ones(len(seen) + clutter, np.float32), size=np.full(len(seen) + clutter, 31, np.float32),
+        descriptors=np.concatenate([descs, noise_desc]))
+    return features, np.concatenate([seen, np.full(clutter, -1)])
+
+
+def build_hall():
+    """A map of the hall from 40 keyframes on a zig-zag walk, looking along and across it."""
+    rng = np.random.default_rng(7)
+    points = wall_points(rng, 6000)
+    descriptors = rng.integers(0, 256, size=(len(points), 32), dtype=np.uint8)
+    angles = rng.uniform(0, 360, len(points))
+    xs = np.linspace(2, 28, 40)
+    poses = np.stack([camera_pose(x, 4 + 2 * np.sin(x), yaw) for x, yaw in zip(xs, np.tile([0, 60, 180, -60], 10))])
+    observed = [observe(pose, points, descriptors, angles, rng) for pose in poses]
+    features = [f for f, _ in observed]
+    feature_point = np.concatenate([p for _, p in observed])
+    offsets = np.r_[0, np.cumsum([len(f) for f in features])]
+    flat = {name: np.concatenate([getattr(f, name) for f in features]) for name in ("xy", "octave", "angle",
+                                                                                    "descriptors")}
+    observed_points = np.unique(feature_point[feature_point >= 0])
+    remap = np.full(len(points), -1)
+    remap[observed_points] = np.arange(len(observed_points))
+    feature_point = np.where(feature_point >= 0, remap[np.maximum(feature_point, 0)], -1)
+    feature_keyframe = np.repeat(np.arange(len(poses)), np.diff(offsets))
+    has = np.flatnonzero(feature_point >= 0)
+    obs_point, obs_keyframe = feature_point[has], feature_keyframe[has]
+    xyz = points[observed_points]
+    normals, ranges = viewing_geometry(xyz, obs_point, obs_keyframe, flat["octave"][has], poses[:, :3, 3],
+                                       scale_factor=ORB.scale_factor, nlevels=ORB.nlevels)
+    vocabulary = Vocabulary.train(flat["descriptors"], image_ids=feature_keyframe, k=10, depth=3, seed=0)
+    bundle = MapBundle(
+        camera=CAMERA, orb=ORB, keyframe_poses=poses, keyframe_timestamps=np.arange(len(poses), dtype=float),
+        keyframe_offsets=offsets, feature_xy=flat["xy"], feature_octave=flat["octave"],
+        feature_angle=flat["angle"], feature_descriptors=flat["descriptors"], feature_point=feature_point,
+        feature_word=vocabulary.words(flat["descriptors"]), points_xyz=xyz,
+        point_descriptors=representative_descriptors(len(xyz), obs_point, has, flat["descriptors"]),
+        point_normals=normals, point_distance_range=ranges, covisibility=covisibility_edges(obs_point, obs_keyframe),
+        vocabulary=vocabulary, floorplan_checksum="synthetic-hall")
+    return bundle, points, descriptors, angles
+
+
+@pytest.fixture(scope="module")
+def hall():
+    return build_hall()
+
+
+def localizer_of(bundle: MapBundle, tmp_path_factory) -> Localizer:
+    directory = save_bundle(bundle, tmp_path_factory.mktemp("hall") / "map")
+    return Localizer(directory, bundle=bundle)
+
+
+@pytest.fixture(scope="module")
+def localizer(hall, tmp_path_factory) -> Localizer:
+    return localizer_of(hall[0], tmp_path_factory)
+
+
+def query(localizer: Localizer, features: Features) -> QueryFrame:
+    return QueryFrame.from_features(features, CAMERA, localizer.world.bundle.vocabulary)
+
+
+def errors(pose: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    translation, rotation = pose_errors(pose[None], truth[None])
+    return float(translation[0]), float(rotation[0])
+
+
+QUERY_POSES = [(5.3, 3.1, 20.0), (11.0, 5.5, 150.0), (17.5, 2.5, -40.0), (24.0, 4.8, 95.0), (8.2, 4.0, -120.0)]
+
+
+@pytest.mark.parametrize("x, y, yaw", QUERY_POSES)
+def test_relocalization_recovers_held_out_pose(hall, localizer, x, y, yaw):
+    _, points, descriptors, angles = hall
+    truth = camera_pose(x, y, yaw)
+    features, _ = observe(truth, points, descriptors, angles, np.random.default_rng(int(x * 10)))
+    result = localizer.relocalize(query(localizer, features), timer=StageTimer())
+    assert result.success and result.inliers >= 50
+    translation, rotation = errors(result.pose, truth)
+    assert translation < 0.05 and rotation < 0.3
+    assert result.x == pytest.approx(x, abs=0.05) and result.y == pytest.approx(y, abs=0.05)
+    assert np.degrees(result.heading) == pytest.approx(yaw, abs=0.5)
+    assert {"candidates", "bow_matching", "pnp", "refine", "projection"} <= set(result.timings_ms)
+
+
+def test_bow_matching_finds_mostly_true_correspondences(hall, localizer):
+    bundle, points, descriptors, angles = hall
+    truth = camera_pose(*QUERY_POSES[0])
+    features, true_point = observe(truth, points, descriptors, angles, np.random.default_rng(1))
+    frame = query(localizer, features)
+    keyframe = int(np.argmin(np.linalg.norm(bundle.keyframe_poses[:, :3, 3] - truth[:3, 3], axis=1)))
+    matches = match_by_bow(frame, localizer.world, keyframe)
+    assert len(matches) >= 30
+    matched_xyz = bundle.points_xyz[matches.points]
+    true_xyz = points[np.maximum(true_point[matches.features], 0)]
+    correct = (true_point[matches.features] >= 0) & np.all(np.isclose(matched_xyz, true_xyz), axis=1)
+    assert correct.mean() > 0.9
+    assert len(np.unique(matches.features)) == len(matches) == len(np.unique(matches.points))
+
+
+def test_unknown_place_is_rejected(hall, localizer):
+    rng = np.random.default_rng(11)
+    elsewhere = wall_points(rng, 6000)  # another building: same geometry, other descriptors
+    features, _ = observe(camera_pose(*QUERY_POSES[1]), elsewhere, rng.integers(0, 256, (6000, 32), dtype=np.uint8),
+                          rng.uniform(0, 360, 6000), rng)
+    result = localizer.relocalize(query(localizer, features), timer=StageTimer())
+    assert not result.success and result.pose is None and result.x is None
+
+
+def test_tracker_follows_a_walk_and_relocalizes_after_a_jump(hall, localizer, monkeypatch):
+    _, points, descriptors, angles = hall
+    rng = np.random.default_rng(3)
+    walk = [camera_pose(3 + 0.15 * i, 3.5 + 0.05 * i, 10 + 2 * i) for i in range(12)]
+    walk += [camera_pose(22 + 0.15 * i, 5.0, 170 - 2 * i) for i in range(6)]  # the device jumps away
+    tracker = Tracker(localizer)
+    frames = iter([observe(pose, points, descriptors, angles, rng)[0] for pose in walk])
+    monkeypatch.setattr(localizer, "query_frame", lambda image, camera, timer: query(localizer, next(frames)))
+    stages = []
+    for truth in walk:
+        result = tracker.track(None, CAMERA)
+        assert result.success and tracker.state is TrackingState.OK
+        translation, rotation = errors(result.pose, truth)
+        assert translation < 0.05 and rotation < 0.3
+        stages.append("motion" in result.timings_ms and "candidates" not in result.timings_ms)
+    assert not stages[0] and all(stages[1:12])  # first frame relocalizes, then the motion model tracks
+    assert not stages[12] and all(stages[13:])  # the jump loses tracking: relocalized, then tracked again
+
+
+def test_localizer_pickles_as_its_map_path(localizer):
+    copy = pickle.loads(pickle.dumps(localizer))
+    assert copy.map_dir == localizer.map_dir and copy.world.bundle.num_points == localizer.world.bundle.num_points
