@@ -19,6 +19,7 @@ COMMAND_MODULES: list[str] = [
     "evac.demo",
     "routing.commands",
     "server.commands",
+    "synth.commands",
 ]
 
 

@@ -1,0 +1,131 @@
+"""Synthetic footage: pictures agree with the ground truth, textures do not repeat, CLI contract."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+import floorplan
+from evac.camera import Camera, read_camera
+from evac.cli import main
+from evac.trajectory import read_tum
+from floorplan.bundled import path as bundled_path
+from synth import Renderer, WalkKind, build_building, make_walk, read_depth
+from synth.motion import camera_poses
+
+CAMERA = Camera.from_hfov(640, 480, 65)
+
+
+@pytest.fixture(scope="module")
+def small_renderer(small_plan) -> Renderer:
+    return Renderer(build_building(small_plan, seed=3), CAMERA, seed=3)
+
+
+def gray(image: np.ndarray) -> np.ndarray:
+    """JPEG round trip (as written to disk) and grey conversion."""
+    ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    return cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2GRAY)
+
+
+def orb_matches(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Cross-checked ORB matches (pixel arrays) and the keypoint count of ``a``."""
+    orb = cv2.ORB_create(1500)
+    ka, da = orb.detectAndCompute(a, None)
+    kb, db = orb.detectAndCompute(b, None)
+    if da is None or db is None:
+        return np.zeros((0, 2)), np.zeros((0, 2)), len(ka)
+    matches = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True).match(da, db)
+    pa = np.array([ka[m.queryIdx].pt for m in matches]).reshape(-1, 2)
+    pb = np.array([kb[m.trainIdx].pt for m in matches]).reshape(-1, 2)
+    return pa, pb, len(ka)
+
+
+def verified(pa: np.ndarray, pb: np.ndarray) -> int:
+    """Matches consistent with one fundamental matrix (RANSAC, 1.5 px)."""
+    if len(pa) < 8:
+        return 0
+    _, mask = cv2.findFundamentalMat(pa, pb, cv2.FM_RANSAC, 1.5, 0.999)
+    return 0 if mask is None else int(mask.sum())
+
+
+def rotation_angle_deg(r: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1))))
+
+
+@pytest.mark.slow
+def test_frames_agree_with_ground_truth(small_renderer):
+    walk = make_walk(small_renderer.building, WalkKind.MAPPING, fps=10, seed=0)
+    speed = np.linalg.norm(np.diff(walk.positions, axis=0), axis=1) * 10
+    # a 4 s stretch of steady walking (mapping walks also pause and turn on the spot)
+    window = np.convolve(speed > 0.9, np.ones(40), mode="valid")
+    start = int(np.flatnonzero(window == 40)[0])
+    pairs = [(start + k, start + k + 5) for k in range(0, 35, 7)]
+    checked = 0
+    for a, b in pairs:
+        fa, fb = small_renderer.render(walk.poses[a]), small_renderer.render(walk.poses[b])
+        pa, pb, _ = orb_matches(gray(fa.image), gray(fb.image))
+        E, mask = cv2.findEssentialMat(pa, pb, CAMERA.K, cv2.RANSAC, 0.999, 1.0)
+        inliers = mask.ravel().astype(bool)
+        assert inliers.sum() >= 50
+        # lift a's inliers with the rendered depth, move them by the GT relative pose, project into b
+        ua, ub = pa[inliers], pb[inliers]
+        z = fa.depth[np.round(ua[:, 1]).astype(int), np.round(ua[:, 0]).astype(int)]
+        rays = np.column_stack([(ua - [CAMERA.cx, CAMERA.cy]) / [CAMERA.fx, CAMERA.fy], np.ones(len(ua))])
+        world = walk.poses[a] @ np.column_stack([rays * z[:, None], np.ones(len(ua))]).T
+        in_b = (np.linalg.inv(walk.poses[b]) @ world)[:3].T
+        projected = (CAMERA.K @ in_b.T).T
+        error = np.linalg.norm(projected[:, :2] / projected[:, 2:] - ub, axis=1)
+        assert np.mean(error < 3.0) >= 0.9, f"pair {a}-{b}: median error {np.median(error):.2f} px"
+        checked += 1
+    assert checked == len(pairs)
+
+
+def _view(x: float, y: float, yaw_deg: float) -> np.ndarray:
+    return camera_poses(np.array([[x, y, 1.65]]), np.radians([yaw_deg]), np.radians([-5.0]), np.zeros(1))[0]
+
+
+def test_textures_do_not_repeat(small_renderer):
+    # Rooms N1 and N2 of the small floor are identical in shape, 8 m apart: only texture tells them apart.
+    here = gray(small_renderer.render(_view(4.1, 10.0, 80)).image)
+    beside = gray(small_renderer.render(_view(4.4, 10.0, 83)).image)
+    twin = gray(small_renderer.render(_view(12.1, 10.0, 80)).image)
+    corridor_far = gray(small_renderer.render(_view(14.0, 7.3, 0)).image)
+    corridor = gray(small_renderer.render(_view(5.0, 7.3, 0)).image)
+    near = verified(*orb_matches(here, beside)[:2])
+    assert near >= 150
+    assert verified(*orb_matches(here, twin)[:2]) <= 0.1 * near
+    assert verified(*orb_matches(corridor, corridor_far)[:2]) <= 0.1 * near
+
+
+def test_cli_writes_consistent_footage(tmp_path, capsys):
+    out = tmp_path / "clip"
+    code = main(["synth", str(bundled_path("small")), "--out", str(out), "--seconds", "0.5", "--fps", "4",
+                 "--depth", "--quiet", "--seed", "2"])
+    assert code == 0
+    assert '"frames": 3' in capsys.readouterr().out
+    camera = read_camera(out / "camera.yaml")
+    truth, device = read_tum(out / "groundtruth.txt"), read_tum(out / "device_poses.txt")
+    assert (camera.width, camera.height) == (640, 480) and np.isclose(camera.fx, CAMERA.fx)
+    assert len(truth) == len(device) == 3 == len(list((out / "frames").glob("*.jpg")))
+    np.testing.assert_allclose(device.poses[0], np.eye(4), atol=1e-6)
+    # the same walk and the same view render again from the written ground truth
+    renderer = Renderer(build_building(floorplan.load(bundled_path("small")), seed=2), camera, seed=2)
+    depth = read_depth(out / "depth" / "000002.png")
+    rendered = renderer.render(truth.poses[2]).depth
+    valid = np.isfinite(depth)
+    assert valid.mean() > 0.95
+    # TUM stores 6 decimals: a pose rounded by 1e-6 may flip a few pixels at depth edges
+    assert np.mean(np.abs(depth[valid] - rendered[valid]) < 2e-3) > 0.999
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["synth", "/nonexistent/map.yaml", "--out", "OUT"], "floorplan file not found"),
+    (["synth", "SMALL", "--out", "OUT", "--fps", "0"], "fps must lie"),
+    (["synth", "SMALL", "--out", "OUT", "--hfov", "400"], "hfov must lie"),
+])
+def test_cli_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, message):
+    argv = [str(bundled_path("small")) if a == "SMALL" else str(tmp_path / "o") if a == "OUT" else a for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
