@@ -63,6 +63,14 @@ def unit_interval(text: str) -> float:
     return value
 
 
+def non_negative_float(text: str) -> float:
+    """argparse type: a number >= 0 (the density gain)."""
+    value = float(text)
+    if not value >= 0.0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
 def int_list(text: str) -> list[int]:
     """argparse type: comma-separated positive integers."""
     try:
@@ -129,7 +137,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="planner (all are exactly optimal; default: field)")
     route.add_argument("--beta", type=unit_interval, default=0.5,
                        help="weight of distance against density in the step cost (default 0.5)")
-    route.add_argument("--gamma", type=float, default=5.0, help="density gain (default 5)")
+    route.add_argument("--gamma", type=non_negative_float, default=5.0, help="density gain (default 5)")
     route.add_argument("--no-density", action="store_true", help="route by distance only")
     route.add_argument("--out", required=True, metavar="ROUTES_JSON")
     route.set_defaults(func=run_route)

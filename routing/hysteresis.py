@@ -12,7 +12,7 @@ import numpy as np
 
 from routing.field import exit_fields
 from routing.grid import GridGraph
-from routing.planners import Plans
+from routing.plans import Plans
 
 
 @dataclass

@@ -10,7 +10,8 @@ from density import density_grid, people_per_m2
 from evac.errors import EvacError
 from routing.eta import WalkingModel, walk_eta_s
 from routing.grid import GridGraph
-from routing.planners import Planner, Plans
+from routing.planners import Planner
+from routing.plans import Plans
 from routing.simplify import simplify_cells
 
 
@@ -50,8 +51,10 @@ def start_nodes(graph: GridGraph, positions_xy: np.ndarray) -> tuple[np.ndarray,
         message per position (None when fine).
     """
     xy = np.asarray(positions_xy, dtype=float).reshape(-1, 2)
-    nodes = graph.node_at(xy)
-    row, col = graph.plan.world_to_cell(xy)
+    finite = np.isfinite(xy).all(axis=1)
+    off_map = np.asarray(graph.plan.origin, dtype=float) - 1e6
+    nodes = graph.node_at(np.where(finite[:, None], xy, off_map))
+    row, col = graph.plan.world_to_cell(np.where(finite[:, None], xy, off_map))
     inside = graph.plan.in_bounds(row, col)
     problems: list[str | None] = []
     for (x, y), node, on_map in zip(xy, nodes, inside):

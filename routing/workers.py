@@ -21,7 +21,8 @@ import numpy as np
 from floorplan.model import Floorplan
 from routing.field import CostField, compute_field
 from routing.grid import build_graph
-from routing.planners import Algorithm, Planner, Plans, concat_plans
+from routing.planners import Algorithm, Planner
+from routing.plans import Plans, concat_plans, plans_from_field
 
 
 class Mode(str, Enum):
@@ -49,15 +50,7 @@ def _worker_loop(plan: Floorplan, conn: Connection) -> None:
         elif kind == "follow":
             _, cost, next_node, exit_index, starts = message
             field = CostField(graph=planner.graph, cost=cost, next_node=next_node, exit_index=exit_index)
-            conn.send(_plans_from_field(field, starts))
-
-
-def _plans_from_field(field: CostField, starts: np.ndarray) -> Plans:
-    """Read the plans of ``starts`` off a field."""
-    walk, length = field.follow(starts)
-    reachable = np.isfinite(field.cost[starts])
-    return Plans(cost=field.cost[starts], exit_index=field.exit_index[starts], walk=walk,
-                 length=np.where(reachable, length, 0))
+            conn.send(plans_from_field(field, starts))
 
 
 class WorkerPool:
@@ -121,7 +114,7 @@ class WorkerPool:
         if Mode(mode) is Mode.FIELD:
             field = compute_field(self.planner.graph, self._density, beta=beta)
             if not self._pipes:
-                return _plans_from_field(field, starts)
+                return plans_from_field(field, starts)
             shares = np.array_split(starts, len(self._pipes))
             for pipe, share in zip(self._pipes, shares):
                 pipe.send(("follow", field.cost, field.next_node, field.exit_index, share))
