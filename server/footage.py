@@ -76,6 +76,13 @@ class Recording:
         return stamp, pose[0], device
 
 
+def frames_with_groundtruth_times(footage: Footage, truth: Trajectory) -> Footage:
+    """The frames timed by the ground truth when there is one pose per frame (as ``evac synth`` writes)."""
+    if len(footage) == len(truth):
+        return Footage(path=footage.path, timestamps=truth.timestamps, images=footage.images)
+    return footage
+
+
 def load_recording(path: str | Path, *, with_frames: bool) -> Recording:
     """Index a footage directory (images are read when sent).
 
@@ -91,7 +98,7 @@ def load_recording(path: str | Path, *, with_frames: bool) -> Recording:
         source = path / "frames" if (path / "frames").is_dir() else path / "video.mp4"
         if not source.exists():
             raise RecordingError(f"{path}: neither frames/ nor video.mp4 to replay")
-        footage = open_footage(source)
+        footage = frames_with_groundtruth_times(open_footage(source), read_tum(path / "groundtruth.txt"))
     device = read_tum(path / "device_poses.txt") if (path / "device_poses.txt").is_file() else None
     return Recording(path=path, camera=read_camera(path / "camera.yaml"), groundtruth=read_tum(path / "groundtruth.txt"),
                      device=device, footage=footage)

@@ -60,7 +60,7 @@ async function loadDensity() {
   density.grid.forEach((row, r) => row.forEach((value, c) => {
     const t = value / peak, [red, green, blue] = heat(t), k = 4 * (r * density.cols + c);
     image.data[k] = red; image.data[k + 1] = green; image.data[k + 2] = blue;
-    image.data[k + 3] = value > 0 ? Math.round(60 + 170 * Math.min(t * 2, 1)) : 0;
+    image.data[k + 3] = t > 0.02 ? Math.round(220 * Math.min(t * 1.5, 1)) : 0;
   }));
   octx.putImageData(image, 0, 0);
   densityCanvas = off;
@@ -154,7 +154,7 @@ function renderTables() {
     row(["localized", (100 * state.localized_fraction).toFixed(1) + " %"]),
     row(["density version", state.density_version]),
     row(["field age", state.field_age_s.toFixed(2) + " s"]));
-  document.getElementById("exits").replaceChildren(row(["exit", "assigned"], true),
+  document.getElementById("exits").replaceChildren(row(["", "exit", "assigned"], true),
     ...state.exits.map(e => row([swatch(exitColour(e.name)), `${e.name}`, e.assigned])));
   const clients = [...state.clients].sort((a, b) => a.last_seen_s - b.last_seen_s).slice(0, CLIENT_ROWS);
   document.getElementById("clients").replaceChildren(row(["", "name", "exit", "seen"], true),

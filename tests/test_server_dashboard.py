@@ -1,0 +1,44 @@
+"""The dashboard in headless chromium while clients stream: markers, routes, exits, density drawn."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from evac.cache import cache_dir
+from floorplan.bundled import path as bundled_path
+from server.config import ServerConfig
+from server.crowd import pose_walks
+from server.launch import BackgroundServer, build_service
+from server.replay import ReplayConfig, replay
+from server.screenshot import BrowserError, chromium_path, dashboard_screenshot
+
+CLIENTS = 12
+
+
+def test_dashboard_draws_every_streaming_client_with_its_route():
+    pytest.importorskip("playwright")
+    try:
+        chromium_path()
+    except BrowserError as err:
+        pytest.skip(str(err))
+    school = bundled_path("school")
+    walks = pose_walks(school, count=4, seed=21)
+    with BackgroundServer(build_service(ServerConfig(floorplan=school))) as url:
+        reports = []
+        streaming = threading.Thread(target=lambda: reports.append(replay(ReplayConfig(
+            server=url, footage=walks, clients=CLIENTS, rate_hz=2, mode="poses", seconds=12.0))))
+        streaming.start()
+        try:
+            shot = cache_dir("server") / "dashboard-test.png"
+            state = dashboard_screenshot(url, shot, min_clients=CLIENTS, timeout_s=30)
+        finally:
+            streaming.join()
+    assert state["clientsDrawn"] == CLIENTS and state["canvasMarkers"] == CLIENTS
+    assert state["routesDrawn"] == CLIENTS
+    assert state["exitsDrawn"] == 5 and state["lastError"] is None
+    assigned = [int(line.split()[-1]) for line in state["exitTable"].splitlines()[1:]]
+    assert sum(assigned) == CLIENTS
+    assert shot.stat().st_size > 20_000
+    assert reports and reports[0]["errors_total"] == 0

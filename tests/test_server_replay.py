@@ -1,0 +1,72 @@
+"""`evac replay` against a server on loopback: counts, latency, localized fraction, route changes."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from evac.cli import main
+from server.config import ServerConfig
+from server.crowd import pose_walks
+from server.launch import BackgroundServer, build_service, free_port
+from server.replay import ReplayConfig, replay
+from test_server_support import oracle_server, query_footage, small_yaml  # noqa: F401 (fixtures)
+
+
+@pytest.fixture(scope="module")
+def walks(small_yaml):
+    return pose_walks(small_yaml, count=3, seed=5)
+
+
+@pytest.fixture(scope="module")
+def pose_server(small_yaml):
+    with BackgroundServer(build_service(ServerConfig(floorplan=small_yaml))) as url:
+        yield url
+
+
+@pytest.mark.parametrize("transport, clients", [("ws", 30), ("http", 5)])
+def test_pose_replay_is_answered_in_full(pose_server, walks, transport, clients):
+    config = ReplayConfig(server=pose_server, footage=walks, clients=clients, rate_hz=5, mode="poses",
+                          transport=transport, seconds=2.0)
+    report = replay(config)
+    assert report["sent"] == clients * 10
+    assert report["replies"] == report["sent"] and report["unanswered"] == 0
+    assert report["errors_total"] == 0 and report["throttled"] == 0
+    assert report["localized_fraction"] == 1.0  # pose replies always carry the pose
+    assert 0 < report["latency_ms"]["p50"] <= report["latency_ms"]["p95"] <= report["latency_ms"]["p99"]
+    assert report["throughput_per_s"] == pytest.approx(clients * 5, rel=0.35)
+    assert report["route_changes_per_client"]["max"] >= 0 and report["server_rss_mb"]["end"] > 0
+
+
+def test_frame_replay_localizes_every_known_frame(small_yaml, query_footage):
+    with oracle_server(small_yaml, query_footage, delay_s=0.02, workers=1) as url:
+        report = replay(ReplayConfig(server=url, footage=[query_footage], clients=2, rate_hz=4, mode="frames",
+                                     transport="ws", seconds=2.0))
+        http_report = replay(ReplayConfig(server=url, footage=[query_footage], clients=1, rate_hz=4, mode="frames",
+                                          transport="http", seconds=1.0))
+    assert report["sent"] == 16 and report["errors_total"] == 0
+    assert report["replies"] + report["dropped"] == report["sent"]
+    assert report["localized_fraction"] == 1.0
+    assert http_report["replies"] == 4 and http_report["localized_fraction"] == 1.0
+
+
+def test_replay_cli_writes_its_json_and_refuses_an_unreachable_server(pose_server, walks, tmp_path, capsys):
+    out = tmp_path / "report.json"
+    command = ["replay", "--server", pose_server, "--footage", *map(str, walks), "--clients", "3", "--rate", "5",
+               "--mode", "poses", "--seconds", "1", "--json", str(out)]
+    assert main(command) == 0
+    report = json.loads(out.read_text())
+    assert json.loads(capsys.readouterr().out) == report
+    for key in ("latency_ms", "throughput_per_s", "localized_fraction", "errors", "route_changes_per_client"):
+        assert key in report
+    command[command.index("--server") + 1] = f"http://127.0.0.1:{free_port()}"
+    assert main(command) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "cannot reach" in error
+
+
+def test_serve_cli_refuses_a_missing_floorplan(tmp_path, capsys):
+    assert main(["serve", "--floorplan", str(tmp_path / "none.yaml")]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "none.yaml" in error
