@@ -145,6 +145,13 @@ def room_labels(plan: Floorplan, openings: np.ndarray) -> np.ndarray:
     return labels.astype(np.int32) - 1
 
 
+def corridor_rooms(building: Building) -> set[int]:
+    """Room labels that reach an exit: the corridors (and halls) people leave through."""
+    near_exit = ndimage.binary_dilation(building.plan.exit_mask() >= 0, iterations=2)
+    rooms = building.room_of_cell
+    return {int(r) for r in np.unique(rooms[near_exit & (rooms >= 0)])}
+
+
 def build_building(plan: Floorplan, *, config: BuildingConfig = BuildingConfig(), seed: int = 0) -> Building:
     """Extrude a floorplan into a textured-surface building.
 

@@ -15,7 +15,8 @@ import numpy as np
 import open3d as o3d
 
 from evac.camera import Camera
-from synth.building import Building
+from synth.building import Building, SurfaceKind
+from synth.decals import Decals
 from synth.materials import Materials, room_materials
 from synth.texture import Hits, shade, sky
 
@@ -76,6 +77,7 @@ class Renderer:
         self.building = building
         self.camera = camera
         self.materials: Materials = room_materials(int(building.room_of_cell.max()) + 1, seed=seed)
+        self.decals = Decals(building, seed=seed)
         self.scene = o3d.t.geometry.RaycastingScene()
         mesh = o3d.t.geometry.TriangleMesh()
         mesh.vertex.positions = o3d.core.Tensor(building.vertices)
@@ -100,8 +102,12 @@ class Renderer:
         cosine = np.abs(np.einsum("ij,ij->i", directions, result["primitive_normals"].numpy()))
         footprint = distance * self.pixel_angle / np.maximum(cosine, MIN_GRAZING_COS)
         points = centre + directions * distance[:, None]
-        colour = shade(self.building, self.materials, Hits(points, surface, footprint)).colour(
-            self.materials.palette)
+        paint = shade(self.building, self.materials, Hits(points, surface, footprint))
+        colour = paint.colour(self.materials.palette)
+        wall = np.flatnonzero(hit & (self.building.kind[surface] == SurfaceKind.WALL))
+        s = surface[wall]
+        u = np.einsum("ij,ij->i", points[wall, :2], self.building.u_axis[s, :2])
+        self.decals.paint(colour, wall, s, u, points[wall, 2], footprint[wall], paint.tone[wall])
         colour[~hit] = sky(directions[~hit, 2])
         shape = (self.camera.height, self.camera.width)
         linear = np.clip(colour, 0.0, 1.0).reshape(*shape, 3)

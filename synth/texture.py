@@ -154,7 +154,7 @@ def _scuffs(u: np.ndarray, v: np.ndarray, seed: np.ndarray) -> np.ndarray:
     """Darkening factor of dark marks, denser near the floor (shoes, trolleys, chairs)."""
     low = np.clip(1.3 - v * np.float32(1 / 1.1), 0.35, 1.0)
     marks = value_noise(u, v, seed + np.uint32(101), cell=0.045, aspect=0.5) * low
-    return 1.0 - 0.4 * np.clip((marks - 0.62) * 9.0, 0.0, 1.0)
+    return 1.0 - 0.3 * np.clip((marks - 0.7) * 9.0, 0.0, 1.0)
 
 
 def _frame_cover(building: Building, s: np.ndarray, u: np.ndarray, v: np.ndarray,

@@ -18,7 +18,7 @@ from skimage.morphology import skeletonize
 
 from evac.trajectory import Trajectory
 from floorplan.model import Floorplan
-from synth.building import Building
+from synth.building import Building, corridor_rooms
 from synth.motion import LookAround, MotionConfig, Leg, Stroll, animate
 from synth.route import RouteError, RoutePlanner
 
@@ -84,9 +84,7 @@ def find_places(building: Building, planner: RoutePlanner) -> list[Place]:
     """Room centres (most open spot), corridor junctions and ends, and the inside of every exit."""
     plan = building.plan
     rooms = building.room_of_cell
-    exit_cells = plan.exit_mask() >= 0
-    near_exit = ndimage.binary_dilation(exit_cells, iterations=2)
-    corridor_labels = np.unique(rooms[near_exit & (rooms >= 0)])
+    corridor_labels = np.array(sorted(corridor_rooms(building)), dtype=int)
     corridor = np.isin(rooms, corridor_labels) & (rooms >= 0)
     places: list[Place] = []
     for label in np.setdiff1d(np.unique(rooms[rooms >= 0]), corridor_labels):

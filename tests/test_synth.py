@@ -28,9 +28,9 @@ def gray(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2GRAY)
 
 
-def orb_matches(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+def orb_matches(a: np.ndarray, b: np.ndarray, *, features: int = 1500) -> tuple[np.ndarray, np.ndarray, int]:
     """Cross-checked ORB matches (pixel arrays) and the keypoint count of ``a``."""
-    orb = cv2.ORB_create(1500)
+    orb = cv2.ORB_create(features)
     ka, da = orb.detectAndCompute(a, None)
     kb, db = orb.detectAndCompute(b, None)
     if da is None or db is None:
@@ -39,6 +39,29 @@ def orb_matches(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, i
     pa = np.array([ka[m.queryIdx].pt for m in matches]).reshape(-1, 2)
     pb = np.array([kb[m.trainIdx].pt for m in matches]).reshape(-1, 2)
     return pa, pb, len(ka)
+
+
+def subpixel(image: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Keypoints refined to sub-pixel corner positions."""
+    refined = points.astype(np.float32).reshape(-1, 1, 2).copy()
+    cv2.cornerSubPix(image, refined, (3, 3), (-1, -1), (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.01))
+    return refined.reshape(-1, 2).astype(np.float64)
+
+
+def essential_rotation(pa: np.ndarray, pb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation (a to b) from the essential matrix: RANSAC (1 px), refined by LMedS on its inliers.
+
+    Returns:
+        (R, inliers) with ``inliers`` a bool mask over the matches.
+    """
+    E, mask = cv2.findEssentialMat(pa, pb, CAMERA.K, cv2.RANSAC, 0.9999, 1.0)
+    inliers = mask.ravel().astype(bool)
+    refined, keep = cv2.findEssentialMat(pa[inliers], pb[inliers], CAMERA.K, cv2.LMEDS, 0.9999, 1.0)
+    if refined is not None and refined.shape == (3, 3):
+        E = refined
+        inliers[np.flatnonzero(inliers)[keep.ravel() == 0]] = False
+    _, R, _, _ = cv2.recoverPose(E, pa[inliers], pb[inliers], CAMERA.K)
+    return R, inliers
 
 
 def verified(pa: np.ndarray, pb: np.ndarray) -> int:
@@ -57,17 +80,19 @@ def rotation_angle_deg(r: np.ndarray) -> float:
 def test_frames_agree_with_ground_truth(small_renderer):
     walk = make_walk(small_renderer.building, WalkKind.MAPPING, fps=10, seed=0)
     speed = np.linalg.norm(np.diff(walk.positions, axis=0), axis=1) * 10
-    # a 4 s stretch of steady walking (mapping walks also pause and turn on the spot)
-    window = np.convolve(speed > 0.9, np.ones(40), mode="valid")
-    start = int(np.flatnonzero(window == 40)[0])
-    pairs = [(start + k, start + k + 5) for k in range(0, 35, 7)]
+    turn = np.array([rotation_angle_deg(p[:3, :3].T @ q[:3, :3]) for p, q in zip(walk.poses[:-1], walk.poses[1:])]) * 10
+    # a 3 s stretch of steady walking (mapping walks also turn on the spot, where E is degenerate)
+    window = np.convolve((speed > 0.9) & (turn < 25), np.ones(30), mode="valid")
+    start = int(np.flatnonzero(window == 30)[0])
+    pairs = [(start + k, start + k + 5) for k in range(0, 25, 6)]
     checked = 0
     for a, b in pairs:
         fa, fb = small_renderer.render(walk.poses[a]), small_renderer.render(walk.poses[b])
-        pa, pb, _ = orb_matches(gray(fa.image), gray(fb.image))
-        E, mask = cv2.findEssentialMat(pa, pb, CAMERA.K, cv2.RANSAC, 0.999, 1.0)
-        inliers = mask.ravel().astype(bool)
-        assert inliers.sum() >= 50
+        ga, gb = gray(fa.image), gray(fb.image)
+        pa, pb, _ = orb_matches(ga, gb, features=3000)
+        pa, pb = subpixel(ga, pa), subpixel(gb, pb)
+        R, inliers = essential_rotation(pa, pb)
+        assert inliers.sum() >= 100
         # lift a's inliers with the rendered depth, move them by the GT relative pose, project into b
         ua, ub = pa[inliers], pb[inliers]
         z = fa.depth[np.round(ua[:, 1]).astype(int), np.round(ua[:, 0]).astype(int)]
@@ -75,8 +100,11 @@ def test_frames_agree_with_ground_truth(small_renderer):
         world = walk.poses[a] @ np.column_stack([rays * z[:, None], np.ones(len(ua))]).T
         in_b = (np.linalg.inv(walk.poses[b]) @ world)[:3].T
         projected = (CAMERA.K @ in_b.T).T
-        error = np.linalg.norm(projected[:, :2] / projected[:, 2:] - ub, axis=1)
+        with np.errstate(invalid="ignore"):  # points on the sky (no depth) count as failures
+            error = np.linalg.norm(projected[:, :2] / projected[:, 2:] - ub, axis=1)
         assert np.mean(error < 3.0) >= 0.9, f"pair {a}-{b}: median error {np.median(error):.2f} px"
+        truth = walk.poses[b][:3, :3].T @ walk.poses[a][:3, :3]
+        assert rotation_angle_deg(R.T @ truth) < 2.0, f"pair {a}-{b}"
         checked += 1
     assert checked == len(pairs)
 
@@ -98,6 +126,7 @@ def test_textures_do_not_repeat(small_renderer):
     assert verified(*orb_matches(corridor, corridor_far)[:2]) <= 0.1 * near
 
 
+@pytest.mark.slow
 def test_cli_writes_consistent_footage(tmp_path, capsys):
     out = tmp_path / "clip"
     code = main(["synth", str(bundled_path("small")), "--out", str(out), "--seconds", "0.5", "--fps", "4",
