@@ -37,11 +37,11 @@ def relocalization_candidates(bow: BowVector, world: LocalizationMap, *,
     Returns:
         (c,) keyframe ids, unique, in decreasing group score.
     """
-    keyframes, shared = world.database.words_shared(bow)
-    if len(keyframes) == 0:
+    found = world.bow_query(bow)
+    if len(found.keyframes) == 0:
         return np.zeros(0, dtype=np.int64)
-    keyframes = keyframes[shared > config.min_common_ratio * shared.max()]
-    score_of = dict(zip(keyframes.tolist(), world.database.scores(bow, keyframes).tolist()))
+    keep = found.shared_words > config.min_common_ratio * found.shared_words.max()
+    score_of = dict(zip(found.keyframes[keep].tolist(), found.scores[keep].tolist()))
     groups: dict[int, float] = {}
     for keyframe, score in score_of.items():
         total, best_score, best = score, score, keyframe

@@ -33,6 +33,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--gt", type=Path, help="ground-truth TUM trajectory of the footage")
     parser.add_argument("--out", required=True, type=Path, help="output TUM trajectory")
     parser.add_argument("--report", type=Path, help="output JSON report (needs --gt)")
+    parser.add_argument("--fps", type=float, default=30.0,
+                        help="frame rate of an image folder that carries no timestamps (default 30)")
     parser.add_argument("--threads", type=int, default=1, help="OpenCV / faiss threads (default 1)")
     parser.set_defaults(func=run)
 
@@ -44,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     cv2.setNumThreads(args.threads)
     faiss.omp_set_num_threads(args.threads)
     camera = read_camera(args.camera)
-    footage = open_footage(args.footage)
+    footage = open_footage(args.footage, fps=args.fps)
     truth = read_tum(args.gt) if args.gt is not None else None
     localizer = Localizer(args.map_dir)
     result = localize_footage(localizer, footage, camera, mode=LocalizeMode(args.mode))

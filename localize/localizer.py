@@ -23,7 +23,7 @@ from localize.errors import LocalizeError
 from localize.mapview import LocalizationMap
 from localize.matching import (BowMatchConfig, Matches, ProjectionConfig, QueryFrame, match_by_bow,
                                match_by_projection)
-from localize.pose import PnPConfig, estimate_pose, refine_pose
+from localize.pose import PnPConfig, chi2_inliers, estimate_pose, refine_pose
 from localize.timing import StageTimer
 from mapping.bundle import MapBundle, load_bundle
 from mapping.features import OrbConfig, extract
@@ -37,6 +37,8 @@ class LocalizerConfig:
         orb: detector settings for query images; None: those the map was built with.
         candidates: candidate keyframe search.
         bow_matching: BoW-guided matching.
+        bow_covisible: covisible keyframes matched along with each candidate (0: the candidate alone,
+            as ORB-SLAM; more finds more correspondences in sparse maps).
         pnp: PnP RANSAC and refinement.
         projection: search by projection of the covisible keyframes' points after the first pose.
         min_bow_matches: a candidate needs this many BoW matches to try PnP.
@@ -49,6 +51,7 @@ class LocalizerConfig:
     orb: OrbConfig | None = None
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     bow_matching: BowMatchConfig = field(default_factory=BowMatchConfig)
+    bow_covisible: int = 4
     pnp: PnPConfig = field(default_factory=PnPConfig)
     projection: ProjectionConfig = field(default_factory=ProjectionConfig)
     min_bow_matches: int = 15
@@ -208,10 +211,11 @@ class Localizer:
                                   timings_ms=dict(timer.stages))
 
     def verify_candidate(self, frame: QueryFrame, keyframe: int, *, timer: StageTimer) -> PoseHypothesis | None:
-        """BoW matching, PnP RANSAC, refinement, projection of the covisible keyframes' points, refinement."""
+        """BoW matching (candidate + covisible group), PnP RANSAC + refinement, projection of the covisible keyframes' points, refinement."""
         config, world = self.config, self.world
+        group = np.r_[keyframe, world.best_covisible(keyframe, count=config.bow_covisible)]
         with timer.stage("bow_matching"):
-            matches = match_by_bow(frame, world, keyframe, config=config.bow_matching)
+            matches = match_by_bow(frame, world, group, config=config.bow_matching)
         if len(matches) < config.min_bow_matches:
             return None
         with timer.stage("pnp"):
@@ -219,8 +223,10 @@ class Localizer:
                                      frame.camera, config=config.pnp)
         if estimate is None or estimate.num_inliers < config.min_pnp_inliers:
             return None
-        with timer.stage("refine"):
-            pose, matches = refine_with_matches(frame, world, estimate.cam_from_world, matches, config=config.pnp)
+        pose = estimate.cam_from_world  # already refined on the RANSAC inliers: classify by chi-square
+        matches = matches.subset(chi2_inliers(pose, frame.features.xy[matches.features],
+                                              world.bundle.points_xyz[matches.points],
+                                              frame.features.octave[matches.features], frame.camera, config=config.pnp))
         if len(matches) < config.min_pnp_inliers:
             return None
         local = np.r_[keyframe, world.best_covisible(keyframe, count=config.covisible)]

@@ -13,7 +13,29 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mapping.bundle import MapBundle
-from mapping.vocabulary import KeyframeDatabase
+from mapping.vocabulary import BowVector
+
+
+def concatenated_ranges(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """``concatenate([arange(s, s + n) for s, n in zip(starts, lengths)])``, vectorised."""
+    lengths = np.asarray(lengths, dtype=np.int64)
+    offsets = np.cumsum(lengths) - lengths
+    return np.repeat(np.asarray(starts, dtype=np.int64) - offsets, lengths) + np.arange(lengths.sum())
+
+
+@dataclass
+class BowQuery:
+    """Keyframes sharing words with a query BoW vector.
+
+    Attributes:
+        keyframes: (m,) ids of the keyframes sharing at least one word.
+        shared_words: (m,) how many words each shares.
+        scores: (m,) DBoW2 L1 score ``1 - 0.5 |q - k|_1`` (= sum over shared words of min weight).
+    """
+
+    keyframes: np.ndarray
+    shared_words: np.ndarray
+    scores: np.ndarray
 
 
 @dataclass
@@ -24,7 +46,9 @@ class LocalizationMap:
         bundle: the map (arrays in the floorplan frame).
         keyframe_cam_from_world: (K, 4, 4) world-to-camera keyframe poses.
         feature_node: (F,) vocabulary node at the direct-index level of every keyframe feature.
-        database: inverted file over the keyframes.
+        inverted_offsets: (W + 1,) CSR offsets of the inverted file (word -> keyframes).
+        inverted_keyframes: keyframes containing each word, word after word.
+        inverted_weights: the word's BoW weight in each of those keyframes.
         neighbours: per keyframe, covisible keyframes by decreasing shared points.
         keyframe_points: per keyframe, the unique map points it observes.
         point_keyframe_offsets: (P + 1,) CSR offsets into ``point_keyframes``.
@@ -34,7 +58,9 @@ class LocalizationMap:
     bundle: MapBundle
     keyframe_cam_from_world: np.ndarray = field(init=False, repr=False)
     feature_node: np.ndarray = field(init=False, repr=False)
-    database: KeyframeDatabase = field(init=False, repr=False)
+    inverted_offsets: np.ndarray = field(init=False, repr=False)
+    inverted_keyframes: np.ndarray = field(init=False, repr=False)
+    inverted_weights: np.ndarray = field(init=False, repr=False)
     neighbours: list[np.ndarray] = field(init=False, repr=False)
     keyframe_points: list[np.ndarray] = field(init=False, repr=False)
     point_keyframe_offsets: np.ndarray = field(init=False, repr=False)
@@ -46,7 +72,7 @@ class LocalizationMap:
         vocabulary = bundle.vocabulary
         self.feature_node = vocabulary.ancestor_at_level(vocabulary.word_nodes(bundle.feature_word),
                                                          vocabulary.direct_level)
-        self.database = bundle.keyframe_database()
+        self._build_inverted_file()
         self.neighbours = self._sorted_neighbours()
         self.keyframe_points = []
         for keyframe in range(bundle.num_keyframes):
@@ -65,6 +91,19 @@ class LocalizationMap:
     def nlevels(self) -> int:
         """ORB pyramid levels."""
         return int(self.bundle.orb.nlevels)
+
+    def bow_query(self, bow: BowVector) -> BowQuery:
+        """Shared-word counts and L1 scores of every keyframe sharing a word with ``bow`` (one pass)."""
+        starts = self.inverted_offsets[bow.words]
+        lengths = self.inverted_offsets[bow.words + 1] - starts
+        index = concatenated_ranges(starts, lengths)
+        keyframes = self.inverted_keyframes[index]
+        common = np.minimum(np.repeat(bow.weights, lengths), self.inverted_weights[index])
+        count = self.bundle.num_keyframes
+        shared = np.bincount(keyframes, minlength=count)
+        scores = np.bincount(keyframes, weights=common, minlength=count)
+        present = np.flatnonzero(shared)
+        return BowQuery(keyframes=present, shared_words=shared[present], scores=scores[present])
 
     def best_covisible(self, keyframe: int, *, count: int = 10) -> np.ndarray:
         """The ``count`` keyframes sharing most map points with ``keyframe`` (best first)."""
@@ -87,10 +126,18 @@ class LocalizationMap:
         lengths = stops - starts
         if lengths.sum() == 0:
             return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-        index = np.repeat(starts - np.cumsum(lengths) + lengths, lengths) + np.arange(lengths.sum())
-        keyframes, counts = np.unique(self.point_keyframes[index], return_counts=True)
+        keyframes, counts = np.unique(self.point_keyframes[concatenated_ranges(starts, lengths)], return_counts=True)
         order = np.argsort(-counts, kind="stable")
         return keyframes[order], counts[order]
+
+    def _build_inverted_file(self) -> None:
+        bows = [self.bundle.keyframe_bow(k) for k in range(self.bundle.num_keyframes)]
+        words = np.concatenate([b.words for b in bows]).astype(np.int64)
+        keyframes = np.repeat(np.arange(len(bows)), [len(b) for b in bows])
+        weights = np.concatenate([b.weights for b in bows])
+        order = np.argsort(words, kind="stable")
+        self.inverted_keyframes, self.inverted_weights = keyframes[order], weights[order]
+        self.inverted_offsets = np.searchsorted(words[order], np.arange(self.bundle.vocabulary.num_words + 1))
 
     def _sorted_neighbours(self) -> list[np.ndarray]:
         edges = np.asarray(self.bundle.covisibility, dtype=np.int64).reshape(-1, 3)

@@ -1,6 +1,6 @@
 """2D-3D matching of a query frame against the map (ORB-SLAM ``ORBmatcher``).
 
-- :func:`match_by_bow`: ``SearchByBoW`` — query features vs. a keyframe's map-point features that fall
+- :func:`match_by_bow`: ``SearchByBoW`` — query features vs. keyframes' map-point features that fall
   in the same vocabulary node of the direct index, ratio + distance test, rotation-consistency histogram.
 - :func:`match_by_projection`: ``SearchByProjection`` — map points projected with a pose guess, matched to
   the query keypoints inside a search window scaled by the predicted octave, after
@@ -15,7 +15,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from evac.camera import Camera
-from localize.mapview import LocalizationMap
+from localize.mapview import LocalizationMap, concatenated_ranges
 from localize.pose import project
 from mapping.features import Features, hamming_pairs
 from mapping.vocabulary import BowVector, Vocabulary
@@ -110,13 +110,18 @@ class Matches:
         return cls(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
 
 
+def group_order(groups: np.ndarray, distances: np.ndarray) -> np.ndarray:
+    """Order of pairs by group, then by distance (one integer sort: distances are < 512)."""
+    return np.argsort(groups.astype(np.int64) * 512 + distances, kind="stable")
+
+
 def best_two_per_group(groups: np.ndarray, distances: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For candidate pairs grouped by ``groups``, the best pair per group and the second-best distance.
 
     Returns:
         (pair index of each group's best, best distance, second-best distance or NO_MATCH_DISTANCE).
     """
-    order = np.lexsort((distances, groups))
+    order = group_order(groups, distances)
     sorted_groups = groups[order]
     first = np.flatnonzero(np.r_[True, sorted_groups[1:] != sorted_groups[:-1]])
     has_second = np.r_[first[1:], len(order)] - first > 1
@@ -126,7 +131,7 @@ def best_two_per_group(groups: np.ndarray, distances: np.ndarray) -> tuple[np.nd
 
 def unique_by_lowest(keys: np.ndarray, distances: np.ndarray) -> np.ndarray:
     """Indices keeping, for every repeated key, only the entry with the lowest distance."""
-    order = np.lexsort((distances, keys))
+    order = group_order(keys, np.asarray(distances, dtype=np.int64))
     first = np.r_[True, keys[order][1:] != keys[order][:-1]][:len(order)]
     return np.sort(order[first])
 
@@ -151,42 +156,48 @@ def same_node_pairs(keyframe_nodes: np.ndarray, query_nodes: np.ndarray) -> tupl
     sorted_nodes = query_nodes[order]
     low = np.searchsorted(sorted_nodes, keyframe_nodes, side="left")
     counts = np.searchsorted(sorted_nodes, keyframe_nodes, side="right") - low
-    left = np.repeat(np.arange(len(keyframe_nodes)), counts)
-    offsets = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-    return left, order[np.repeat(low, counts) + offsets]
+    return np.repeat(np.arange(len(keyframe_nodes)), counts), order[concatenated_ranges(low, counts)]
 
 
-def match_by_bow(frame: QueryFrame, world: LocalizationMap, keyframe: int, *,
+def match_by_bow(frame: QueryFrame, world: LocalizationMap, keyframes: np.ndarray, *,
                  config: BowMatchConfig = BowMatchConfig()) -> Matches:
-    """Match the query's features to a keyframe's map points through the vocabulary's direct index.
+    """Match the query's features to keyframes' map points through the vocabulary's direct index.
+
+    For every map-point feature of the keyframes, the query features under the same vocabulary node
+    are compared; the nearest is kept when within ``max_distance`` and ``ratio`` x the second nearest.
+    A query feature claimed twice keeps its closest map point; then the rotation-consistency
+    histogram drops matches whose orientation change disagrees with the dominant ones.
 
     Arguments:
         frame: the query.
         world: the map.
-        keyframe: keyframe id.
+        keyframes: keyframe ids (a candidate, possibly with its covisible keyframes).
         config: ratio, distance cap, orientation check.
 
     Returns:
         One correspondence per query feature and per map point at most.
     """
-    span = world.bundle.keyframe_slice(keyframe)
-    mapped = np.arange(span.start, span.stop)[world.bundle.feature_point[span] >= 0]
+    bundle = world.bundle
+    spans = [bundle.keyframe_slice(int(k)) for k in np.atleast_1d(keyframes)]
+    owned = np.concatenate([np.arange(span.start, span.stop) for span in spans])
+    mapped = owned[bundle.feature_point[owned] >= 0]
     left, right = same_node_pairs(world.feature_node[mapped], frame.nodes)
     if len(left) == 0:
         return Matches.empty()
-    distances = hamming_pairs(world.bundle.feature_descriptors[mapped[left]], frame.features.descriptors[right])
+    distances = hamming_pairs(bundle.feature_descriptors[mapped[left]], frame.features.descriptors[right])
     best, best_distance, second = best_two_per_group(left, distances)
     good = (best_distance <= config.max_distance) & (best_distance < config.ratio * second)
     best, best_distance = best[good], best_distance[good]
     keyframe_features, query_features = mapped[left[best]], right[best]
     keep = unique_by_lowest(query_features, best_distance)
-    keyframe_features, query_features = keyframe_features[keep], query_features[keep]
+    keyframe_features, query_features, best_distance = keyframe_features[keep], query_features[keep], best_distance[keep]
     if config.check_orientation:
-        rotation = world.bundle.feature_angle[keyframe_features] - frame.features.angle[query_features]
+        rotation = bundle.feature_angle[keyframe_features] - frame.features.angle[query_features]
         consistent = rotation_consistent(rotation, bins=config.histogram_bins)
         keyframe_features, query_features = keyframe_features[consistent], query_features[consistent]
-    points = world.bundle.feature_point[keyframe_features]
-    keep = unique_by_lowest(points, np.zeros(len(points)))
+        best_distance = best_distance[consistent]
+    points = bundle.feature_point[keyframe_features]
+    keep = unique_by_lowest(points, best_distance)
     return Matches(features=query_features[keep].astype(np.int64), points=points[keep].astype(np.int64))
 
 

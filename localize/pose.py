@@ -139,7 +139,8 @@ def refine_pose(cam_from_world: np.ndarray, points2d: np.ndarray, points3d: np.n
     The first round uses every correspondence (the robust loss absorbs outliers, and a pose guess
     from a motion model may be pixels off); each round refines the pose on the current inliers
     (``pycolmap.refine_absolute_pose``, Cauchy loss at ``sqrt(chi2)`` pixels), then re-classifies every
-    correspondence by its chi-square test, so outliers may come back.
+    correspondence by its chi-square test, so outliers may come back. Rounds stop early once the
+    inlier set no longer changes.
 
     Arguments:
         cam_from_world: 4x4 initial pose.
@@ -169,6 +170,8 @@ def refine_pose(cam_from_world: np.ndarray, points2d: np.ndarray, points3d: np.n
         if result is None:
             break
         pose = rigid_matrix(result["cam_from_world"])
-        inliers = chi2_inliers(pose, points2d, points3d, octaves, camera, config=config)
+        previous, inliers = inliers, chi2_inliers(pose, points2d, points3d, octaves, camera, config=config)
+        if np.array_equal(previous, inliers):  # converged: the same set would give the same pose
+            break
     return PoseEstimate(cam_from_world=pose, inliers=chi2_inliers(pose, points2d, points3d, octaves, camera,
                                                                   config=config))

@@ -161,7 +161,7 @@ def test_relocalization_recovers_held_out_pose(hall, localizer, x, y, yaw):
     assert translation < 0.05 and rotation < 0.3
     assert result.x == pytest.approx(x, abs=0.05) and result.y == pytest.approx(y, abs=0.05)
     assert np.degrees(result.heading) == pytest.approx(yaw, abs=0.5)
-    assert {"candidates", "bow_matching", "pnp", "refine", "projection"} <= set(result.timings_ms)
+    assert {"candidates", "bow_matching", "pnp", "projection"} <= set(result.timings_ms)
 
 
 def test_bow_matching_finds_mostly_true_correspondences(hall, localizer):
@@ -210,3 +210,14 @@ def test_tracker_follows_a_walk_and_relocalizes_after_a_jump(hall, localizer, mo
 def test_localizer_pickles_as_its_map_path(localizer):
     copy = pickle.loads(pickle.dumps(localizer))
     assert copy.map_dir == localizer.map_dir and copy.world.bundle.num_points == localizer.world.bundle.num_points
+
+
+def test_vectorised_inverted_file_agrees_with_keyframe_database(hall, localizer):
+    bundle, points, descriptors, angles = hall
+    features, _ = observe(camera_pose(*QUERY_POSES[2]), points, descriptors, angles, np.random.default_rng(2))
+    bow = query(localizer, features).bow
+    found = localizer.world.bow_query(bow)
+    database = bundle.keyframe_database()
+    keyframes, shared = database.words_shared(bow)
+    assert np.array_equal(found.keyframes, keyframes) and np.array_equal(found.shared_words, shared)
+    assert np.allclose(found.scores, database.scores(bow, keyframes))
