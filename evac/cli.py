@@ -18,6 +18,7 @@ from evac.errors import EvacError
 COMMAND_MODULES: list[str] = [
     "evac.demo",
     "routing.commands",
+    "mapping.commands",
     "server.commands",
     "synth.commands",
 ]

@@ -169,6 +169,7 @@ def nearest_two(queries: np.ndarray, database: np.ndarray) -> tuple[np.ndarray, 
         (indices, distances), both (n, 2) int64; with a one-row database the second
         column is index -1, distance 257.
     """
+    faiss.omp_set_num_threads(1)  # OpenMP spinning costs far more than it gains at these sizes
     index = faiss.IndexBinaryFlat(8 * DESCRIPTOR_BYTES)
     index.add(check_descriptors(database))
     distances, indices = index.search(check_descriptors(queries), 2)
