@@ -1,4 +1,10 @@
-"""The master's routing state: live density map, cost-to-go field on a fixed tick, routes per position."""
+"""The master's routing state: live density map, cost-to-go field on a fixed tick, routes per position.
+
+Routes are read off the latest field. Per request that is cheap: the walk from the client's cell is
+followed (a few microseconds), the ETA comes from a per-tick ETA field, and the line-of-sight
+waypoints of the client's previous route are reused when the client is still on that route and the
+field still sends it the same way (one sight-line check instead of simplifying the whole walk).
+"""
 
 from __future__ import annotations
 
@@ -11,8 +17,9 @@ import numpy as np
 from scipy import ndimage
 
 from density import DensityMap, people_per_m2
+from density.sightline import line_is_clear
 from floorplan.model import Floorplan
-from routing.eta import walk_eta_s
+from routing.eta import WalkingModel
 from routing.field import CostField, compute_field
 from routing.grid import GridGraph, build_graph
 from routing.simplify import simplify_cells
@@ -27,26 +34,45 @@ class RoutePlan:
     Attributes:
         exit_index: index of the exit in the floorplan.
         exit_name: its name.
-        waypoints: (n, 2) world metres from the start cell to the exit.
-        waypoint_list: the same rounded to mm, as the API sends them.
+        walk: (L,) graph nodes from the start cell to the exit.
+        corners: indices into ``walk`` of the waypoints (first 0, last L - 1); legs have line of sight.
+        waypoints: world (x, y) of the corners, rounded to mm, as the API sends them.
         eta_s: estimated walking time (Weidmann's speed-density model, :mod:`routing.eta`).
-        cost: optimal cost-to-go of the start cell.
     """
 
     exit_index: int
     exit_name: str
-    waypoints: np.ndarray
-    waypoint_list: list[list[float]]
+    walk: np.ndarray
+    corners: np.ndarray
+    waypoints: list[list[float]]
     eta_s: float
-    cost: float
+
+
+def eta_field(graph: GridGraph, field: CostField, crowd: np.ndarray, *,
+              model: WalkingModel = WalkingModel()) -> np.ndarray:
+    """Walking time from every node to its exit along the field, by pointer jumping over ``next_node``.
+
+    Each move costs ``length / speed(crowd density of the cell entered)``, as :func:`routing.eta.walk_eta_s`;
+    unreachable nodes get inf.
+    """
+    nodes = np.arange(graph.nodes)
+    moving = field.next_node >= 0
+    ahead = np.where(moving, field.next_node, nodes)
+    step = np.zeros(graph.nodes)
+    length = np.linalg.norm(graph.node_xy(nodes[moving]) - graph.node_xy(ahead[moving]), axis=1)
+    step[moving] = length / model.speed(crowd[ahead[moving]])
+    while not np.array_equal(ahead[ahead], ahead):
+        step = step + step[ahead]
+        ahead = ahead[ahead]
+    step = step + step[ahead]  # the last jump's remainder (zero at exits)
+    return np.where(field.exit_index >= 0, step, np.inf)
 
 
 class Navigator:
     """Density map, cost-to-go field and routes of one floorplan.
 
     Positions are reported as they arrive; :meth:`tick` (called at the server's tick rate)
-    recomputes density and field off the event loop and swaps them in; routes are read from
-    the latest field and cached per start cell until the next tick.
+    recomputes density, field and ETA field off the event loop and swaps them in.
 
     Arguments:
         plan: the floorplan.
@@ -64,16 +90,13 @@ class Navigator:
         self.density = DensityMap(plan, gamma=gamma, max_age_s=max_age_s)
         self.grid = np.zeros(plan.shape)
         self.field: CostField = compute_field(self.graph, None, beta=beta)
-        self.crowd = np.zeros(self.graph.nodes)
+        self.eta = eta_field(self.graph, self.field, np.zeros(self.graph.nodes))
         self.density_version = 0
         self.ticks = 0
         self.field_seconds = 0.0
         self.computed_at = time.monotonic()
         self.snap_cells = snap_m / plan.resolution
-        distance, nearest = ndimage.distance_transform_edt(~plan.free, return_indices=True)
-        self._snap_distance = distance
-        self._nearest = nearest
-        self._routes: dict[int, RoutePlan] = {}
+        self._snap_distance, self._nearest = ndimage.distance_transform_edt(~plan.free, return_indices=True)
 
     def report(self, client_id: str, xy: np.ndarray) -> None:
         """A client's current floor position (world metres)."""
@@ -84,22 +107,26 @@ class Navigator:
         self.density.remove(client_id)
 
     async def tick(self) -> None:
-        """Recompute density and field in a thread, then swap them in."""
+        """Recompute density, field and ETA field in a thread, then swap them in."""
         version = self.density.version
         start = time.perf_counter()
-        grid, field = await asyncio.to_thread(self._compute, time.monotonic())
-        self.grid, self.field = grid, field
-        self.crowd = people_per_m2(grid[self.graph.cell_rc[:, 0], self.graph.cell_rc[:, 1]], gamma=self.gamma)
+        self.grid, self.field, self.eta = await asyncio.to_thread(self._compute, time.monotonic())
         self.density_version = version
         self.field_seconds = time.perf_counter() - start
         self.computed_at = time.monotonic()
         self.ticks += 1
-        self._routes = {}
 
-    def _compute(self, now: float) -> tuple[np.ndarray, CostField]:
-        """Density grid at ``now`` and its field (runs in a worker thread)."""
+    def _compute(self, now: float) -> tuple[np.ndarray, CostField, np.ndarray]:
+        """Density grid at ``now``, its field and ETA field (runs in a worker thread)."""
         grid = self.density.grid(now)
-        return grid, compute_field(self.graph, grid, beta=self.beta)
+        field = compute_field(self.graph, grid, beta=self.beta)
+        crowd = people_per_m2(grid[self.graph.cell_rc[:, 0], self.graph.cell_rc[:, 1]], gamma=self.gamma)
+        return grid, field, eta_field(self.graph, field, crowd)
+
+    def cell_of(self, x: float, y: float) -> tuple[int, int]:
+        """(row, col) of a world point, as :meth:`Floorplan.world_to_cell` but for one point in plain Python."""
+        (x0, y0), resolution = self.plan.origin, self.plan.resolution
+        return self.plan.shape[0] - 1 - math.floor((y - y0) / resolution), math.floor((x - x0) / resolution)
 
     def node_at(self, xy: np.ndarray) -> int:
         """Graph node under a position, snapping from walls within ``snap_m``; OutOfMap otherwise."""
@@ -109,43 +136,59 @@ class Navigator:
         if self._snap_distance[row, col] > self.snap_cells:
             raise OutOfMap(f"position ({xy[0]:.2f}, {xy[1]:.2f}) is inside a wall, "
                            f"{self._snap_distance[row, col] * self.plan.resolution:.1f} m from walkable floor")
-        row, col = self._nearest[0][row, col], self._nearest[1][row, col]
-        node = int(self.graph.node_of_cell[row, col])
+        node = int(self.graph.node_of_cell[self._nearest[0][row, col], self._nearest[1][row, col]])
         if self.field.exit_index[node] < 0:
             raise OutOfMap(f"no exit can be reached from ({xy[0]:.2f}, {xy[1]:.2f})")
         return node
 
-    def cell_of(self, x: float, y: float) -> tuple[int, int]:
-        """(row, col) of a world point, as :meth:`Floorplan.world_to_cell` but for one point in plain Python."""
-        (x0, y0), resolution = self.plan.origin, self.plan.resolution
-        return self.plan.shape[0] - 1 - math.floor((y - y0) / resolution), math.floor((x - x0) / resolution)
-
-    def route_at(self, xy: np.ndarray) -> RoutePlan:
-        """The optimal route from a position, read from the latest field."""
+    def route(self, xy: np.ndarray, *, previous: RoutePlan | None = None) -> RoutePlan:
+        """The optimal route from a position in the latest field (reusing ``previous`` where still valid)."""
         node = self.node_at(xy)
-        plan = self._routes.get(node)
-        if plan is None:
-            plan = self._routes[node] = self._route_from_node(node)
-        return plan
-
-    def _route_from_node(self, node: int) -> RoutePlan:
-        """Follow the field from one node to its exit."""
         walk, length = self.field.follow(np.array([node]))
-        cells = simplify_cells(self.plan.free, self.graph.cell_rc[walk[0, : length[0]]])
-        exit_index = int(self.field.exit_index[node])
-        waypoints = self.plan.cell_to_world(cells[:, 0], cells[:, 1])
-        return RoutePlan(exit_index=exit_index, exit_name=self.plan.exits[exit_index].name,
-                         waypoints=waypoints, waypoint_list=np.round(waypoints, 3).tolist(),
-                         eta_s=float(walk_eta_s(self.graph, walk, length, self.crowd)[0]),
-                         cost=float(self.field.cost[node]))
+        walk = walk[0, : length[0]]
+        if previous is not None:
+            plan = self._continued(previous, walk)
+            if plan is not None:
+                return plan
+        kept = self.graph.node_of_cell[tuple(simplify_cells(self.plan.free, self.graph.cell_rc[walk]).T)]
+        return self._plan(walk, np.flatnonzero(np.isin(walk, kept)))
 
-    def route_json(self, xy: np.ndarray, *, heading_deg: float | None) -> tuple[dict, int]:
-        """The reply's ``route`` object for a position, and the exit index it leads to."""
-        plan = self.route_at(xy)
-        waypoints = [[round(float(xy[0]), 3), round(float(xy[1]), 3)], *plan.waypoint_list[1:]]
+    def _continued(self, previous: RoutePlan, walk: np.ndarray) -> RoutePlan | None:
+        """``previous`` from the client's current node on, if the field still sends it the same way."""
+        found = np.flatnonzero(previous.walk == walk[0])
+        if not found.size or len(previous.walk) - found[0] != len(walk):
+            return None
+        position = int(found[0])
+        if not (previous.walk[position:] == walk).all():
+            return None
+        ahead = int(np.searchsorted(previous.corners, position, side="right"))
+        later = previous.corners[ahead:] - position
+        if later.size:
+            (r0, c0), (r1, c1) = self.graph.cell_rc[walk[0]], self.graph.cell_rc[walk[later[0]]]
+            if not line_is_clear(self.plan.free, r0, c0, r1, c1):
+                return None
+        row, col = self.graph.cell_rc[walk[0]]
+        start = self.plan.cell_to_world(row, col)
+        return RoutePlan(exit_index=previous.exit_index, exit_name=previous.exit_name, walk=walk,
+                         corners=np.concatenate(([0], later)),
+                         waypoints=[[round(float(start[0]), 3), round(float(start[1]), 3)], *previous.waypoints[ahead:]],
+                         eta_s=float(self.eta[walk[0]]))
+
+    def _plan(self, walk: np.ndarray, corners: np.ndarray) -> RoutePlan:
+        """A RoutePlan of a walk with its waypoint indices."""
+        exit_index = int(self.field.exit_index[walk[0]])
+        return RoutePlan(exit_index=exit_index, exit_name=self.plan.exits[exit_index].name, walk=walk,
+                         corners=corners, waypoints=np.round(self.graph.node_xy(walk[corners]), 3).tolist(),
+                         eta_s=float(self.eta[walk[0]]))
+
+    def route_json(self, xy: np.ndarray, *, heading_deg: float | None,
+                   previous: RoutePlan | None = None) -> tuple[dict, RoutePlan]:
+        """The reply's ``route`` object for a position, and the plan behind it."""
+        plan = self.route(xy, previous=previous)
+        waypoints = [[round(float(xy[0]), 3), round(float(xy[1]), 3)], *plan.waypoints[1:]]
         return {
             "exit": plan.exit_name,
             "waypoints": waypoints,
             "eta_s": round(plan.eta_s, 2),
             "instructions": route_instructions(waypoints, heading_deg=heading_deg, exit_name=plan.exit_name),
-        }, plan.exit_index
+        }, plan

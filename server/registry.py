@@ -10,6 +10,7 @@ from itertools import count
 
 from localize.alignment import DeviceFrameAlignment
 from server.errors import Unauthorized
+from server.navigator import RoutePlan
 from server.poses import Pose
 
 
@@ -35,7 +36,7 @@ class Client:
         frame_ts: device timestamp of that pose.
         source: where the pose came from.
         localized_at: monotonic time of the last frame that localized.
-        exit_index: exit of the latest route (-1 before the first).
+        route: the latest route sent to it (None before the first).
         route_changes: times the assigned exit changed.
         alignment: device-frame to floorplan transform, fed by localized frames with device poses.
     """
@@ -49,7 +50,7 @@ class Client:
     frame_ts: float | None = None
     source: PoseSource = PoseSource.NONE
     localized_at: float | None = None
-    exit_index: int = -1
+    route: RoutePlan | None = None
     route_changes: int = 0
     alignment: DeviceFrameAlignment = field(default_factory=DeviceFrameAlignment)
 
@@ -59,11 +60,11 @@ class Client:
         if source is PoseSource.FRAME:
             self.localized_at = time.monotonic()
 
-    def assign_exit(self, exit_index: int) -> None:
-        """Record the exit of the latest route, counting changes."""
-        if self.exit_index >= 0 and exit_index != self.exit_index:
+    def assign_route(self, route: RoutePlan) -> None:
+        """Record the latest route, counting changes of exit."""
+        if self.route is not None and route.exit_index != self.route.exit_index:
             self.route_changes += 1
-        self.exit_index = exit_index
+        self.route = route
 
 
 @dataclass

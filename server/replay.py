@@ -20,6 +20,7 @@ import httpx
 import msgpack
 import numpy as np
 from websockets.asyncio.client import connect
+from websockets.exceptions import ConnectionClosed
 
 from evac.errors import EvacError
 from evac.trajectory import quaternion_xyzw
@@ -123,6 +124,14 @@ class Headset:
 
 
 async def stream_ws(headset: Headset, config: ReplayConfig, start: float, phase_s: float) -> None:
+    """Stream one headset over the WebSocket; a lost connection ends it and counts as an error."""
+    try:
+        await stream_ws_session(headset, config, start, phase_s)
+    except (ConnectionClosed, OSError, asyncio.TimeoutError) as err:
+        headset.stats.errors[f"connection: {type(err).__name__}"] += 1
+
+
+async def stream_ws_session(headset: Headset, config: ReplayConfig, start: float, phase_s: float) -> None:
     """Send on ``/v1/stream`` on schedule; a reader task matches answers to messages by ``seq``."""
     url = config.server.replace("http", "ws", 1).rstrip("/") + "/v1/stream"
     loop = asyncio.get_running_loop()
@@ -130,11 +139,12 @@ async def stream_ws(headset: Headset, config: ReplayConfig, start: float, phase_
     async with connect(url, additional_headers={"Authorization": f"Bearer {headset.token}"}, compression=None,
                        max_size=2**24, open_timeout=30) as websocket:
         async def read_answers() -> None:
-            async for data in websocket:
-                answer = msgpack.unpackb(data, raw=False)
-                sent = sent_at.pop(answer.get("seq"), None)
-                if sent is not None:
-                    headset.stats.record(answer, time.perf_counter() - sent)
+            with contextlib.suppress(ConnectionClosed):
+                async for data in websocket:
+                    answer = msgpack.unpackb(data, raw=False)
+                    sent = sent_at.pop(answer.get("seq"), None)
+                    if sent is not None:
+                        headset.stats.record(answer, time.perf_counter() - sent)
 
         reader = asyncio.create_task(read_answers())
         kind = "frame" if config.mode == "frames" else "pose"
@@ -165,17 +175,25 @@ async def stream_http(headset: Headset, config: ReplayConfig, start: float, phas
         message = headset.message(config.mode, k / config.rate_hz)
         sent = time.perf_counter()
         headset.stats.sent += 1
-        if config.mode == "frames":
-            image = message.pop("image")
-            form = {key: ",".join(map(str, v)) if isinstance(v, list) else str(v) for key, v in message.items()}
-            response = await http.post("/v1/frames", headers=headers, data=form,
-                                       files={"image": ("frame.jpg", image, "image/jpeg")})
-        else:
-            response = await http.post("/v1/poses", headers=headers, json=message)
+        try:
+            response = await post_message(http, config.mode, message, headers)
+        except httpx.HTTPError as err:
+            headset.stats.errors[f"connection: {type(err).__name__}"] += 1
+            return
         answer = response.json() if response.status_code == 200 else {
             "type": "throttle" if response.status_code == 503 else "error", "status": response.status_code}
         headset.stats.record(answer, time.perf_counter() - sent)
         k = max(k + 1, int((loop.time() - start - phase_s) * config.rate_hz))  # skip slots already missed
+
+
+async def post_message(http: httpx.AsyncClient, mode: str, message: dict, headers: dict) -> httpx.Response:
+    """POST one frame (multipart) or pose (JSON)."""
+    if mode == "frames":
+        image = message.pop("image")
+        form = {key: ",".join(map(str, v)) if isinstance(v, list) else str(v) for key, v in message.items()}
+        return await http.post("/v1/frames", headers=headers, data=form,
+                               files={"image": ("frame.jpg", image, "image/jpeg")})
+    return await http.post("/v1/poses", headers=headers, json=message)
 
 
 async def register(http: httpx.AsyncClient, count: int) -> list[str]:
@@ -190,8 +208,12 @@ async def register(http: httpx.AsyncClient, count: int) -> list[str]:
 
 
 async def server_rss_mb(http: httpx.AsyncClient) -> float | None:
-    """Resident memory of the server's processes, from ``/metrics``."""
-    for line in (await http.get("/metrics")).text.splitlines():
+    """Resident memory of the server's processes, from ``/metrics`` (None when it cannot be read)."""
+    try:
+        text = (await http.get("/metrics")).text
+    except httpx.HTTPError:
+        return None
+    for line in text.splitlines():
         if line.startswith("evac_rss_bytes "):
             return round(float(line.split()[1]) / 2**20, 1)
     return None

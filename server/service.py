@@ -77,9 +77,13 @@ class EvacService:
         """The answer to a frame or pose: this result's pose and the client's route from the latest field."""
         route = None
         if client.pose is not None:
-            with contextlib.suppress(OutOfMap):
-                route, exit_index = self.navigator.route_json(client.pose.xy, heading_deg=heading_deg(client.pose))
-                client.assign_exit(exit_index)
+            try:
+                route, plan = self.navigator.route_json(client.pose.xy, heading_deg=heading_deg(client.pose),
+                                                        previous=client.route)
+            except OutOfMap:
+                client.route = None  # off the walkable floor: no route until it is back
+            else:
+                client.assign_route(plan)
         return {
             "success": success,
             "pose": pose_to_api(client.pose) if success else None,
@@ -141,11 +145,10 @@ class EvacService:
             if client.pose is not None:
                 entry["position"] = [round(float(v), 3) for v in client.pose.xy]
                 entry["heading_deg"] = round(heading_deg(client.pose), 1)
-                with contextlib.suppress(OutOfMap):
-                    plan = self.navigator.route_at(client.pose.xy)
-                    entry["exit"] = plan.exit_name
-                    entry["waypoints"] = np.round(plan.waypoints, 2).tolist()
-                    assigned[plan.exit_index] += 1
+            if client.route is not None:
+                entry["exit"] = client.route.exit_name
+                entry["waypoints"] = client.route.waypoints
+                assigned[client.route.exit_index] += 1
             clients.append(entry)
         exits = [{"name": region.name, "centre": np.round(region.centre, 2).tolist(), "assigned": int(n)}
                  for region, n in zip(self.plan.exits, assigned)]
