@@ -9,8 +9,9 @@ is exactly the paper's. The patch is a square of half-width ``radius_m``.
 Beyond the paper, a cell only receives density from a cell it can see: the straight
 segment between the two cell centres must stay in free space (with the graph's
 no-corner-cutting rule), so a crowd in one room leaves the far side of a wall at
-zero. The kernel is precomputed once per floorplan as a sparse matrix (target
-node x source node); a density map is then one sparse matrix-vector product.
+zero. The kernel is precomputed once per floorplan as a sparse matrix (source
+node x target node); a density map scatters each occupied node's row (compiled),
+so its cost grows with the cells people stand on, not with the floor's size.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy import sparse
 
@@ -34,7 +36,7 @@ class DensityKernel:
         radius_m: half-width of the square patch, metres.
         node_of_cell: (rows, cols) node index of each free cell, -1 in walls.
         free_flat: (n,) flat grid index of each node.
-        matrix: (n, n) CSR, ``matrix[target, source]`` = kernel weight.
+        matrix: (n, n) CSR, ``matrix[source, target]`` = kernel weight.
     """
 
     plan: Floorplan
@@ -51,7 +53,8 @@ class DensityKernel:
 
     def node_density(self, node_counts: np.ndarray) -> np.ndarray:
         """Density at every node for (fractional) people counts per node."""
-        return self.matrix @ node_counts
+        counts = np.ascontiguousarray(node_counts, dtype=np.float64)
+        return _scatter(self.matrix.indptr, self.matrix.indices, self.matrix.data, counts)
 
     def to_grid(self, node_values: np.ndarray) -> np.ndarray:
         """A (rows, cols) float grid holding ``node_values`` on free cells and 0 in walls."""
@@ -89,8 +92,19 @@ def build_kernel(plan: Floorplan, *, gamma: float = 5.0, radius_m: float = 2.0) 
             weights.append(np.full(len(r), gamma / math.sqrt(2 * math.pi) * math.exp(-distance_m**2 / 2)))
     n = len(free_flat)
     matrix = sparse.csr_matrix(
-        (np.concatenate(weights), (np.concatenate(targets), np.concatenate(sources))), shape=(n, n)
+        (np.concatenate(weights), (np.concatenate(sources), np.concatenate(targets))), shape=(n, n)
     )
     return DensityKernel(plan=plan, gamma=gamma, radius_m=radius_m, node_of_cell=node_of_cell,
                          free_flat=free_flat, matrix=matrix)
 
+
+@numba.njit(cache=True)
+def _scatter(ptr: np.ndarray, target: np.ndarray, weight: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """``counts @ matrix`` for a CSR matrix, skipping the (many) nodes nobody stands on."""
+    out = np.zeros(len(counts))
+    for source in range(len(counts)):
+        count = counts[source]
+        if count != 0.0:
+            for e in range(ptr[source], ptr[source + 1]):
+                out[target[e]] += weight[e] * count
+    return out

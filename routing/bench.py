@@ -81,3 +81,17 @@ def run_benchmark(plan: Floorplan, *, agents: list[int], workers: list[int], rep
                             bar.update()
     return results
 
+
+
+def markdown_table(results: list[BenchResult]) -> str:
+    """Median milliseconds per update as a Markdown table: a row per (algorithm, density, workers)."""
+    agents = sorted({r.agents for r in results})
+    cell = {(r.algorithm, r.density, r.workers, r.agents): r.seconds_median for r in results}
+    keys = list(dict.fromkeys((r.algorithm, r.density, r.workers) for r in results))
+    lines = ["| algorithm | density | workers | " + " | ".join(f"{n} agents" for n in agents) + " |",
+             "|---|---|---|" + "---:|" * len(agents)]
+    for algorithm, density, workers in keys:
+        values = [cell.get((algorithm, density, workers, n)) for n in agents]
+        shown = [f"{v * 1e3:.1f}" if v is not None else "" for v in values]
+        lines.append(f"| {algorithm} | {'on' if density else 'off'} | {workers} | " + " | ".join(shown) + " |")
+    return "\n".join(lines)

@@ -13,7 +13,7 @@ import numpy as np
 from evac.cli import subcommand_group
 from evac.errors import EvacError
 from floorplan.io import load
-from routing.bench import run_benchmark
+from routing.bench import markdown_table, run_benchmark
 from routing.grid import build_graph
 from routing.planners import Algorithm, Planner
 from routing.plot import plot_benchmark
@@ -115,9 +115,7 @@ def run_bench(args: argparse.Namespace) -> int:
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"floorplan": plan.name, "results": [r.to_json() for r in results]}, indent=1))
-    for r in results:
-        print(f"{r.algorithm:>9} agents={r.agents:<5} workers={r.workers} density={int(r.density)} "
-              f"median={r.seconds_median * 1e3:10.2f} ms")
+    print(f"median ms per update on '{plan.name}':\n" + markdown_table(results))
     if args.plot:
         plot_benchmark(results, args.plot, title=f"routing on '{plan.name}' ({plan.free.sum()} free cells)")
         print(f"plot: {args.plot}")
