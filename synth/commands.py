@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import asdict
 
+from evac.cli import subcommand_group
+from synth.bench import bench
 from synth.footage import FootageError, render_walk
 from synth.walk import WalkKind
 
@@ -43,6 +46,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--video", action="store_true", help="also write video.mp4 (mp4v)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
+    b = subcommand_group(subparsers, "bench", help="benchmarks").add_parser(
+        "synth", help="render time, ORB keypoints and verified neighbour matches of synthetic footage",
+        description="Render consecutive frames of the mapping walk (640x480, 65 deg, 10 fps) and print "
+        "JSON: ms_per_frame_median, cpu_ms_per_frame_median, orb_keypoints_median, "
+        "verified_matches_neighbours_median, load_average_1min.")
+    b.add_argument("floorplan", metavar="FLOORPLAN_YAML")
+    b.add_argument("--frames", type=int, default=60)
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    b.set_defaults(func=run_bench)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,4 +69,13 @@ def run(args: argparse.Namespace) -> int:
     if not meta_path.is_file():
         raise FootageError(f"rendering finished without writing {meta_path}")
     print(json.dumps({"out": str(out), **json.loads(meta_path.read_text())}, indent=2))
+    return 0
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    """Measure and print the figures as JSON."""
+    if args.frames < 2:
+        raise FootageError(f"--frames must be at least 2, got {args.frames}")
+    print(json.dumps(asdict(bench(args.floorplan, frames=args.frames, seed=args.seed, progress=not args.quiet)),
+                     indent=2))
     return 0

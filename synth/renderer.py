@@ -48,8 +48,11 @@ def camera_rays(camera: Camera) -> np.ndarray:
     pixels = np.stack([u.ravel(), v.ravel()], axis=1)
     if camera.has_distortion:
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
-        xy = cv2.undistortPointsIter(pixels.reshape(-1, 1, 2), camera.K, camera.dist, None, None,
-                                     criteria).reshape(-1, 2)
+        if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4
+            xy = cv2.undistortPointsIter(pixels.reshape(-1, 1, 2), camera.K, camera.dist, None, None, criteria)
+        else:  # OpenCV 5 takes the criteria directly
+            xy = cv2.undistortPoints(pixels.reshape(-1, 1, 2), camera.K, camera.dist, None, None, criteria=criteria)
+        xy = xy.reshape(-1, 2)
     else:
         xy = (pixels - [camera.cx, camera.cy]) / [camera.fx, camera.fy]
     rays = np.column_stack([xy, np.ones(len(xy))])
@@ -90,7 +93,7 @@ class Renderer:
         """Render the view from a camera-to-world pose (4x4, OpenCV camera axes)."""
         rotation = np.asarray(pose[:3, :3], dtype=np.float32)
         centre = np.asarray(pose[:3, 3], dtype=np.float32)
-        directions = self.rays @ rotation.T
+        directions = np.einsum("ij,kj->ik", self.rays, rotation)  # not BLAS: its threads spin under load
         query = np.empty((len(directions), 6), dtype=np.float32)
         query[:, :3] = centre
         query[:, 3:] = directions
@@ -105,9 +108,8 @@ class Renderer:
         paint = shade(self.building, self.materials, Hits(points, surface, footprint))
         colour = paint.colour(self.materials.palette)
         wall = np.flatnonzero(hit & (self.building.kind[surface] == SurfaceKind.WALL))
-        s = surface[wall]
-        u = np.einsum("ij,ij->i", points[wall, :2], self.building.u_axis[s, :2])
-        self.decals.paint(colour, wall, s, u, points[wall, 2], footprint[wall], paint.tone[wall])
+        self.decals.paint(colour, wall, surface[wall], paint.u[wall], points[wall, 2], footprint[wall],
+                          paint.tone[wall])
         colour[~hit] = sky(directions[~hit, 2])
         shape = (self.camera.height, self.camera.width)
         linear = np.clip(colour, 0.0, 1.0).reshape(*shape, 3)

@@ -67,19 +67,24 @@ def fractal(u: np.ndarray, v: np.ndarray, seed: np.ndarray, footprint: np.ndarra
 class Paint:
     """Per-point result of a painter: a blend of two palette colours, scaled by a tone.
 
-    Colour = (palette[base] * (1 - alpha) + palette[over] * alpha) * tone.
+    Colour = (palette[base] * (1 - alpha) + palette[over] * alpha) * tone. ``u`` is the
+    along-wall surface coordinate on walls (0 elsewhere), kept for the wall items.
     """
 
     base: np.ndarray
     over: np.ndarray
     alpha: np.ndarray
     tone: np.ndarray
+    u: np.ndarray | None = None
 
     @classmethod
     def empty(cls, n: int) -> "Paint":
-        return cls(np.zeros(n, np.int32), np.zeros(n, np.int32), np.zeros(n, np.float32), np.ones(n, np.float32))
+        return cls(np.zeros(n, np.int32), np.zeros(n, np.int32), np.zeros(n, np.float32), np.ones(n, np.float32),
+                   np.zeros(n, np.float32))
 
     def put(self, index: np.ndarray, part: "Paint") -> None:
+        if part.u is not None:
+            self.u[index] = part.u
         for key in ("base", "over", "alpha", "tone"):
             getattr(self, key)[index] = getattr(part, key)
 
@@ -147,7 +152,7 @@ def _wall(building: Building, materials: Materials, hits: Hits) -> Paint:
                     np.where(skirting > 0, materials.shared(SharedColour.SKIRTING),
                              materials.room_colour(room, RoomColour.RAIL)))
     alpha = np.maximum(np.maximum(rail, skirting), frame)
-    return Paint(base, over.astype(np.int32), alpha, tone * _wall_light(building, s, u, v))
+    return Paint(base, over.astype(np.int32), alpha, tone * _wall_light(building, s, u, v), u)
 
 
 def _scuffs(u: np.ndarray, v: np.ndarray, seed: np.ndarray) -> np.ndarray:
@@ -190,7 +195,7 @@ def _floor(building: Building, materials: Materials, hits: Hits) -> Paint:
     ix, iy = np.floor(gx), np.floor(gy)
     edge = np.minimum(np.minimum(gx - ix, 1 - gx + ix), np.minimum(gy - iy, 1 - gy + iy)) * size
     tile_tone = 1.0 + 0.16 * signed(hash_unit(ix, iy, seed + room.astype(np.uint32)))
-    flecks = fractal(x, y, seed, w, ((0.35, 0.05), (0.03, 0.06), (0.008, 0.12)))
+    flecks = fractal(x, y, seed, w, ((0.03, 0.07), (0.008, 0.12)))
     base = materials.room_colour(room, RoomColour.FLOOR)
     over = materials.room_colour(room, RoomColour.GROUT)
     alpha = line_coverage(edge, 0.003, w)

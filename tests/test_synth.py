@@ -11,7 +11,8 @@ from evac.camera import Camera, read_camera
 from evac.cli import main
 from evac.trajectory import read_tum
 from floorplan.bundled import path as bundled_path
-from synth import Renderer, WalkKind, build_building, make_walk, read_depth
+from synth import Renderer, WalkKind, build_building, make_walk, read_depth, render_walk
+from synth.bench import gray, orb_matches, verified_matches
 from synth.motion import camera_poses
 
 CAMERA = Camera.from_hfov(640, 480, 65)
@@ -20,25 +21,6 @@ CAMERA = Camera.from_hfov(640, 480, 65)
 @pytest.fixture(scope="module")
 def small_renderer(small_plan) -> Renderer:
     return Renderer(build_building(small_plan, seed=3), CAMERA, seed=3)
-
-
-def gray(image: np.ndarray) -> np.ndarray:
-    """JPEG round trip (as written to disk) and grey conversion."""
-    ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 95])
-    return cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2GRAY)
-
-
-def orb_matches(a: np.ndarray, b: np.ndarray, *, features: int = 1500) -> tuple[np.ndarray, np.ndarray, int]:
-    """Cross-checked ORB matches (pixel arrays) and the keypoint count of ``a``."""
-    orb = cv2.ORB_create(features)
-    ka, da = orb.detectAndCompute(a, None)
-    kb, db = orb.detectAndCompute(b, None)
-    if da is None or db is None:
-        return np.zeros((0, 2)), np.zeros((0, 2)), len(ka)
-    matches = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True).match(da, db)
-    pa = np.array([ka[m.queryIdx].pt for m in matches]).reshape(-1, 2)
-    pb = np.array([kb[m.trainIdx].pt for m in matches]).reshape(-1, 2)
-    return pa, pb, len(ka)
 
 
 def subpixel(image: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -62,14 +44,6 @@ def essential_rotation(pa: np.ndarray, pb: np.ndarray) -> tuple[np.ndarray, np.n
         inliers[np.flatnonzero(inliers)[keep.ravel() == 0]] = False
     _, R, _, _ = cv2.recoverPose(E, pa[inliers], pb[inliers], CAMERA.K)
     return R, inliers
-
-
-def verified(pa: np.ndarray, pb: np.ndarray) -> int:
-    """Matches consistent with one fundamental matrix (RANSAC, 1.5 px)."""
-    if len(pa) < 8:
-        return 0
-    _, mask = cv2.findFundamentalMat(pa, pb, cv2.FM_RANSAC, 1.5, 0.999)
-    return 0 if mask is None else int(mask.sum())
 
 
 def rotation_angle_deg(r: np.ndarray) -> float:
@@ -120,10 +94,10 @@ def test_textures_do_not_repeat(small_renderer):
     twin = gray(small_renderer.render(_view(12.1, 10.0, 80)).image)
     corridor_far = gray(small_renderer.render(_view(14.0, 7.3, 0)).image)
     corridor = gray(small_renderer.render(_view(5.0, 7.3, 0)).image)
-    near = verified(*orb_matches(here, beside)[:2])
+    near = verified_matches(*orb_matches(here, beside)[:2])
     assert near >= 150
-    assert verified(*orb_matches(here, twin)[:2]) <= 0.1 * near
-    assert verified(*orb_matches(corridor, corridor_far)[:2]) <= 0.1 * near
+    assert verified_matches(*orb_matches(here, twin)[:2]) <= 0.1 * near
+    assert verified_matches(*orb_matches(corridor, corridor_far)[:2]) <= 0.1 * near
 
 
 @pytest.mark.slow
@@ -158,3 +132,38 @@ def test_cli_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, message):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0]
+
+
+def test_distortion_renders_the_lens_model(small_plan):
+    lens = Camera(width=640, height=480, fx=CAMERA.fx, fy=CAMERA.fy, cx=CAMERA.cx, cy=CAMERA.cy,
+                  dist=np.array([-0.25, 0.08, 0.001, -0.0005]))
+    building = build_building(small_plan, seed=1)
+    pose = _view(6.0, 7.3, 10)
+    pinhole = Renderer(building, CAMERA, seed=1).render(pose)
+    distorted = Renderer(building, lens, seed=1).render(pose)
+    # OpenCV's forward model maps each pinhole pixel into the distorted render
+    map_x, map_y = cv2.initUndistortRectifyMap(lens.K, lens.dist, None, CAMERA.K, (640, 480), cv2.CV_32FC1)
+    depth = cv2.remap(distorted.depth, map_x, map_y, cv2.INTER_LINEAR)
+    image = cv2.remap(distorted.image, map_x, map_y, cv2.INTER_LINEAR)
+    inner = (slice(40, 440), slice(60, 580))
+    seen = np.isfinite(pinhole.depth[inner]) & np.isfinite(depth[inner])
+    difference = np.abs(depth[inner] - pinhole.depth[inner])[seen]
+    assert seen.mean() > 0.9
+    assert np.median(difference) < 2e-3 and np.mean(difference < 0.05) > 0.97
+    grey = lambda im: cv2.cvtColor(im, cv2.COLOR_BGR2GRAY).astype(float)
+    assert np.median(np.abs(grey(image)[inner] - grey(pinhole.image)[inner])) < 4
+    with np.errstate(invalid="ignore"):  # and the lens does distort: the raw renders differ
+        assert np.mean(np.abs(distorted.depth - pinhole.depth)[inner][seen] > 0.05) > 0.3
+
+
+@pytest.mark.slow
+def test_camera_effects_change_images_not_ground_truth(tmp_path):
+    clean = render_walk(bundled_path("small"), tmp_path / "clean", seconds=0.1, fps=10, progress=False)
+    rough = render_walk(bundled_path("small"), tmp_path / "rough", seconds=0.1, fps=10, noise=True, blur=True,
+                        exposure_drift=True, jpeg_quality=40, progress=False)
+    assert (clean / "groundtruth.txt").read_text() == (rough / "groundtruth.txt").read_text()
+    for name in ("000000.jpg", "000001.jpg"):
+        a = cv2.imread(str(clean / "frames" / name)).astype(float)
+        b = cv2.imread(str(rough / "frames" / name)).astype(float)
+        assert np.abs(a - b).mean() > 2
+        assert (rough / "frames" / name).stat().st_size < (clean / "frames" / name).stat().st_size
