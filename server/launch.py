@@ -27,6 +27,8 @@ def build_service(config: ServerConfig, *, backend: BackendFactory | None = None
         backend_args: its arguments; default ``(config.map_dir,)``.
     """
     pool = None
+    if backend is None and config.map_dir is not None:
+        check_map(config)
     if backend is not None or config.map_dir is not None:
         from server.backends import map_localizer
 
@@ -34,6 +36,14 @@ def build_service(config: ServerConfig, *, backend: BackendFactory | None = None
                                 workers=config.workers, queue_per_worker=config.queue_per_worker,
                                 retry_after_s=config.retry_after_s)
     return EvacService(config=config, pool=pool)
+
+
+def check_map(config: ServerConfig) -> None:
+    """Refuse, with the bundle's own message, a map that is missing, corrupt or built for another floor."""
+    import floorplan
+    from mapping.bundle import load_bundle
+
+    load_bundle(config.map_dir, floorplan=floorplan.load(config.floorplan))
 
 
 def uvicorn_config(service: EvacService, *, host: str, port: int) -> uvicorn.Config:

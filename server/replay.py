@@ -46,6 +46,7 @@ class ReplayConfig:
         mode: ``frames`` (camera frames with their device poses) or ``poses`` (floorplan-frame poses).
         transport: ``ws`` (``/v1/stream``) or ``http`` (one POST per message).
         seconds: how long to stream.
+        name: headsets register as ``"<name> <i>"``.
     """
 
     server: str
@@ -55,6 +56,7 @@ class ReplayConfig:
     mode: str = "frames"
     transport: str = "ws"
     seconds: float = 10.0
+    name: str = "replay"
 
 
 @dataclass
@@ -196,11 +198,11 @@ async def post_message(http: httpx.AsyncClient, mode: str, message: dict, header
     return await http.post("/v1/poses", headers=headers, json=message)
 
 
-async def register(http: httpx.AsyncClient, count: int) -> list[str]:
+async def register(http: httpx.AsyncClient, count: int, *, name: str) -> list[str]:
     """Register ``count`` headsets; their tokens."""
     tokens = []
     for number in range(count):
-        response = await http.post("/v1/clients", json={"name": f"replay {number}"})
+        response = await http.post("/v1/clients", json={"name": f"{name} {number}"})
         if response.status_code != 200:
             raise ReplayError(f"registration refused: HTTP {response.status_code} {response.text[:200]}")
         tokens.append(response.json()["token"])
@@ -225,7 +227,7 @@ async def run_replay(config: ReplayConfig) -> dict:
     limits = httpx.Limits(max_connections=config.clients + 4, max_keepalive_connections=config.clients + 4)
     async with httpx.AsyncClient(base_url=config.server, limits=limits, timeout=30.0) as http:
         try:
-            tokens = await register(http, config.clients)
+            tokens = await register(http, config.clients, name=config.name)
         except httpx.HTTPError as err:
             raise ReplayError(f"cannot reach the server at {config.server}: {err}") from None
         headsets = [Headset(recording=recordings[i % len(recordings)], token=token,

@@ -70,3 +70,10 @@ def test_serve_cli_refuses_a_missing_floorplan(tmp_path, capsys):
     assert main(["serve", "--floorplan", str(tmp_path / "none.yaml")]) == 2
     error = capsys.readouterr().err
     assert error.count("\n") == 1 and "none.yaml" in error
+
+
+def test_serve_cli_refuses_a_map_that_is_not_a_bundle(small_yaml, tmp_path, capsys):
+    (tmp_path / "manifest.json").write_text("{}")
+    assert main(["serve", "--floorplan", str(small_yaml), "--map", str(tmp_path)]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and str(tmp_path) in error
