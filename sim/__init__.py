@@ -1,0 +1,1 @@
+"""Crowd evacuation simulation and egress experiments (own simulator, JuPedSim cross-check)."""

@@ -1,0 +1,137 @@
+"""Egress experiments: many seeded trials per strategy, confidence intervals, remaining-people curves.
+
+Trial k of an experiment with seed S samples its start positions with seed
+``S + k``, so every strategy and both engines see the same crowds.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import stats
+from tqdm import tqdm
+
+from floorplan.model import Floorplan
+from routing.grid import GridGraph
+from sim.crowd import CrowdSim, EgressRecord
+from sim.network import FloorNetwork, quickest_egress_s
+from sim.spawn import sample_starts
+from sim.strategies import make_strategy
+
+CONFIDENCE = 0.98
+CURVE_STEP_S = 1.0
+
+
+class Engine(str, enum.Enum):
+    """Which simulator runs the trials."""
+
+    OWN = "own"
+    JUPEDSIM = "jupedsim"
+
+
+@dataclass
+class Experiment:
+    """The trials of one strategy on one floor at one crowd size.
+
+    Attributes:
+        floorplan, strategy, engine: what was run.
+        agents: people per trial.
+        egress_s: total egress time of each trial.
+        exit_times: (trials, agents) each person's exit time.
+        lower_bound_s: quickest-flow egress time of each trial's crowd on the network model.
+        wall_seconds: computing time of all trials.
+    """
+
+    floorplan: str
+    strategy: str
+    engine: str
+    agents: int
+    egress_s: list[float] = field(default_factory=list)
+    exit_times: list[np.ndarray] = field(default_factory=list)
+    lower_bound_s: list[float] = field(default_factory=list)
+    wall_seconds: float = 0.0
+
+    @property
+    def trials(self) -> int:
+        """Number of trials run."""
+        return len(self.egress_s)
+
+    def summary(self) -> dict:
+        """The issue's ``summary.json`` record."""
+        mean, (lo, hi) = mean_ci(self.egress_s)
+        return {"floorplan": self.floorplan, "strategy": self.strategy, "engine": self.engine,
+                "agents": self.agents, "trials": self.trials, "egress_s": [round(e, 2) for e in self.egress_s],
+                "mean_egress_s": round(mean, 2), "ci98_s": [round(lo, 2), round(hi, 2)],
+                "wall_seconds": round(self.wall_seconds, 2)}
+
+
+def mean_ci(values: list[float], *, confidence: float = CONFIDENCE) -> tuple[float, tuple[float, float]]:
+    """Mean and Student-t confidence interval of the mean (a point interval for one value)."""
+    data = np.asarray(values, dtype=float)
+    mean = float(data.mean())
+    if len(data) < 2:
+        return mean, (mean, mean)
+    half = float(stats.t.ppf(0.5 + confidence / 2, len(data) - 1) * data.std(ddof=1) / np.sqrt(len(data)))
+    return mean, (mean - half, mean + half)
+
+
+def remaining_curve(exit_times: list[np.ndarray], *, confidence: float = CONFIDENCE) -> np.ndarray:
+    """(T, 4) rows ``time, mean remaining, band lo, band hi`` over trials.
+
+    The band holds the central ``confidence`` share of the trials at each time
+    (1st to 99th percentile for 98 %).
+    """
+    finite = np.concatenate([t[np.isfinite(t)] for t in exit_times])
+    times = np.arange(0.0, float(finite.max()) + 2 * CURVE_STEP_S, CURVE_STEP_S)
+    remaining = np.stack([(t[None, :] > times[:, None]).sum(axis=1) for t in exit_times])
+    tail = (1 - confidence) / 2 * 100
+    lo, hi = np.percentile(remaining, [tail, 100 - tail], axis=0)
+    return np.column_stack([times, remaining.mean(axis=0), lo, hi])
+
+
+def run_trial(engine: Engine, sim: CrowdSim, starts: np.ndarray, strategy_name: str,
+              network: FloorNetwork) -> EgressRecord:
+    """One evacuation of the crowd at ``starts`` by ``engine``."""
+    strategy = make_strategy(strategy_name, sim.graph, network=network)
+    if engine is Engine.JUPEDSIM:
+        from sim.jps import run_jupedsim
+
+        return run_jupedsim(sim.graph.plan, starts, strategy, crowd=sim.config)
+    return sim.run(starts, strategy)
+
+
+def trial_starts(plan: Floorplan, agents: int, seed: int, trials: int) -> list[np.ndarray]:
+    """Start positions of every trial (seed + k for trial k)."""
+    return [sample_starts(plan, agents, np.random.default_rng(seed + k)) for k in range(trials)]
+
+
+def run_experiment(graph: GridGraph, network: FloorNetwork, strategy_name: str, *, engine: Engine,
+                   agents: int, trials: int, seed: int, bounds: list[float] | None = None,
+                   progress: bool = True) -> Experiment:
+    """All trials of one strategy.
+
+    Arguments:
+        graph, network: the floor's grid graph and network model.
+        strategy_name: a :class:`sim.strategies.StrategyName` value.
+        engine: which simulator.
+        agents, trials, seed: crowd size, number of trials, base seed.
+        bounds: per-trial lower bounds already computed for these crowds (else computed here).
+        progress: show a tqdm bar on stderr.
+    """
+    plan = graph.plan
+    sim = CrowdSim(graph)
+    result = Experiment(floorplan=str(plan.source or plan.name), strategy=strategy_name, engine=engine.value,
+                        agents=agents)
+    started = time.perf_counter()
+    crowds = trial_starts(plan, agents, seed, trials)
+    label = f"{plan.name} {strategy_name} {engine.value} n={agents}"
+    for starts in tqdm(crowds, desc=label, disable=not progress, leave=False):
+        record = run_trial(engine, sim, starts, strategy_name, network)
+        result.egress_s.append(record.egress_s)
+        result.exit_times.append(record.exit_time_s)
+    result.wall_seconds = time.perf_counter() - started
+    result.lower_bound_s = bounds if bounds is not None else [quickest_egress_s(network, s) for s in crowds]
+    return result
