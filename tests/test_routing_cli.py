@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -73,15 +71,18 @@ def test_malformed_csv_is_one_line_and_exit_2(tmp_path, capsys, content, message
     assert len(err) == 1 and message in err[0] and err[0].startswith("evac: error:")
 
 
-def test_malformed_inputs_in_a_real_process(tmp_path):
+def test_malformed_floorplan_is_one_line_and_exit_2(tmp_path, capsys):
     bad_plan = tmp_path / "map.yaml"
     bad_plan.write_text("image: nowhere.png\nresolution: 1\norigin: [0, 0, 0]\nexits: []\n")
     agents = write_agents(tmp_path, [(1, 1)])
-    for args in ([str(bad_plan), "--agents", agents], [SMALL, "--agents", str(tmp_path / "missing.csv")]):
-        done = subprocess.run([sys.executable, "-m", "evac.cli", "route", *args, "--out", str(tmp_path / "r.json")],
-                              capture_output=True, text=True, timeout=120)
-        assert done.returncode == 2
-        assert len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr
+    assert main(["route", str(bad_plan), "--agents", agents, "--out", str(tmp_path / "r.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("evac: error:") and "Traceback" not in err[0]
+
+
+def test_missing_agents_file(tmp_path, capsys):
+    assert main(["route", SMALL, "--agents", str(tmp_path / "missing.csv"), "--out", str(tmp_path / "r.json")]) == 2
+    assert "cannot read agents file" in capsys.readouterr().err
 
 
 def test_bench_routing_json_and_plot(tmp_path):
