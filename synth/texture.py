@@ -18,6 +18,7 @@ from synth.noise import footprint_fade, hash_unit, line_coverage, value_noise
 
 SKIRTING_HEIGHT = 0.1
 FRAME_WIDTH = 0.08
+SCUFF_CELL = 0.05
 CEILING_TILE = 0.6
 SKY_TOP, SKY_HORIZON = np.array([0.70, 0.80, 0.93], np.float32), np.array([0.93, 0.94, 0.95], np.float32)
 
@@ -143,8 +144,10 @@ def _wall(building: Building, materials: Materials, hits: Hits) -> Paint:
     dado_h = materials.dado_height[room]
     base = np.where(v < dado_h, materials.room_colour(room, RoomColour.DADO),
                     materials.room_colour(room, RoomColour.PAINT))
-    tone = 1.0 + fractal(u, v, seed, w, ((0.6, 0.035), (0.06, 0.045), (0.01, 0.06)))
-    tone *= _scuffs(u, v, seed)
+    # one mid-scale noise serves as plaster mottling and, thresholded, as scuff marks
+    mid = value_noise(u, v, seed, cell=SCUFF_CELL, aspect=0.5)
+    tone = 1.0 + 0.05 * footprint_fade(w, SCUFF_CELL) * signed(mid) + fractal(u, v, seed, w, ((0.01, 0.06),))
+    tone *= _scuffs(mid, v)
     rail = line_coverage(np.abs(v - dado_h), 0.012, w) * (dado_h > 0)
     skirting = line_coverage(v, SKIRTING_HEIGHT, w)
     frame = _frame_cover(building, s, u, v, w)
@@ -155,11 +158,10 @@ def _wall(building: Building, materials: Materials, hits: Hits) -> Paint:
     return Paint(base, over.astype(np.int32), alpha, tone * _wall_light(building, s, u, v), u)
 
 
-def _scuffs(u: np.ndarray, v: np.ndarray, seed: np.ndarray) -> np.ndarray:
-    """Darkening factor of dark marks, denser near the floor (shoes, trolleys, chairs)."""
+def _scuffs(mid: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Darkening factor of dark marks from mid-scale noise, denser near the floor (shoes, trolleys)."""
     low = np.clip(1.3 - v * np.float32(1 / 1.1), 0.35, 1.0)
-    marks = value_noise(u, v, seed + np.uint32(101), cell=0.045, aspect=0.5) * low
-    return 1.0 - 0.3 * np.clip((marks - 0.7) * 9.0, 0.0, 1.0)
+    return 1.0 - 0.3 * np.clip((mid * low - 0.7) * 9.0, 0.0, 1.0)
 
 
 def _frame_cover(building: Building, s: np.ndarray, u: np.ndarray, v: np.ndarray,

@@ -26,6 +26,8 @@ MIN_ROOM_AREA = 2.0
 """Free areas smaller than this (m^2) are not rooms worth visiting."""
 PLACE_SPACING = 4.0
 """Corridor junctions and ends closer than this (m) merge into one place."""
+EXIT_STOP = 1.0
+"""A query walk ends this far (m) before the exit's outer edge (the map ends there)."""
 JUNCTION_REACH = 1.2
 """A query walk passing a junction this close (m) stops to look around."""
 
@@ -143,6 +145,7 @@ def query_legs(planner: RoutePlanner, places: list[Place], rng: np.random.Genera
     pick = int(rng.integers(len(rows)))
     start = int(planner.graph.node_of_cell[rows[pick], cols[pick]])
     path = planner.smooth(planner.path_to_exit(start))
+    path = path[: max(len(path) - int(EXIT_STOP / 0.05), 2)]  # stop in the doorway, not out in the void
     junctions = [p.xy for p in places if p.kind == PlaceKind.JUNCTION]
     stops = _stops_along(path, junctions)
     legs: list[Leg] = [LookAround((float(rng.uniform(-60, -30)), float(rng.uniform(30, 60)), 0.0))]
