@@ -17,6 +17,7 @@ from enum import IntEnum
 from functools import lru_cache
 
 import cv2
+import numba
 import numpy as np
 from scipy import ndimage
 
@@ -99,14 +100,12 @@ class Decals:
               footprint: np.ndarray, light: np.ndarray) -> None:
         """Overwrite ``colour[index]`` where wall points (surface, u, v, ... per index) lie on an item."""
         b, t = self.building, self.table
-        slot = np.clip(((u - b.u_lo[surface]) * np.float32(1 / SLOT)).astype(np.int64), 0, self.slots[surface] - 1)
-        item = self.slot_item[self.offset[surface] + slot]
+        item = np.empty(len(u), dtype=np.int32)
+        _locate(surface, u, v, b.u_lo, self.slots, self.offset, self.slot_item, t.u0, t.u1, t.v0, t.v1, item)
         on = np.flatnonzero(item >= 0)
         if not len(on):
             return
         k = item[on]
-        inside = (u[on] >= t.u0[k]) & (u[on] <= t.u1[k]) & (v[on] >= t.v0[k]) & (v[on] <= t.v1[k])
-        on, k = on[inside], k[inside]
         order = np.argsort(k, kind="stable")
         on, k = on[order], k[order]
         starts = np.flatnonzero(np.diff(k, prepend=-1))
@@ -143,11 +142,31 @@ class Decals:
         y = (t.v1[item] - v) / (t.v1[item] - t.v0[item]) * h - 0.5
         x = np.clip(x, 0, w - 1.001)
         y = np.clip(y, 0, h - 1.001)
-        x0, y0 = x.astype(np.int32), y.astype(np.int32)
-        fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-        top = image[y0, x0] * (1 - fx) + image[y0, x0 + 1] * fx
-        bottom = image[y0 + 1, x0] * (1 - fx) + image[y0 + 1, x0 + 1] * fx
-        return top * (1 - fy) + bottom * fy
+        out = np.empty((len(x), 3), dtype=np.float32)
+        _bilinear(image, x.astype(np.float32), y.astype(np.float32), out)
+        return out
+
+
+@numba.njit(cache=True)
+def _locate(surface, u, v, u_lo, slots, offset, slot_item, u0, u1, v0, v1, item):  # pragma: no cover
+    """Item under each wall point (-1: bare wall), through the slot grid along its run."""
+    for i in range(u.shape[0]):
+        s = surface[i]
+        slot = min(max(int((u[i] - u_lo[s]) * (1.0 / SLOT)), 0), slots[s] - 1)
+        k = slot_item[offset[s] + slot]
+        item[i] = k if k >= 0 and u0[k] <= u[i] <= u1[k] and v0[k] <= v[i] <= v1[k] else -1
+
+
+@numba.njit(cache=True)
+def _bilinear(image, x, y, out):  # pragma: no cover - compiled
+    """Bilinear samples of an (h, w, 3) image at pixel coordinates already clamped inside it."""
+    for i in range(x.shape[0]):
+        x0, y0 = int(x[i]), int(y[i])
+        fx, fy = x[i] - x0, y[i] - y0
+        for c in range(3):
+            top = image[y0, x0, c] * (1 - fx) + image[y0, x0 + 1, c] * fx
+            bottom = image[y0 + 1, x0, c] * (1 - fx) + image[y0 + 1, x0 + 1, c] * fx
+            out[i, c] = top * (1 - fy) + bottom * fy
 
 
 def place_decals(building: Building, *, seed: int) -> DecalTable:

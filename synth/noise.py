@@ -8,6 +8,7 @@ a pixel's footprint fade out, which is the procedural equivalent of mipmapping.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 _UNIT = np.float32(1.0 / 4294967296.0)
@@ -42,29 +43,87 @@ def hash_unit(ix: np.ndarray, iy: np.ndarray, seed: np.ndarray | int) -> np.ndar
     return hash_u32(ix, iy, seed).astype(np.float32) * _UNIT
 
 
+_MASK = 0xFFFFFFFF
+
+
+@numba.njit(cache=True, inline="always")
+def _corner(ix: int, iy: int, seed: int) -> float:
+    """Uniform [0, 1) value of one lattice corner: the same hash as :func:`hash_u32`."""
+    h = ((ix & _MASK) * 0x8DA6B343 + (iy & _MASK) * 0xD8163841 + seed * 0xCB1AB31F) & _MASK
+    h ^= h >> 16
+    h = (h * 0x7FEB352D) & _MASK
+    h ^= h >> 15
+    return h * (1.0 / 4294967296.0)
+
+
+@numba.njit(cache=True, inline="always")
+def _value(x: float, y: float, seed: int) -> float:
+    """Value noise at lattice coordinates (x, y): smoothstep-interpolated corner values."""
+    fx, fy = np.floor(x), np.floor(y)
+    tx, ty = x - fx, y - fy
+    tx = tx * tx * (3.0 - 2.0 * tx)
+    ty = ty * ty * (3.0 - 2.0 * ty)
+    ix, iy = int(fx), int(fy)
+    a, b = _corner(ix, iy, seed), _corner(ix + 1, iy, seed)
+    c, d = _corner(ix, iy + 1, seed), _corner(ix + 1, iy + 1, seed)
+    bottom = a + (b - a) * tx
+    return bottom + (c + (d - c) * tx - bottom) * ty
+
+
+@numba.njit(cache=True)
+def _value_noise(u, v, seed, inv_u, inv_v, out):  # pragma: no cover - compiled
+    for i in range(u.shape[0]):
+        out[i] = _value(u[i] * inv_u, v[i] * inv_v, np.int64(seed[i]))
+
+
+@numba.njit(cache=True)
+def _fractal(u, v, seed, footprint, cells, amplitudes, aspect, turns, out):  # pragma: no cover - compiled
+    out[:] = 0.0
+    for k in range(cells.shape[0]):  # octave outside, pixels inside: the inner loop vectorises
+        inv_u, inv_v, fade_scale = 1.0 / cells[k], 1.0 / (cells[k] * aspect), 1.5 / cells[k]
+        c, s, amplitude, salt = turns[k, 0], turns[k, 1], amplitudes[k], 7919 * k
+        for i in range(u.shape[0]):
+            fade = min(max(1.5 - footprint[i] * fade_scale, 0.0), 1.0)
+            x = (c * u[i] - s * v[i]) * inv_u
+            y = (s * u[i] + c * v[i]) * inv_v
+            out[i] += fade * fade * amplitude * (2.0 * _value(x, y, np.int64(seed[i]) + salt) - 1.0)
+
+
 def value_noise(u: np.ndarray, v: np.ndarray, seed: np.ndarray | int, *, cell: float,
                 aspect: float = 1.0) -> np.ndarray:
     """Smooth value noise in [0, 1) on a lattice of ``cell`` metres (``aspect`` stretches v).
 
     Arguments:
-        u, v: surface coordinates in metres.
+        u, v: surface coordinates in metres (1-D).
         seed: per-surface seed (scalar or per point).
         cell: lattice spacing along u in metres.
         aspect: lattice spacing along v is ``cell * aspect``.
     """
-    x = u * np.float32(1.0 / cell)
-    y = v * np.float32(1.0 / (cell * aspect))
-    fx, fy = np.floor(x), np.floor(y)
-    tx, ty = x - fx, y - fy
-    tx = tx * tx * (3 - 2 * tx)
-    ty = ty * ty * (3 - 2 * ty)
-    base = _lattice(fx, fy, seed)
-    with np.errstate(over="ignore"):
-        a, b = _mix(base.copy()).astype(np.float32), _mix(base + _PX).astype(np.float32)
-        c, d = _mix(base + _PY).astype(np.float32), _mix(base + (_PX + _PY)).astype(np.float32)
-    bottom = a + (b - a) * tx
-    top = c + (d - c) * tx
-    return (bottom + (top - bottom) * ty) * _UNIT
+    u = np.ascontiguousarray(u, dtype=np.float32)
+    out = np.empty(len(u), dtype=np.float32)
+    seeds = np.broadcast_to(np.asarray(seed, dtype=np.uint32), u.shape)
+    _value_noise(u, np.ascontiguousarray(v, dtype=np.float32), np.ascontiguousarray(seeds), 1.0 / cell,
+                 1.0 / (cell * aspect), out)
+    return out
+
+
+def fractal(u: np.ndarray, v: np.ndarray, seed: np.ndarray, footprint: np.ndarray,
+            octaves: tuple[tuple[float, float], ...], *, aspect: float = 1.0) -> np.ndarray:
+    """Sum of signed value-noise octaves ``(cell, amplitude)``, each faded by the pixel footprint.
+
+    Isotropic octaves (``aspect`` 1) are turned by different angles so lattice axes never line up
+    into visible blocks; stretched ones (grain) keep their direction.
+    """
+    cells = np.array([c for c, _ in octaves], dtype=np.float64)
+    amplitudes = np.array([a for _, a in octaves], dtype=np.float64)
+    angles = 0.6 + 1.3 * np.arange(len(octaves)) if aspect == 1.0 else np.zeros(len(octaves))
+    turns = np.column_stack([np.cos(angles), np.sin(angles)])
+    out = np.empty(len(u), dtype=np.float32)
+    seeds = np.broadcast_to(np.asarray(seed, dtype=np.uint32), np.shape(u))
+    _fractal(np.ascontiguousarray(u, dtype=np.float32), np.ascontiguousarray(v, dtype=np.float32),
+             np.ascontiguousarray(seeds), np.ascontiguousarray(footprint, dtype=np.float32), cells, amplitudes,
+             float(aspect), turns, out)
+    return out
 
 
 def footprint_fade(footprint: np.ndarray, cell: float) -> np.ndarray:

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from synth.building import Building, SurfaceKind
 from synth.materials import Materials, RoomColour, SharedColour
-from synth.noise import footprint_fade, hash_unit, line_coverage, value_noise
+from synth.noise import footprint_fade, fractal, hash_unit, line_coverage, value_noise
 
 SKIRTING_HEIGHT = 0.1
 FRAME_WIDTH = 0.08
@@ -46,24 +47,6 @@ def signed(noise: np.ndarray) -> np.ndarray:
     return 2.0 * noise - 1.0
 
 
-def fractal(u: np.ndarray, v: np.ndarray, seed: np.ndarray, footprint: np.ndarray,
-            octaves: tuple[tuple[float, float], ...], *, aspect: float = 1.0) -> np.ndarray:
-    """Sum of signed value-noise octaves ``(cell, amplitude)``, each faded by the footprint."""
-    total = np.zeros(len(u), dtype=np.float32)
-    for k, (cell, amplitude) in enumerate(octaves):
-        weight = footprint_fade(footprint, cell) * np.float32(amplitude)
-        visible = np.flatnonzero(weight > 0)
-        salt = np.uint32(k * 7919)
-        if len(visible) > 0.7 * len(u):  # cheaper to compute everywhere than to gather
-            a, b = _turn(u, v, k, aspect)
-            total += weight * signed(value_noise(a, b, seed + salt, cell=cell, aspect=aspect))
-        elif len(visible):
-            a, b = _turn(u[visible], v[visible], k, aspect)
-            total[visible] += weight[visible] * signed(value_noise(a, b, seed[visible] + salt, cell=cell,
-                                                                   aspect=aspect))
-    return total
-
-
 @dataclass
 class Paint:
     """Per-point result of a painter: a blend of two palette colours, scaled by a tone.
@@ -91,17 +74,17 @@ class Paint:
 
     def colour(self, palette: np.ndarray) -> np.ndarray:
         """The (n, 3) float32 colours."""
-        a = self.alpha[:, None]
-        return (palette[self.base] * (1 - a) + palette[self.over] * a) * self.tone[:, None]
+        out = np.empty((len(self.base), 3), dtype=np.float32)
+        _blend(palette, self.base, self.over, self.alpha, self.tone, out)
+        return out
 
 
-def _turn(u: np.ndarray, v: np.ndarray, octave: int, aspect: float) -> tuple[np.ndarray, np.ndarray]:
-    """Rotate isotropic octaves by different angles so lattice axes do not line up into blocks."""
-    if aspect != 1.0:
-        return u, v
-    angle = 0.6 + 1.3 * octave
-    c, s = np.float32(np.cos(angle)), np.float32(np.sin(angle))
-    return c * u - s * v, s * u + c * v
+@numba.njit(cache=True)
+def _blend(palette, base, over, alpha, tone, out):  # pragma: no cover - compiled
+    for i in range(base.shape[0]):
+        a = alpha[i]
+        for c in range(3):
+            out[i, c] = (palette[base[i], c] * (1 - a) + palette[over[i], c] * a) * tone[i]
 
 
 def shade(building: Building, materials: Materials, hits: Hits) -> Paint:
