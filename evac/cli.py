@@ -19,6 +19,7 @@ COMMAND_MODULES: list[str] = [
     "evac.demo",
     "routing.commands",
     "mapping.commands",
+    "localize.commands",
     "sim.commands",
     "server.commands",
     "synth.commands",
