@@ -57,7 +57,7 @@ def _corner(ix: int, iy: int, seed: int) -> float:
 
 
 @numba.njit(cache=True, inline="always")
-def _value(x: float, y: float, seed: int) -> float:
+def value_at(x: float, y: float, seed: int) -> float:
     """Value noise at lattice coordinates (x, y): smoothstep-interpolated corner values."""
     fx, fy = np.floor(x), np.floor(y)
     tx, ty = x - fx, y - fy
@@ -73,7 +73,7 @@ def _value(x: float, y: float, seed: int) -> float:
 @numba.njit(cache=True)
 def _value_noise(u, v, seed, inv_u, inv_v, out):  # pragma: no cover - compiled
     for i in range(u.shape[0]):
-        out[i] = _value(u[i] * inv_u, v[i] * inv_v, np.int64(seed[i]))
+        out[i] = value_at(u[i] * inv_u, v[i] * inv_v, np.int64(seed[i]))
 
 
 @numba.njit(cache=True)
@@ -86,7 +86,7 @@ def _fractal(u, v, seed, footprint, cells, amplitudes, aspect, turns, out):  # p
             fade = min(max(1.5 - footprint[i] * fade_scale, 0.0), 1.0)
             x = (c * u[i] - s * v[i]) * inv_u
             y = (s * u[i] + c * v[i]) * inv_v
-            out[i] += fade * fade * amplitude * (2.0 * _value(x, y, np.int64(seed[i]) + salt) - 1.0)
+            out[i] += fade * fade * amplitude * (2.0 * value_at(x, y, np.int64(seed[i]) + salt) - 1.0)
 
 
 def value_noise(u: np.ndarray, v: np.ndarray, seed: np.ndarray | int, *, cell: float,
@@ -126,12 +126,20 @@ def fractal(u: np.ndarray, v: np.ndarray, seed: np.ndarray, footprint: np.ndarra
     return out
 
 
-def footprint_fade(footprint: np.ndarray, cell: float) -> np.ndarray:
-    """Weight in [0, 1] of an octave of ``cell`` metres for pixels of ``footprint`` metres.
+@numba.njit(cache=True, inline="always")
+def octave_fade(footprint: float, cell: float) -> float:
+    """Weight in [0, 1] of an octave of ``cell`` metres for a pixel of ``footprint`` metres (compiled).
 
     1 while the pixel is smaller than a third of a cell, 0 once it covers a whole cell.
     """
-    return np.clip(1.5 - footprint * np.float32(1.5 / cell), 0.0, 1.0) ** 2
+    weight = min(max(1.5 - footprint * 1.5 / cell, 0.0), 1.0)
+    return weight * weight
+
+
+@numba.njit(cache=True, inline="always")
+def edge_coverage(distance: float, half_width: float, footprint: float) -> float:
+    """Scalar :func:`line_coverage` for compiled painters."""
+    return min(max((half_width - distance) / max(footprint, 1e-4) + 0.5, 0.0), 1.0)
 
 
 def line_coverage(distance: np.ndarray, half_width: float, footprint: np.ndarray) -> np.ndarray:

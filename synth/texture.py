@@ -14,8 +14,8 @@ import numba
 import numpy as np
 
 from synth.building import Building, SurfaceKind
-from synth.materials import Materials, RoomColour, SharedColour
-from synth.noise import footprint_fade, fractal, hash_unit, line_coverage, value_noise
+from synth.materials import ROOM_STRIDE, Materials, RoomColour, SharedColour
+from synth.noise import edge_coverage, fractal, hash_unit, line_coverage, octave_fade, value_at
 
 SKIRTING_HEIGHT = 0.1
 FRAME_WIDTH = 0.08
@@ -119,54 +119,56 @@ def _frame(building: Building, materials: Materials, hits: Hits) -> Paint:
 
 def _wall(building: Building, materials: Materials, hits: Hits) -> Paint:
     """Painted plaster: room paint, optional dado, grain and mottling, scuffs, skirting, door frames."""
-    p, s, w = hits.point, hits.surface, hits.footprint
-    u = p[:, 0] * building.u_axis[s, 0] + p[:, 1] * building.u_axis[s, 1]
-    v = p[:, 2]
-    seed = building.seed[s]
-    room = building.room[s] + 1
-    dado_h = materials.dado_height[room]
-    base = np.where(v < dado_h, materials.room_colour(room, RoomColour.DADO),
-                    materials.room_colour(room, RoomColour.PAINT))
-    # one mid-scale noise serves as plaster mottling and, thresholded, as scuff marks
-    mid = value_noise(u, v, seed, cell=SCUFF_CELL, aspect=0.5)
-    tone = 1.0 + 0.05 * footprint_fade(w, SCUFF_CELL) * signed(mid) + fractal(u, v, seed, w, ((0.01, 0.06),))
-    tone *= _scuffs(mid, v)
-    rail = line_coverage(np.abs(v - dado_h), 0.012, w) * (dado_h > 0)
-    skirting = line_coverage(v, SKIRTING_HEIGHT, w)
-    frame = _frame_cover(building, s, u, v, w)
-    over = np.where(frame > 0, materials.shared(SharedColour.FRAME),
-                    np.where(skirting > 0, materials.shared(SharedColour.SKIRTING),
-                             materials.room_colour(room, RoomColour.RAIL)))
-    alpha = np.maximum(np.maximum(rail, skirting), frame)
-    return Paint(base, over.astype(np.int32), alpha, tone * _wall_light(building, s, u, v), u)
+    n = len(hits.surface)
+    paint = Paint(np.empty(n, np.int32), np.empty(n, np.int32), np.empty(n, np.float32), np.empty(n, np.float32),
+                  np.empty(n, np.float32))
+    b, p = building, np.ascontiguousarray(hits.point, dtype=np.float32)
+    _paint_walls(p, hits.surface, np.ascontiguousarray(hits.footprint, dtype=np.float32),
+                 b.u_axis, b.normal, b.seed, b.room, b.door_lo, b.door_hi, b.u_lo, b.u_hi, b.z_lo,
+                 materials.dado_height, b.config.door_height, b.config.wall_height, ROOM_STRIDE,
+                 int(RoomColour.PAINT), int(RoomColour.DADO), int(RoomColour.RAIL),
+                 materials.shared(SharedColour.FRAME), materials.shared(SharedColour.SKIRTING),
+                 paint.base, paint.over, paint.alpha, paint.tone, paint.u)
+    return paint
 
 
-def _scuffs(mid: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Darkening factor of dark marks from mid-scale noise, denser near the floor (shoes, trolleys)."""
-    low = np.clip(1.3 - v * np.float32(1 / 1.1), 0.35, 1.0)
-    return 1.0 - 0.3 * np.clip((mid * low - 0.7) * 9.0, 0.0, 1.0)
-
-
-def _frame_cover(building: Building, s: np.ndarray, u: np.ndarray, v: np.ndarray,
-                 w: np.ndarray) -> np.ndarray:
-    """Coverage of the door frame: strips beside openings and along the bottom of lintels."""
-    below = v < building.config.door_height + FRAME_WIDTH
-    cover = np.maximum(line_coverage(u - building.u_lo[s], FRAME_WIDTH, w) * (building.door_lo[s] & below),
-                       line_coverage(building.u_hi[s] - u, FRAME_WIDTH, w) * (building.door_hi[s] & below))
-    lintel = building.z_lo[s] > 0
-    return np.maximum(cover, line_coverage(v - building.z_lo[s], FRAME_WIDTH, w) * lintel)
-
-
-def _wall_light(building: Building, s: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Orientation-dependent brightness with darkening into floor, ceiling and corners."""
-    n = building.normal[s]
-    facing = 0.86 + 0.14 * (0.6 * n[:, 0] + 0.8 * n[:, 1])
-    height = building.config.wall_height
-    corner = np.minimum(np.where(building.door_lo[s], 9.0, u - building.u_lo[s]),
-                        np.where(building.door_hi[s], 9.0, building.u_hi[s] - u)).astype(np.float32)
-    occlusion = (1.0 - 0.16 * np.exp(v * np.float32(-1 / 0.12)) - 0.12 * np.exp((v - height) * np.float32(1 / 0.15))
-                 - 0.12 * np.exp(np.maximum(corner, 0.0) * np.float32(-1 / 0.18)))
-    return facing * occlusion * (0.93 + 0.07 * v / height)
+@numba.njit(cache=True)
+def _paint_walls(p, surface, footprint, u_axis, normal, seed, room_of, door_lo, door_hi, u_lo, u_hi, z_lo,
+                 dado_height, door_height, wall_height, stride, paint_entry, dado_entry, rail_entry,
+                 frame_colour, skirting_colour, base, over, alpha, tone, u_out):  # pragma: no cover
+    """Per wall point: palette blend and tone (see _wall)."""
+    turn_c, turn_s = np.cos(0.6), np.sin(0.6)
+    for i in range(surface.shape[0]):
+        s, w, v = surface[i], footprint[i], p[i, 2]
+        u = p[i, 0] * u_axis[s, 0] + p[i, 1] * u_axis[s, 1]
+        room = room_of[s] + 1
+        dado = dado_height[room]
+        base[i] = stride * room + (dado_entry if v < dado else paint_entry)
+        # one mid-scale noise serves as plaster mottling and, thresholded, as scuff marks
+        mid = value_at(u * (1.0 / SCUFF_CELL), v * (2.0 / SCUFF_CELL), np.int64(seed[s]))
+        fine = value_at((turn_c * u - turn_s * v) * 100.0, (turn_s * u + turn_c * v) * 100.0, np.int64(seed[s]))
+        shade = 1.0 + 0.05 * octave_fade(w, SCUFF_CELL) * (2 * mid - 1) + 0.06 * octave_fade(w, 0.01) * (2 * fine - 1)
+        low = min(max(1.3 - v / 1.1, 0.35), 1.0)
+        shade *= 1.0 - 0.3 * min(max((mid * low - 0.7) * 9.0, 0.0), 1.0)
+        rail = edge_coverage(abs(v - dado), 0.012, w) if dado > 0 else 0.0
+        skirting = edge_coverage(v, SKIRTING_HEIGHT, w)
+        frame = 0.0  # strips beside openings, and along the bottom of lintels
+        if v < door_height + FRAME_WIDTH:
+            if door_lo[s]:
+                frame = edge_coverage(u - u_lo[s], FRAME_WIDTH, w)
+            if door_hi[s]:
+                frame = max(frame, edge_coverage(u_hi[s] - u, FRAME_WIDTH, w))
+        if z_lo[s] > 0:
+            frame = max(frame, edge_coverage(v - z_lo[s], FRAME_WIDTH, w))
+        over[i] = frame_colour if frame > 0 else (skirting_colour if skirting > 0 else stride * room + rail_entry)
+        alpha[i] = max(rail, skirting, frame)
+        # light: by orientation, darker into the floor, the ceiling and (not door) corners
+        facing = 0.86 + 0.14 * (0.6 * normal[s, 0] + 0.8 * normal[s, 1])
+        corner = min(9.0 if door_lo[s] else u - u_lo[s], 9.0 if door_hi[s] else u_hi[s] - u)
+        occlusion = (1.0 - 0.16 * np.exp(-v / 0.12) - 0.12 * np.exp((v - wall_height) / 0.15)
+                     - 0.12 * np.exp(-max(corner, 0.0) / 0.18))
+        tone[i] = shade * facing * occlusion * (0.93 + 0.07 * v / wall_height)
+        u_out[i] = u
 
 
 def _floor(building: Building, materials: Materials, hits: Hits) -> Paint:
