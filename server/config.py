@@ -21,6 +21,8 @@ class ServerConfig:
         beta: distance-versus-density weight of the step cost.
         gamma: density kernel strength.
         retry_after_s: the Retry-After a client is told when the server is overloaded.
+        alignment_interval_s: a device's frame alignment is refitted at most this often (a robust refit
+            costs tens of milliseconds of the master's time; device drift is slow).
     """
 
     floorplan: Path
@@ -33,3 +35,4 @@ class ServerConfig:
     beta: float = 0.5
     gamma: float = 5.0
     retry_after_s: int = 1
+    alignment_interval_s: float = 1.0

@@ -39,6 +39,7 @@ class Client:
         route: the latest route sent to it (None before the first).
         route_changes: times the assigned exit changed.
         alignment: device-frame to floorplan transform, fed by localized frames with device poses.
+        aligned_at: monotonic time the alignment was last fed.
     """
 
     id: str
@@ -53,12 +54,21 @@ class Client:
     route: RoutePlan | None = None
     route_changes: int = 0
     alignment: DeviceFrameAlignment = field(default_factory=DeviceFrameAlignment)
+    aligned_at: float = float("-inf")
 
     def update_pose(self, pose: Pose, *, frame_ts: float, source: PoseSource) -> None:
         """Record a new position (from a localized frame or a pose report)."""
         self.pose, self.frame_ts, self.source = pose, frame_ts, source
         if source is PoseSource.FRAME:
             self.localized_at = time.monotonic()
+
+    def alignment_due(self, interval_s: float) -> bool:
+        """Whether a localized frame should feed the alignment now (at most once per ``interval_s``); marks it fed."""
+        now = time.monotonic()
+        if now - self.aligned_at < interval_s:
+            return False
+        self.aligned_at = now
+        return True
 
     def assign_route(self, route: RoutePlan) -> None:
         """Record the latest route, counting changes of exit."""

@@ -20,7 +20,7 @@ import httpx
 import msgpack
 import numpy as np
 from websockets.asyncio.client import connect
-from websockets.exceptions import ConnectionClosed
+from websockets.exceptions import ConnectionClosed, WebSocketException
 
 from evac.errors import EvacError
 from evac.trajectory import quaternion_xyzw
@@ -125,55 +125,81 @@ class Headset:
         return frame_message(self.recording, index) if mode == "frames" else pose_message(self.recording, index)
 
 
-async def stream_ws(headset: Headset, config: ReplayConfig, start: float, phase_s: float) -> None:
-    """Stream one headset over the WebSocket; a lost connection ends it and counts as an error."""
-    try:
-        await stream_ws_session(headset, config, start, phase_s)
-    except (ConnectionClosed, OSError, asyncio.TimeoutError) as err:
-        headset.stats.errors[f"connection: {type(err).__name__}"] += 1
+@dataclass
+class StartLine:
+    """Holds every headset until all have connected, then gives them one common start time."""
+
+    expected: int
+    arrived: int = 0
+    start: float = 0.0
+    go: asyncio.Event = field(default_factory=asyncio.Event)
+
+    async def wait(self) -> float:
+        """Arrive and wait for the others; the start time (event-loop clock)."""
+        self.arrived += 1
+        if self.arrived >= self.expected:
+            self.start = asyncio.get_running_loop().time() + 0.2
+            self.go.set()
+        await self.go.wait()
+        return self.start
 
 
-async def stream_ws_session(headset: Headset, config: ReplayConfig, start: float, phase_s: float) -> None:
-    """Send on ``/v1/stream`` on schedule; a reader task matches answers to messages by ``seq``."""
+async def stream_ws(headset: Headset, config: ReplayConfig, line: StartLine, phase_s: float) -> None:
+    """Stream one headset over the WebSocket; a refused or lost connection ends it and counts as an error."""
     url = config.server.replace("http", "ws", 1).rstrip("/") + "/v1/stream"
+    arrived = False
+    try:
+        async with connect(url, additional_headers={"Authorization": f"Bearer {headset.token}"}, compression=None,
+                           max_size=2**24, open_timeout=60) as websocket:
+            arrived = True
+            start = await line.wait()
+            await stream_ws_session(headset, config, websocket, start + phase_s)
+    except (WebSocketException, OSError, asyncio.TimeoutError) as err:
+        headset.stats.errors[f"connection: {type(err).__name__}"] += 1
+        if not arrived:
+            await line.wait()
+
+
+async def stream_ws_session(headset: Headset, config: ReplayConfig, websocket, start: float) -> None:
+    """Send on schedule from ``start``; a reader task matches answers to messages by ``seq``."""
     loop = asyncio.get_running_loop()
     sent_at: dict[int, float] = {}
-    async with connect(url, additional_headers={"Authorization": f"Bearer {headset.token}"}, compression=None,
-                       max_size=2**24, open_timeout=30) as websocket:
-        async def read_answers() -> None:
-            with contextlib.suppress(ConnectionClosed):
-                async for data in websocket:
-                    answer = msgpack.unpackb(data, raw=False)
-                    sent = sent_at.pop(answer.get("seq"), None)
-                    if sent is not None:
-                        headset.stats.record(answer, time.perf_counter() - sent)
 
-        reader = asyncio.create_task(read_answers())
-        kind = "frame" if config.mode == "frames" else "pose"
+    async def read_answers() -> None:
+        with contextlib.suppress(ConnectionClosed):
+            async for data in websocket:
+                answer = msgpack.unpackb(data, raw=False)
+                sent = sent_at.pop(answer.get("seq"), None)
+                if sent is not None:
+                    headset.stats.record(answer, time.perf_counter() - sent)
+
+    reader = asyncio.create_task(read_answers())
+    kind = "frame" if config.mode == "frames" else "pose"
+    try:
         for k in range(int(config.seconds * config.rate_hz)):
-            due = start + phase_s + k / config.rate_hz
-            await asyncio.sleep(max(0.0, due - loop.time()))
+            await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
             message = {"type": kind, "seq": k, **headset.message(config.mode, k / config.rate_hz)}
             sent_at[k] = time.perf_counter()
             await websocket.send(msgpack.packb(message, use_bin_type=True))
             headset.stats.sent += 1
         deadline = loop.time() + DRAIN_TIMEOUT_S
-        while sent_at and loop.time() < deadline:
+        while sent_at and not reader.done() and loop.time() < deadline:
             await asyncio.sleep(0.05)
+    finally:
         reader.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await reader
 
 
-async def stream_http(headset: Headset, config: ReplayConfig, start: float, phase_s: float,
+async def stream_http(headset: Headset, config: ReplayConfig, line: StartLine, phase_s: float,
                       http: httpx.AsyncClient) -> None:
     """POST one message per slot (never two at once from one headset)."""
     loop = asyncio.get_running_loop()
     headers = {"Authorization": f"Bearer {headset.token}"}
+    start = await line.wait() + phase_s
     k = 0
     while k < int(config.seconds * config.rate_hz):
-        due = start + phase_s + k / config.rate_hz
-        await asyncio.sleep(max(0.0, due - loop.time()))
+        await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
         message = headset.message(config.mode, k / config.rate_hz)
         sent = time.perf_counter()
         headset.stats.sent += 1
@@ -185,7 +211,7 @@ async def stream_http(headset: Headset, config: ReplayConfig, start: float, phas
         answer = response.json() if response.status_code == 200 else {
             "type": "throttle" if response.status_code == 503 else "error", "status": response.status_code}
         headset.stats.record(answer, time.perf_counter() - sent)
-        k = max(k + 1, int((loop.time() - start - phase_s) * config.rate_hz))  # skip slots already missed
+        k = max(k + 1, int((loop.time() - start) * config.rate_hz))  # skip slots already missed
 
 
 async def post_message(http: httpx.AsyncClient, mode: str, message: dict, headers: dict) -> httpx.Response:
@@ -198,15 +224,12 @@ async def post_message(http: httpx.AsyncClient, mode: str, message: dict, header
     return await http.post("/v1/poses", headers=headers, json=message)
 
 
-async def register(http: httpx.AsyncClient, count: int, *, name: str) -> list[str]:
-    """Register ``count`` headsets; their tokens."""
-    tokens = []
-    for number in range(count):
-        response = await http.post("/v1/clients", json={"name": f"{name} {number}"})
-        if response.status_code != 200:
-            raise ReplayError(f"registration refused: HTTP {response.status_code} {response.text[:200]}")
-        tokens.append(response.json()["token"])
-    return tokens
+async def register(http: httpx.AsyncClient, name: str) -> str:
+    """Register one headset; its token."""
+    response = await http.post("/v1/clients", json={"name": name})
+    if response.status_code != 200:
+        raise ReplayError(f"registration refused: HTTP {response.status_code} {response.text[:200]}")
+    return response.json()["token"]
 
 
 async def server_rss_mb(http: httpx.AsyncClient) -> float | None:
@@ -227,22 +250,21 @@ async def run_replay(config: ReplayConfig) -> dict:
     limits = httpx.Limits(max_connections=config.clients + 4, max_keepalive_connections=config.clients + 4)
     async with httpx.AsyncClient(base_url=config.server, limits=limits, timeout=30.0) as http:
         try:
-            tokens = await register(http, config.clients, name=config.name)
+            tokens = await asyncio.gather(*(register(http, f"{config.name} {i}") for i in range(config.clients)))
         except httpx.HTTPError as err:
             raise ReplayError(f"cannot reach the server at {config.server}: {err}") from None
         headsets = [Headset(recording=recordings[i % len(recordings)], token=token,
                             offset_s=(i * GOLDEN % 1.0) * recordings[i % len(recordings)].duration_s)
                     for i, token in enumerate(tokens)]
         rss_before = await server_rss_mb(http)
-        start = asyncio.get_running_loop().time() + 0.5
+        line = StartLine(expected=len(headsets))
         phases = [(i * GOLDEN % 1.0) / config.rate_hz for i in range(len(headsets))]
         if config.transport == "ws":
-            runs = [stream_ws(h, config, start, p) for h, p in zip(headsets, phases)]
+            runs = [stream_ws(h, config, line, p) for h, p in zip(headsets, phases)]
         else:
-            runs = [stream_http(h, config, start, p, http) for h, p in zip(headsets, phases)]
-        began = time.perf_counter()
+            runs = [stream_http(h, config, line, p, http) for h, p in zip(headsets, phases)]
         await asyncio.gather(*runs)
-        elapsed = time.perf_counter() - began
+        elapsed = asyncio.get_running_loop().time() - line.start
         rss_after = await server_rss_mb(http)
     return summarise(config, [h.stats for h in headsets], elapsed_s=elapsed,
                      rss_mb={"start": rss_before, "end": rss_after})

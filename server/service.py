@@ -123,7 +123,7 @@ class EvacService:
         if localized.success:
             self.accept_pose(client, Pose.from_matrix(localized.pose), frame_ts=upload.timestamp,
                              source=PoseSource.FRAME)
-            if upload.device_pose is not None:
+            if upload.device_pose is not None and client.alignment_due(self.config.alignment_interval_s):
                 await asyncio.to_thread(client.alignment.add, upload.device_pose, localized.pose)
         return self.reply(client, success=localized.success, frame_ts=upload.timestamp)
 

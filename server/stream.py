@@ -19,7 +19,7 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 
 import msgpack
-from fastapi import WebSocket
+from fastapi import WebSocket, WebSocketDisconnect
 
 from server.errors import BadImage, InvalidInput, Overloaded, RequestError, Unauthorized
 from server.messages import FrameUpload, parse_frame_upload, parse_pose_report
@@ -137,9 +137,12 @@ class StreamSession:
         await self.send(message, kind, received, status=error.status)
 
     async def send(self, message: dict, kind: str, received: float, *, status: int = 200) -> None:
-        """Send one answer and time it from the message's arrival."""
+        """Send one answer and time it from the message's arrival (nothing when the client has gone)."""
         async with self.send_lock:
-            await self.websocket.send_bytes(pack(message))
+            try:
+                await self.websocket.send_bytes(pack(message))
+            except (WebSocketDisconnect, RuntimeError):  # closed meanwhile: the reader loop ends the session
+                return
         self.service.metrics.observe_request(kind, time.perf_counter() - received, status)
 
 

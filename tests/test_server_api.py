@@ -28,7 +28,7 @@ MAX_IMAGE_BYTES = 400_000
 def server(small_yaml, query_footage):
     """One oracle worker with a queue of one frame, so a second concurrent frame overloads it."""
     with oracle_server(small_yaml, query_footage, delay_s=DELAY_S, workers=1, queue_per_worker=1,
-                       max_image_bytes=MAX_IMAGE_BYTES) as url:
+                       max_image_bytes=MAX_IMAGE_BYTES, alignment_interval_s=0.0) as url:
         yield url
 
 
