@@ -44,11 +44,35 @@ def hash_unit(ix: np.ndarray, iy: np.ndarray, seed: np.ndarray | int) -> np.ndar
 
 
 _MASK = 0xFFFFFFFF
+OCTAVE_SALT = 7919
+"""Seed offset between successive octaves."""
+
+
+@numba.njit(cache=True)
+def octave_angle(octave):
+    """Turn (rad) of isotropic octave number ``octave``, so lattices of octaves never line up."""
+    return 0.6 + 1.3 * octave
 
 
 @numba.njit(cache=True, inline="always")
-def _corner(ix: int, iy: int, seed: int) -> float:
-    """Uniform [0, 1) value of one lattice corner: the same hash as :func:`hash_u32`."""
+def octave_fade(footprint: float, cell: float) -> float:
+    """Weight in [0, 1] of an octave of ``cell`` metres for a pixel of ``footprint`` metres (compiled).
+
+    1 while the pixel is smaller than a third of a cell, 0 once it covers a whole cell.
+    """
+    weight = min(max(1.5 - footprint * 1.5 / cell, 0.0), 1.0)
+    return weight * weight
+
+
+@numba.njit(cache=True, inline="always")
+def edge_coverage(distance: float, half_width: float, footprint: float) -> float:
+    """Antialiased coverage (compiled) of a line of ``half_width`` m at ``distance`` m for a pixel footprint."""
+    return min(max((half_width - distance) / max(footprint, 1e-4) + 0.5, 0.0), 1.0)
+
+
+@numba.njit(cache=True, inline="always")
+def hash_at(ix: int, iy: int, seed: int) -> float:
+    """Uniform [0, 1) value of one lattice point (compiled): the same hash as :func:`hash_unit`."""
     h = ((ix & _MASK) * 0x8DA6B343 + (iy & _MASK) * 0xD8163841 + seed * 0xCB1AB31F) & _MASK
     h ^= h >> 16
     h = (h * 0x7FEB352D) & _MASK
@@ -64,8 +88,8 @@ def value_at(x: float, y: float, seed: int) -> float:
     tx = tx * tx * (3.0 - 2.0 * tx)
     ty = ty * ty * (3.0 - 2.0 * ty)
     ix, iy = int(fx), int(fy)
-    a, b = _corner(ix, iy, seed), _corner(ix + 1, iy, seed)
-    c, d = _corner(ix, iy + 1, seed), _corner(ix + 1, iy + 1, seed)
+    a, b = hash_at(ix, iy, seed), hash_at(ix + 1, iy, seed)
+    c, d = hash_at(ix, iy + 1, seed), hash_at(ix + 1, iy + 1, seed)
     bottom = a + (b - a) * tx
     return bottom + (c + (d - c) * tx - bottom) * ty
 
@@ -76,17 +100,22 @@ def _value_noise(u, v, seed, inv_u, inv_v, out):  # pragma: no cover - compiled
         out[i] = value_at(u[i] * inv_u, v[i] * inv_v, np.int64(seed[i]))
 
 
+@numba.njit(cache=True, inline="always")
+def octave_at(u: float, v: float, seed: int, footprint: float, cell: float, aspect: float, amplitude: float,
+              cos_turn: float, sin_turn: float) -> float:
+    """One signed, footprint-faded octave of value noise on coordinates turned by an angle (compiled)."""
+    x = (cos_turn * u - sin_turn * v) / cell
+    y = (sin_turn * u + cos_turn * v) / (cell * aspect)
+    return octave_fade(footprint, cell) * amplitude * (2.0 * value_at(x, y, seed) - 1.0)
+
+
 @numba.njit(cache=True)
 def _fractal(u, v, seed, footprint, cells, amplitudes, aspect, turns, out):  # pragma: no cover - compiled
     out[:] = 0.0
     for k in range(cells.shape[0]):  # octave outside, pixels inside: the inner loop vectorises
-        inv_u, inv_v, fade_scale = 1.0 / cells[k], 1.0 / (cells[k] * aspect), 1.5 / cells[k]
-        c, s, amplitude, salt = turns[k, 0], turns[k, 1], amplitudes[k], 7919 * k
         for i in range(u.shape[0]):
-            fade = min(max(1.5 - footprint[i] * fade_scale, 0.0), 1.0)
-            x = (c * u[i] - s * v[i]) * inv_u
-            y = (s * u[i] + c * v[i]) * inv_v
-            out[i] += fade * fade * amplitude * (2.0 * value_at(x, y, np.int64(seed[i]) + salt) - 1.0)
+            out[i] += octave_at(u[i], v[i], np.int64(seed[i]) + OCTAVE_SALT * k, footprint[i], cells[k], aspect,
+                                amplitudes[k], turns[k, 0], turns[k, 1])
 
 
 def value_noise(u: np.ndarray, v: np.ndarray, seed: np.ndarray | int, *, cell: float,
@@ -116,7 +145,7 @@ def fractal(u: np.ndarray, v: np.ndarray, seed: np.ndarray, footprint: np.ndarra
     """
     cells = np.array([c for c, _ in octaves], dtype=np.float64)
     amplitudes = np.array([a for _, a in octaves], dtype=np.float64)
-    angles = 0.6 + 1.3 * np.arange(len(octaves)) if aspect == 1.0 else np.zeros(len(octaves))
+    angles = octave_angle(np.arange(len(octaves))) if aspect == 1.0 else np.zeros(len(octaves))
     turns = np.column_stack([np.cos(angles), np.sin(angles)])
     out = np.empty(len(u), dtype=np.float32)
     seeds = np.broadcast_to(np.asarray(seed, dtype=np.uint32), np.shape(u))
@@ -124,24 +153,3 @@ def fractal(u: np.ndarray, v: np.ndarray, seed: np.ndarray, footprint: np.ndarra
              np.ascontiguousarray(seeds), np.ascontiguousarray(footprint, dtype=np.float32), cells, amplitudes,
              float(aspect), turns, out)
     return out
-
-
-@numba.njit(cache=True, inline="always")
-def octave_fade(footprint: float, cell: float) -> float:
-    """Weight in [0, 1] of an octave of ``cell`` metres for a pixel of ``footprint`` metres (compiled).
-
-    1 while the pixel is smaller than a third of a cell, 0 once it covers a whole cell.
-    """
-    weight = min(max(1.5 - footprint * 1.5 / cell, 0.0), 1.0)
-    return weight * weight
-
-
-@numba.njit(cache=True, inline="always")
-def edge_coverage(distance: float, half_width: float, footprint: float) -> float:
-    """Scalar :func:`line_coverage` for compiled painters."""
-    return min(max((half_width - distance) / max(footprint, 1e-4) + 0.5, 0.0), 1.0)
-
-
-def line_coverage(distance: np.ndarray, half_width: float, footprint: np.ndarray) -> np.ndarray:
-    """Antialiased coverage of a line of ``half_width`` m at ``distance`` m for a pixel footprint."""
-    return np.clip((half_width - distance) / np.maximum(footprint, 1e-4) + 0.5, 0.0, 1.0)

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 import open3d as o3d
 
@@ -91,30 +92,53 @@ class Renderer:
 
     def render(self, pose: np.ndarray) -> Frame:
         """Render the view from a camera-to-world pose (4x4, OpenCV camera axes)."""
-        rotation = np.asarray(pose[:3, :3], dtype=np.float32)
         centre = np.asarray(pose[:3, 3], dtype=np.float32)
-        directions = np.einsum("ij,kj->ik", self.rays, rotation)  # not BLAS: its threads spin under load
-        query = np.empty((len(directions), 6), dtype=np.float32)
-        query[:, :3] = centre
-        query[:, 3:] = directions
-        result = self.scene.cast_rays(o3d.core.Tensor(query))
-        t_hit = result["t_hit"].numpy()
-        hit = np.isfinite(t_hit)
-        distance = np.where(hit, t_hit, 0.0).astype(np.float32)
-        surface = self.building.tri_surface[np.where(hit, result["primitive_ids"].numpy(), 0)]
-        cosine = np.abs(np.einsum("ij,ij->i", directions, result["primitive_normals"].numpy()))
-        footprint = distance * self.pixel_angle / np.maximum(cosine, MIN_GRAZING_COS)
-        points = centre + directions * distance[:, None]
-        paint = shade(self.building, self.materials, Hits(points, surface, footprint))
+        query = np.empty((len(self.rays), 6), dtype=np.float32)
+        _world_rays(self.rays, np.asarray(pose[:3, :3], dtype=np.float32), centre, query)
+        result = self.scene.cast_rays(o3d.core.Tensor.from_numpy(query))
+        n = len(query)
+        points, footprint = np.empty((n, 3), np.float32), np.empty(n, np.float32)
+        surface, depth = np.empty(n, np.int32), np.empty(n, np.float32)
+        _surface_hits(query, result["t_hit"].numpy(), result["primitive_ids"].numpy(),
+                      result["primitive_normals"].numpy(), self.pixel_angle, self.rays[:, 2],
+                      self.building.tri_surface, MIN_GRAZING_COS, points, surface, footprint, depth)
+        hit = surface >= 0
+        paint = shade(self.building, self.materials, Hits(points, np.maximum(surface, 0), footprint))
         colour = paint.colour(self.materials.palette)
-        wall = np.flatnonzero(hit & (self.building.kind[surface] == SurfaceKind.WALL))
+        wall = np.flatnonzero(hit & (self.building.kind[np.maximum(surface, 0)] == SurfaceKind.WALL))
         self.decals.paint(colour, wall, surface[wall], paint.u[wall], points[wall, 2], footprint[wall],
                           paint.tone[wall])
-        colour[~hit] = sky(directions[~hit, 2])
+        colour[~hit] = sky(query[~hit, 5])
         shape = (self.camera.height, self.camera.width)
         linear = np.clip(colour, 0.0, 1.0).reshape(*shape, 3)
-        depth = np.where(hit, t_hit * self.rays[:, 2], np.inf).astype(np.float32).reshape(shape)
-        return Frame(image=to_bgr8(linear), depth=depth, linear=linear)
+        return Frame(image=to_bgr8(linear), depth=depth.reshape(shape), linear=linear)
+
+
+@numba.njit(cache=True)
+def _world_rays(rays, rotation, centre, query):  # pragma: no cover - compiled
+    """Fill the (n, 6) ray query: camera centre and camera rays turned into the world."""
+    for i in range(rays.shape[0]):
+        for k in range(3):
+            query[i, k] = centre[k]
+            query[i, 3 + k] = rotation[k, 0] * rays[i, 0] + rotation[k, 1] * rays[i, 1] + rotation[k, 2] * rays[i, 2]
+
+
+@numba.njit(cache=True)
+def _surface_hits(query, t_hit, primitive, normals, pixel_angle, ray_z, tri_surface, min_cos,
+                  points, surface, footprint, depth):  # pragma: no cover - compiled
+    """Hit points, surface ids (-1: nothing hit), pixel footprints (m) and z-depths of the cast rays."""
+    for i in range(query.shape[0]):
+        t = t_hit[i]
+        if not np.isfinite(t):
+            surface[i], footprint[i], depth[i] = -1, 0.0, np.inf
+            points[i, 0], points[i, 1], points[i, 2] = query[i, 0], query[i, 1], query[i, 2]
+            continue
+        cosine = abs(query[i, 3] * normals[i, 0] + query[i, 4] * normals[i, 1] + query[i, 5] * normals[i, 2])
+        surface[i] = tri_surface[primitive[i]]
+        footprint[i] = t * pixel_angle[i] / max(cosine, min_cos)
+        depth[i] = t * ray_z[i]
+        for k in range(3):
+            points[i, k] = query[i, k] + query[i, 3 + k] * t
 
 
 def to_bgr8(linear: np.ndarray) -> np.ndarray:

@@ -15,7 +15,8 @@ import numpy as np
 
 from synth.building import Building, SurfaceKind
 from synth.materials import ROOM_STRIDE, Materials, RoomColour, SharedColour
-from synth.noise import edge_coverage, fractal, hash_unit, line_coverage, octave_fade, value_at
+from synth.noise import (OCTAVE_SALT, edge_coverage, fractal, hash_at, octave_angle, octave_at, octave_fade,
+                         value_at)
 
 SKIRTING_HEIGHT = 0.1
 FRAME_WIDTH = 0.08
@@ -40,11 +41,6 @@ class Hits:
 
     def subset(self, index: np.ndarray) -> "Hits":
         return Hits(self.point[index], self.surface[index], self.footprint[index])
-
-
-def signed(noise: np.ndarray) -> np.ndarray:
-    """Map noise in [0, 1) to [-1, 1)."""
-    return 2.0 * noise - 1.0
 
 
 @dataclass
@@ -137,7 +133,7 @@ def _paint_walls(p, surface, footprint, u_axis, normal, seed, room_of, door_lo, 
                  dado_height, door_height, wall_height, stride, paint_entry, dado_entry, rail_entry,
                  frame_colour, skirting_colour, base, over, alpha, tone, u_out):  # pragma: no cover
     """Per wall point: palette blend and tone (see _wall)."""
-    turn_c, turn_s = np.cos(0.6), np.sin(0.6)
+    turn_c, turn_s = np.cos(octave_angle(0)), np.sin(octave_angle(0))
     for i in range(surface.shape[0]):
         s, w, v = surface[i], footprint[i], p[i, 2]
         u = p[i, 0] * u_axis[s, 0] + p[i, 1] * u_axis[s, 1]
@@ -146,8 +142,8 @@ def _paint_walls(p, surface, footprint, u_axis, normal, seed, room_of, door_lo, 
         base[i] = stride * room + (dado_entry if v < dado else paint_entry)
         # one mid-scale noise serves as plaster mottling and, thresholded, as scuff marks
         mid = value_at(u * (1.0 / SCUFF_CELL), v * (2.0 / SCUFF_CELL), np.int64(seed[s]))
-        fine = value_at((turn_c * u - turn_s * v) * 100.0, (turn_s * u + turn_c * v) * 100.0, np.int64(seed[s]))
-        shade = 1.0 + 0.05 * octave_fade(w, SCUFF_CELL) * (2 * mid - 1) + 0.06 * octave_fade(w, 0.01) * (2 * fine - 1)
+        shade = (1.0 + 0.05 * octave_fade(w, SCUFF_CELL) * (2 * mid - 1)
+                 + octave_at(u, v, np.int64(seed[s]), w, 0.01, 1.0, 0.06, turn_c, turn_s))
         low = min(max(1.3 - v / 1.1, 0.35), 1.0)
         shade *= 1.0 - 0.3 * min(max((mid * low - 0.7) * 9.0, 0.0), 1.0)
         rail = edge_coverage(abs(v - dado), 0.012, w) if dado > 0 else 0.0
@@ -173,42 +169,86 @@ def _paint_walls(p, surface, footprint, u_axis, normal, seed, room_of, door_lo, 
 
 def _floor(building: Building, materials: Materials, hits: Hits) -> Paint:
     """Tiles with per-tile tone, grout lines, terrazzo flecks and wear; paving outside."""
-    p, w = hits.point, hits.footprint
-    x, y = p[:, 0], p[:, 1]
-    room = building.room_at(p[:, :2]) + 1
-    seed = building.seed[hits.surface]
-    size = materials.tile[room]
-    gx, gy = x / size, y / size
-    ix, iy = np.floor(gx), np.floor(gy)
-    edge = np.minimum(np.minimum(gx - ix, 1 - gx + ix), np.minimum(gy - iy, 1 - gy + iy)) * size
-    tile_tone = 1.0 + 0.16 * signed(hash_unit(ix, iy, seed + room.astype(np.uint32)))
-    flecks = fractal(x, y, seed, w, ((0.03, 0.07), (0.008, 0.12)))
-    base = materials.room_colour(room, RoomColour.FLOOR)
-    over = materials.room_colour(room, RoomColour.GROUT)
-    alpha = line_coverage(edge, 0.003, w)
-    outside = (room == 0) & ~building.plan.is_free(p[:, :2])
-    base[outside] = materials.shared(SharedColour.PAVING)
-    alpha[outside] = 0.0
-    tile_tone[outside] = 1.0
-    return Paint(base, over, alpha, tile_tone + flecks)
+    paint, p = _blank(hits), np.ascontiguousarray(hits.point, dtype=np.float32)
+    plan = building.plan
+    _paint_floor(p, np.ascontiguousarray(hits.footprint, dtype=np.float32), int(building.seed[hits.surface[0]]),
+                 building.room_of_cell, plan.free, plan.origin[0], plan.origin[1], plan.resolution,
+                 materials.tile, ROOM_STRIDE, int(RoomColour.FLOOR), int(RoomColour.GROUT),
+                 materials.shared(SharedColour.PAVING), paint.base, paint.over, paint.alpha, paint.tone)
+    return paint
 
 
 def _ceiling(building: Building, materials: Materials, hits: Hits) -> Paint:
     """Suspended ceiling: fissured mineral tiles on a T-bar grid, some tiles light panels."""
-    p, w = hits.point, hits.footprint
-    x, y = p[:, 0], p[:, 1]
-    seed = building.seed[hits.surface]
-    room = building.room_at(p[:, :2]) + 1
-    gx, gy = x * np.float32(1 / CEILING_TILE), y * np.float32(1 / CEILING_TILE)
-    ix, iy = np.floor(gx).astype(np.int32), np.floor(gy).astype(np.int32)
-    fx, fy = gx - ix, gy - iy
-    edge = np.minimum(np.minimum(fx, 1 - fx), np.minimum(fy, 1 - fy)) * CEILING_TILE
-    tone = 1.0 + 0.05 * signed(hash_unit(ix, iy, seed)) + fractal(x, y, seed, w, ((0.04, 0.04), (0.01, 0.09)))
-    offset = materials.light_offset[room]
-    light = ((ix + offset[:, 0]) % 3 == 0) & ((iy + offset[:, 1]) % 4 == 0) & (room > 0)
-    louvre = line_coverage(np.abs(((fx * 4) % 1) - 0.5) * (CEILING_TILE / 4), 0.004, w)
-    base = np.where(light, materials.shared(SharedColour.LIGHT), materials.shared(SharedColour.CEILING))
-    tone = np.where(light, 1.0 - 0.25 * louvre, tone)
-    alpha = line_coverage(edge, 0.012, w)
-    n = len(p)
-    return Paint(base.astype(np.int32), np.full(n, materials.shared(SharedColour.T_BAR), np.int32), alpha, tone)
+    paint, p = _blank(hits), np.ascontiguousarray(hits.point, dtype=np.float32)
+    plan = building.plan
+    _paint_ceiling(p, np.ascontiguousarray(hits.footprint, dtype=np.float32), int(building.seed[hits.surface[0]]),
+                   building.room_of_cell, plan.origin[0], plan.origin[1], plan.resolution, materials.light_offset,
+                   materials.shared(SharedColour.CEILING), materials.shared(SharedColour.LIGHT),
+                   materials.shared(SharedColour.T_BAR), paint.base, paint.over, paint.alpha, paint.tone)
+    return paint
+
+
+def _blank(hits: Hits) -> Paint:
+    n = len(hits.surface)
+    return Paint(np.empty(n, np.int32), np.empty(n, np.int32), np.empty(n, np.float32), np.empty(n, np.float32))
+
+
+@numba.njit(cache=True, inline="always")
+def _cell(x, y, x0, y0, resolution, rows, cols):
+    """(row, col) of a world point on the grid (row 0 at the top), or (-1, -1) off the map."""
+    col = int(np.floor((x - x0) / resolution))
+    row = rows - 1 - int(np.floor((y - y0) / resolution))
+    if row < 0 or row >= rows or col < 0 or col >= cols:
+        return -1, -1
+    return row, col
+
+
+@numba.njit(cache=True)
+def _paint_floor(p, footprint, seed, room_of_cell, free, x0, y0, resolution, tile, stride, floor_entry,
+                 grout_entry, paving, base, over, alpha, tone):  # pragma: no cover - compiled
+    rows, cols = room_of_cell.shape
+    c0, s0 = np.cos(octave_angle(0)), np.sin(octave_angle(0))
+    c1, s1 = np.cos(octave_angle(1)), np.sin(octave_angle(1))
+    for i in range(p.shape[0]):
+        x, y, w = p[i, 0], p[i, 1], footprint[i]
+        row, col = _cell(x, y, x0, y0, resolution, rows, cols)
+        room = room_of_cell[row, col] + 1 if row >= 0 else 0
+        flecks = (octave_at(x, y, seed, w, 0.03, 1.0, 0.07, c0, s0)
+                  + octave_at(x, y, seed + OCTAVE_SALT, w, 0.008, 1.0, 0.12, c1, s1))
+        if room == 0 and (row < 0 or not free[row, col]):  # outside the building: paving
+            base[i], over[i], alpha[i], tone[i] = paving, paving, 0.0, 1.0 + flecks
+            continue
+        size = tile[room]
+        gx, gy = x / size, y / size
+        ix, iy = np.floor(gx), np.floor(gy)
+        edge = min(gx - ix, 1 - gx + ix, gy - iy, 1 - gy + iy) * size
+        base[i] = stride * room + floor_entry
+        over[i] = stride * room + grout_entry
+        alpha[i] = edge_coverage(edge, 0.003, w)
+        tone[i] = 1.0 + 0.16 * (2 * hash_at(int(ix), int(iy), seed + room) - 1) + flecks
+
+
+@numba.njit(cache=True)
+def _paint_ceiling(p, footprint, seed, room_of_cell, x0, y0, resolution, light_offset, tile_colour,
+                   light_colour, bar_colour, base, over, alpha, tone):  # pragma: no cover - compiled
+    rows, cols = room_of_cell.shape
+    c0, s0 = np.cos(octave_angle(0)), np.sin(octave_angle(0))
+    c1, s1 = np.cos(octave_angle(1)), np.sin(octave_angle(1))
+    for i in range(p.shape[0]):
+        x, y, w = p[i, 0], p[i, 1], footprint[i]
+        row, col = _cell(x, y, x0, y0, resolution, rows, cols)
+        room = room_of_cell[row, col] + 1 if row >= 0 else 0
+        gx, gy = x / CEILING_TILE, y / CEILING_TILE
+        ix, iy = int(np.floor(gx)), int(np.floor(gy))
+        fx, fy = gx - ix, gy - iy
+        over[i] = bar_colour
+        alpha[i] = edge_coverage(min(fx, 1 - fx, fy, 1 - fy) * CEILING_TILE, 0.012, w)
+        if room > 0 and (ix + light_offset[room, 0]) % 3 == 0 and (iy + light_offset[room, 1]) % 4 == 0:
+            louvre = edge_coverage(abs((fx * 4) % 1 - 0.5) * (CEILING_TILE / 4), 0.004, w)
+            base[i], tone[i] = light_colour, 1.0 - 0.25 * louvre
+        else:
+            base[i] = tile_colour
+            tone[i] = (1.0 + 0.05 * (2 * hash_at(ix, iy, seed) - 1)
+                       + octave_at(x, y, seed, w, 0.04, 1.0, 0.04, c0, s0)
+                       + octave_at(x, y, seed + OCTAVE_SALT, w, 0.01, 1.0, 0.09, c1, s1))
