@@ -174,7 +174,7 @@ def _floor(building: Building, materials: Materials, hits: Hits) -> Paint:
     _paint_floor(p, np.ascontiguousarray(hits.footprint, dtype=np.float32), int(building.seed[hits.surface[0]]),
                  building.room_of_cell, plan.free, plan.origin[0], plan.origin[1], plan.resolution,
                  materials.tile, ROOM_STRIDE, int(RoomColour.FLOOR), int(RoomColour.GROUT),
-                 materials.shared(SharedColour.PAVING), paint.base, paint.over, paint.alpha, paint.tone)
+                 materials.shared(SharedColour.PAVING), _TURNS, paint.base, paint.over, paint.alpha, paint.tone)
     return paint
 
 
@@ -185,7 +185,7 @@ def _ceiling(building: Building, materials: Materials, hits: Hits) -> Paint:
     _paint_ceiling(p, np.ascontiguousarray(hits.footprint, dtype=np.float32), int(building.seed[hits.surface[0]]),
                    building.room_of_cell, plan.origin[0], plan.origin[1], plan.resolution, materials.light_offset,
                    materials.shared(SharedColour.CEILING), materials.shared(SharedColour.LIGHT),
-                   materials.shared(SharedColour.T_BAR), paint.base, paint.over, paint.alpha, paint.tone)
+                   materials.shared(SharedColour.T_BAR), _TURNS, paint.base, paint.over, paint.alpha, paint.tone)
     return paint
 
 
@@ -194,28 +194,35 @@ def _blank(hits: Hits) -> Paint:
     return Paint(np.empty(n, np.int32), np.empty(n, np.int32), np.empty(n, np.float32), np.empty(n, np.float32))
 
 
+_TURNS = np.array([[np.cos(octave_angle(k)), np.sin(octave_angle(k))] for k in range(2)])
+"""Turns of the first two isotropic octaves (see :func:`synth.noise.fractal`)."""
+
+
 @numba.njit(cache=True, inline="always")
-def _cell(x, y, x0, y0, resolution, rows, cols):
-    """(row, col) of a world point on the grid (row 0 at the top), or (-1, -1) off the map."""
+def _grid_room(x, y, room_of_cell, x0, y0, resolution):
+    """(room index = label + 1, row, col) under a world point; (0, -1, -1) off the map."""
+    rows, cols = room_of_cell.shape
     col = int(np.floor((x - x0) / resolution))
     row = rows - 1 - int(np.floor((y - y0) / resolution))
     if row < 0 or row >= rows or col < 0 or col >= cols:
-        return -1, -1
-    return row, col
+        return 0, -1, -1
+    return room_of_cell[row, col] + 1, row, col
+
+
+@numba.njit(cache=True, inline="always")
+def _detail(x, y, seed, w, fine, fine_amplitude, finer, finer_amplitude, turns):
+    """Two isotropic octaves, as :func:`synth.noise.fractal` sums them."""
+    return (octave_at(x, y, seed, w, fine, 1.0, fine_amplitude, turns[0, 0], turns[0, 1])
+            + octave_at(x, y, seed + OCTAVE_SALT, w, finer, 1.0, finer_amplitude, turns[1, 0], turns[1, 1]))
 
 
 @numba.njit(cache=True)
 def _paint_floor(p, footprint, seed, room_of_cell, free, x0, y0, resolution, tile, stride, floor_entry,
-                 grout_entry, paving, base, over, alpha, tone):  # pragma: no cover - compiled
-    rows, cols = room_of_cell.shape
-    c0, s0 = np.cos(octave_angle(0)), np.sin(octave_angle(0))
-    c1, s1 = np.cos(octave_angle(1)), np.sin(octave_angle(1))
+                 grout_entry, paving, turns, base, over, alpha, tone):  # pragma: no cover - compiled
     for i in range(p.shape[0]):
         x, y, w = p[i, 0], p[i, 1], footprint[i]
-        row, col = _cell(x, y, x0, y0, resolution, rows, cols)
-        room = room_of_cell[row, col] + 1 if row >= 0 else 0
-        flecks = (octave_at(x, y, seed, w, 0.03, 1.0, 0.07, c0, s0)
-                  + octave_at(x, y, seed + OCTAVE_SALT, w, 0.008, 1.0, 0.12, c1, s1))
+        room, row, col = _grid_room(x, y, room_of_cell, x0, y0, resolution)
+        flecks = _detail(x, y, seed, w, 0.03, 0.07, 0.008, 0.12, turns)
         if room == 0 and (row < 0 or not free[row, col]):  # outside the building: paving
             base[i], over[i], alpha[i], tone[i] = paving, paving, 0.0, 1.0 + flecks
             continue
@@ -231,14 +238,10 @@ def _paint_floor(p, footprint, seed, room_of_cell, free, x0, y0, resolution, til
 
 @numba.njit(cache=True)
 def _paint_ceiling(p, footprint, seed, room_of_cell, x0, y0, resolution, light_offset, tile_colour,
-                   light_colour, bar_colour, base, over, alpha, tone):  # pragma: no cover - compiled
-    rows, cols = room_of_cell.shape
-    c0, s0 = np.cos(octave_angle(0)), np.sin(octave_angle(0))
-    c1, s1 = np.cos(octave_angle(1)), np.sin(octave_angle(1))
+                   light_colour, bar_colour, turns, base, over, alpha, tone):  # pragma: no cover - compiled
     for i in range(p.shape[0]):
         x, y, w = p[i, 0], p[i, 1], footprint[i]
-        row, col = _cell(x, y, x0, y0, resolution, rows, cols)
-        room = room_of_cell[row, col] + 1 if row >= 0 else 0
+        room, _, _ = _grid_room(x, y, room_of_cell, x0, y0, resolution)
         gx, gy = x / CEILING_TILE, y / CEILING_TILE
         ix, iy = int(np.floor(gx)), int(np.floor(gy))
         fx, fy = gx - ix, gy - iy
@@ -249,6 +252,5 @@ def _paint_ceiling(p, footprint, seed, room_of_cell, x0, y0, resolution, light_o
             base[i], tone[i] = light_colour, 1.0 - 0.25 * louvre
         else:
             base[i] = tile_colour
-            tone[i] = (1.0 + 0.05 * (2 * hash_at(ix, iy, seed) - 1)
-                       + octave_at(x, y, seed, w, 0.04, 1.0, 0.04, c0, s0)
-                       + octave_at(x, y, seed + OCTAVE_SALT, w, 0.01, 1.0, 0.09, c1, s1))
+            tone[i] = 1.0 + 0.05 * (2 * hash_at(ix, iy, seed) - 1) + _detail(x, y, seed, w, 0.04, 0.04, 0.01, 0.09,
+                                                                             turns)
