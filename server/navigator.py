@@ -1,7 +1,7 @@
 """The master's routing state: live density map, cost-to-go field on a fixed tick, routes per position.
 
 Routes are read off the latest field. Per request that is cheap: the walk from the client's cell is
-followed (a few microseconds), the ETA comes from a per-tick ETA field, and the line-of-sight
+followed (a few microseconds), the ETA is the sum of per-tick move times along it, and the line-of-sight
 waypoints of the client's previous route are reused when the client is still on that route and the
 field still sends it the same way (one sight-line check instead of simplifying the whole walk).
 """
@@ -48,31 +48,26 @@ class RoutePlan:
     eta_s: float
 
 
-def eta_field(graph: GridGraph, field: CostField, crowd: np.ndarray, *,
-              model: WalkingModel = WalkingModel()) -> np.ndarray:
-    """Walking time from every node to its exit along the field, by pointer jumping over ``next_node``.
+def step_times(graph: GridGraph, field: CostField, crowd: np.ndarray, *,
+               model: WalkingModel = WalkingModel()) -> np.ndarray:
+    """Seconds of every node's move to its next node on the field (0 at exits and where unreachable).
 
-    Each move costs ``length / speed(crowd density of the cell entered)``, as :func:`routing.eta.walk_eta_s`;
-    unreachable nodes get inf.
+    A move costs ``length / speed(crowd density of the cell entered)``, as in :func:`routing.eta.walk_eta_s`,
+    so a route's ETA is the sum over its walk.
     """
-    nodes = np.arange(graph.nodes)
-    moving = field.next_node >= 0
-    ahead = np.where(moving, field.next_node, nodes)
-    step = np.zeros(graph.nodes)
-    length = np.linalg.norm(graph.node_xy(nodes[moving]) - graph.node_xy(ahead[moving]), axis=1)
-    step[moving] = length / model.speed(crowd[ahead[moving]])
-    while not np.array_equal(ahead[ahead], ahead):
-        step = step + step[ahead]
-        ahead = ahead[ahead]
-    step = step + step[ahead]  # the last jump's remainder (zero at exits)
-    return np.where(field.exit_index >= 0, step, np.inf)
+    moving = np.flatnonzero(field.next_node >= 0)
+    ahead = field.next_node[moving]
+    offsets = graph.cell_rc[ahead] - graph.cell_rc[moving]
+    times = np.zeros(graph.nodes)
+    times[moving] = graph.plan.resolution * np.hypot(offsets[:, 0], offsets[:, 1]) / model.speed(crowd[ahead])
+    return times
 
 
 class Navigator:
     """Density map, cost-to-go field and routes of one floorplan.
 
     Positions are reported as they arrive; :meth:`tick` (called at the server's tick rate)
-    recomputes density, field and ETA field off the event loop and swaps them in.
+    recomputes density, field and move times off the event loop and swaps them in.
 
     Arguments:
         plan: the floorplan.
@@ -90,7 +85,7 @@ class Navigator:
         self.density = DensityMap(plan, gamma=gamma, max_age_s=max_age_s)
         self.grid = np.zeros(plan.shape)
         self.field: CostField = compute_field(self.graph, None, beta=beta)
-        self.eta = eta_field(self.graph, self.field, np.zeros(self.graph.nodes))
+        self.move_s = step_times(self.graph, self.field, np.zeros(self.graph.nodes))
         self.density_version = 0
         self.ticks = 0
         self.field_seconds = 0.0
@@ -107,21 +102,21 @@ class Navigator:
         self.density.remove(client_id)
 
     async def tick(self) -> None:
-        """Recompute density, field and ETA field in a thread, then swap them in."""
+        """Recompute density, field and move times in a thread, then swap them in."""
         version = self.density.version
         start = time.perf_counter()
-        self.grid, self.field, self.eta = await asyncio.to_thread(self._compute, time.monotonic())
+        self.grid, self.field, self.move_s = await asyncio.to_thread(self._compute, time.monotonic())
         self.density_version = version
         self.field_seconds = time.perf_counter() - start
         self.computed_at = time.monotonic()
         self.ticks += 1
 
     def _compute(self, now: float) -> tuple[np.ndarray, CostField, np.ndarray]:
-        """Density grid at ``now``, its field and ETA field (runs in a worker thread)."""
+        """Density grid at ``now``, its field and move times (runs in a worker thread)."""
         grid = self.density.grid(now)
         field = compute_field(self.graph, grid, beta=self.beta)
         crowd = people_per_m2(grid[self.graph.cell_rc[:, 0], self.graph.cell_rc[:, 1]], gamma=self.gamma)
-        return grid, field, eta_field(self.graph, field, crowd)
+        return grid, field, step_times(self.graph, field, crowd)
 
     def cell_of(self, x: float, y: float) -> tuple[int, int]:
         """(row, col) of a world point, as :meth:`Floorplan.world_to_cell` but for one point in plain Python."""
@@ -172,14 +167,14 @@ class Navigator:
         return RoutePlan(exit_index=previous.exit_index, exit_name=previous.exit_name, walk=walk,
                          corners=np.concatenate(([0], later)),
                          waypoints=[[round(float(start[0]), 3), round(float(start[1]), 3)], *previous.waypoints[ahead:]],
-                         eta_s=float(self.eta[walk[0]]))
+                         eta_s=float(self.move_s[walk].sum()))
 
     def _plan(self, walk: np.ndarray, corners: np.ndarray) -> RoutePlan:
         """A RoutePlan of a walk with its waypoint indices."""
         exit_index = int(self.field.exit_index[walk[0]])
         return RoutePlan(exit_index=exit_index, exit_name=self.plan.exits[exit_index].name, walk=walk,
                          corners=corners, waypoints=np.round(self.graph.node_xy(walk[corners]), 3).tolist(),
-                         eta_s=float(self.eta[walk[0]]))
+                         eta_s=float(self.move_s[walk].sum()))
 
     def route_json(self, xy: np.ndarray, *, heading_deg: float | None,
                    previous: RoutePlan | None = None) -> tuple[dict, RoutePlan]:
