@@ -18,11 +18,14 @@ class CandidateConfig:
         min_common_ratio: keep keyframes sharing more than this fraction of the best word count.
         covisible: covisible keyframes whose scores accumulate into a candidate's group score.
         min_group_ratio: keep groups scoring above this fraction of the best group.
+        fallback: best-scoring other keyframes appended after the groups' (tried only when
+            the groups' fail; 0 = ORB-SLAM's list alone).
     """
 
     min_common_ratio: float = 0.8
     covisible: int = 10
     min_group_ratio: float = 0.75
+    fallback: int = 4
 
 
 def relocalization_candidates(bow: BowVector, world: LocalizationMap, *,
@@ -35,7 +38,8 @@ def relocalization_candidates(bow: BowVector, world: LocalizationMap, *,
     each represented by its best-scoring keyframe.
 
     Returns:
-        (c,) keyframe ids, unique, in decreasing group score.
+        (c,) keyframe ids, unique: the groups' best keyframes in decreasing group score, then up to
+        ``fallback`` more of the keyframes that shared enough words, in decreasing L1 score.
     """
     found = world.bow_query(bow)
     if len(found.keyframes) == 0:
@@ -55,4 +59,5 @@ def relocalization_candidates(bow: BowVector, world: LocalizationMap, *,
     ranked = sorted((kf for kf, total in groups.items() if total > threshold), key=lambda kf: -groups[kf])
     if not ranked:  # every group at zero score: nothing resembles the query
         return np.zeros(0, dtype=np.int64)
-    return np.array(ranked, dtype=np.int64)
+    others = sorted((kf for kf in score_of if kf not in set(ranked)), key=lambda kf: -score_of[kf])
+    return np.array(ranked + others[:config.fallback], dtype=np.int64)

@@ -176,7 +176,7 @@ class Localizer:
         with timer.stage("extract"):
             features = extract(image, self.orb, camera=camera)
         with timer.stage("bow"):
-            return QueryFrame.from_features(features, camera, self.world.bundle.vocabulary)
+            return QueryFrame.from_features(features, camera, self.world)
 
     def localize(self, image: np.ndarray, camera: Camera, *, prior: np.ndarray | None = None) -> LocalizationResult:
         """Localize one image.

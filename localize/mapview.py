@@ -45,7 +45,7 @@ class LocalizationMap:
     Attributes:
         bundle: the map (arrays in the floorplan frame).
         keyframe_cam_from_world: (K, 4, 4) world-to-camera keyframe poses.
-        feature_node: (F,) vocabulary node at the direct-index level of every keyframe feature.
+        feature_node: (F,) vocabulary node at :attr:`matching_level` of every keyframe feature.
         inverted_offsets: (W + 1,) CSR offsets of the inverted file (word -> keyframes).
         inverted_keyframes: keyframes containing each word, word after word.
         inverted_weights: the word's BoW weight in each of those keyframes.
@@ -71,7 +71,7 @@ class LocalizationMap:
         self.keyframe_cam_from_world = np.linalg.inv(bundle.keyframe_poses)
         vocabulary = bundle.vocabulary
         self.feature_node = vocabulary.ancestor_at_level(vocabulary.word_nodes(bundle.feature_word),
-                                                         vocabulary.direct_level)
+                                                         self.matching_level)
         self._build_inverted_file()
         self.neighbours = self._sorted_neighbours()
         self.keyframe_points = []
@@ -81,6 +81,16 @@ class LocalizationMap:
         obs_point, obs_keyframe, _ = bundle.observation_arrays()
         self.point_keyframes = obs_keyframe
         self.point_keyframe_offsets = np.searchsorted(obs_point, np.arange(bundle.num_points + 1))
+
+    @property
+    def matching_level(self) -> int:
+        """Vocabulary level of the nodes that BoW-guided matching compares within.
+
+        The bundle's direct-index level, but at least 2 (k^2 nodes: level 1 of a small vocabulary
+        leaves thousands of candidate pairs per node) and above the leaves.
+        """
+        vocabulary = self.bundle.vocabulary
+        return max(1, min(vocabulary.depth - 1, max(2, vocabulary.direct_level)))
 
     @property
     def scale_factor(self) -> float:

@@ -18,7 +18,7 @@ from evac.camera import Camera
 from localize.mapview import LocalizationMap, concatenated_ranges
 from localize.pose import project
 from mapping.features import Features, hamming_pairs
-from mapping.vocabulary import BowVector, Vocabulary
+from mapping.vocabulary import BowVector
 
 NO_MATCH_DISTANCE = 257  # above any Hamming distance of 256-bit descriptors
 
@@ -31,7 +31,7 @@ class QueryFrame:
         features: ORB features (undistorted pixels).
         camera: the query's intrinsics.
         bow: L1-normalised BoW vector.
-        nodes: (n,) vocabulary node (at the direct-index level) of each feature.
+        nodes: (n,) vocabulary node (at the map's matching level) of each feature.
     """
 
     features: Features
@@ -41,10 +41,11 @@ class QueryFrame:
     _tree: cKDTree | None = field(default=None, repr=False)
 
     @classmethod
-    def from_features(cls, features: Features, camera: Camera, vocabulary: Vocabulary) -> "QueryFrame":
+    def from_features(cls, features: Features, camera: Camera, world: LocalizationMap) -> "QueryFrame":
         """Quantise the features with the map's vocabulary."""
+        vocabulary = world.bundle.vocabulary
         words = vocabulary.words(features.descriptors) if len(features) else np.zeros(0, dtype=np.int32)
-        nodes = vocabulary.ancestor_at_level(vocabulary.word_nodes(words), vocabulary.direct_level)
+        nodes = vocabulary.ancestor_at_level(vocabulary.word_nodes(words), world.matching_level)
         return cls(features=features, camera=camera, bow=vocabulary.bow_from_words(words), nodes=nodes)
 
     @property

@@ -140,7 +140,7 @@ def localizer(hall, tmp_path_factory) -> Localizer:
 
 
 def query(localizer: Localizer, features: Features) -> QueryFrame:
-    return QueryFrame.from_features(features, CAMERA, localizer.world.bundle.vocabulary)
+    return QueryFrame.from_features(features, CAMERA, localizer.world)
 
 
 def errors(pose: np.ndarray, truth: np.ndarray) -> tuple[float, float]:

@@ -1,0 +1,109 @@
+"""End to end on rendered footage: a map built from a synthetic walk, held-out views localized.
+
+The map comes from the mapping package's known-pose path (ground-truth poses of a short mapping
+clip of the bundled ``small`` floor, the same clip the mapping tests render); the queries are views the map never saw
+(other times, shifted sideways and turned), rendered with exact ground truth. Full-size figures on
+whole query walks are in the README (``evac localize``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from evac.cache import cache_dir
+from evac.camera import read_camera
+from evac.trajectory import Trajectory, read_tum
+from floorplan.bundled import path as bundled_path
+from localize.evaluate import evaluate
+from localize.localizer import Localizer
+from localize.tracker import Tracker
+
+pytestmark = pytest.mark.slow
+
+MAPPING_CLIP = {"walk": "mapping", "seconds": 40.0, "fps": 2.5, "seed": 3, "width": 480, "height": 360}
+
+
+def make_scene():
+    """(localizer, renderer, mapping ground truth, camera); the map is cached between runs."""
+    from mapping.build import BuildConfig, main as build_map
+    from synth import Renderer, build_building, cached_walk
+    import floorplan
+
+    footage = cached_walk(bundled_path("small"), progress=False, **MAPPING_CLIP)
+    map_dir = cache_dir("test-maps") / f"{footage.name}-known-poses"
+    if not (map_dir / "manifest.json").is_file():
+        build_map(footage / "frames", footage / "camera.yaml", bundled_path("small"), map_dir,
+                  device_poses=footage / "groundtruth.txt", config=BuildConfig(fps=MAPPING_CLIP["fps"]), plot=False,
+                  progress=False)
+    camera = read_camera(footage / "camera.yaml")
+    seed = MAPPING_CLIP["seed"]
+    renderer = Renderer(build_building(floorplan.load(bundled_path("small")), seed=seed), camera, seed=seed)
+    return Localizer(map_dir), renderer, read_tum(footage / "groundtruth.txt"), camera
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return make_scene()
+
+
+def held_out_poses(truth: Trajectory, count: int) -> np.ndarray:
+    """Poses half-way between mapping frames, 15 cm to the side, turned 4 degrees and 5 cm lower."""
+    rng = np.random.default_rng(5)
+    index = np.sort(rng.choice(np.arange(2, len(truth) - 2), count, replace=False))
+    poses = []
+    for i in index:
+        pose = truth.poses[i].copy()
+        pose[:3, 3] = 0.5 * (truth.poses[i, :3, 3] + truth.poses[i + 1, :3, 3])
+        pose[:3, 3] += pose[:3, 0] * 0.15 * rng.choice([-1, 1]) + np.array([0, 0, -0.05])
+        pose[:3, :3] = Rotation.from_euler("z", 4 * rng.choice([-1, 1]), degrees=True).as_matrix() @ pose[:3, :3]
+        poses.append(pose)
+    return np.stack(poses)
+
+
+def test_held_out_views_are_localized_accurately(scene):
+    localizer, renderer, truth, camera = scene
+    poses = held_out_poses(truth, 16)
+    stamps, found, times = np.arange(len(poses), dtype=float), [], []
+    for pose in poses:
+        result = localizer.localize(renderer.render(pose).image, camera)
+        times.append(sum(result.timings_ms.values()))
+        found.append(result.pose if result.success else None)
+    localized = [i for i, p in enumerate(found) if p is not None]
+    estimated = Trajectory(timestamps=stamps[localized], poses=np.array([found[i] for i in localized]).reshape(-1, 4, 4))
+    report = evaluate(estimated, Trajectory(timestamps=stamps, poses=poses), frames=len(poses),
+                      ms_per_frame=np.array(times)).to_json()
+    assert report["within_0.25m_2deg"] >= 0.7, report
+    assert report["false_positive_rate"] == 0.0, report
+    assert report["median_translation_m"] < 0.1 and report["median_rotation_deg"] < 1.0, report
+
+
+def test_tracker_follows_the_mapping_clip_views(scene):
+    localizer, renderer, truth, camera = scene
+    tracker = Tracker(localizer)
+    poses = truth.poses[10:22].copy()
+    poses[:, :3, 3] += poses[:, :3, 0] * 0.1  # 10 cm to the right of the recorded path
+    tracked = 0
+    for pose in poses:
+        result = tracker.track(renderer.render(pose).image, camera)
+        assert result.success
+        translation = np.linalg.norm(result.pose[:3, 3] - pose[:3, 3])
+        assert translation < 0.25
+        tracked += "motion" in result.timings_ms
+    assert tracked >= len(poses) - 2
+
+
+def test_frames_from_elsewhere_are_rejected(scene):
+    localizer, _, truth, camera = scene
+    from synth import Renderer, build_building
+    import floorplan
+
+    rng = np.random.default_rng(0)
+    other = Renderer(build_building(floorplan.load(bundled_path("small")), seed=17), camera, seed=17)
+    repainted = other.render(truth.poses[len(truth) // 2]).image  # same walls, another building's surfaces
+    images = [np.full((camera.height, camera.width), 128, np.uint8),
+              rng.integers(0, 256, (camera.height, camera.width), dtype=np.uint8), repainted]
+    for image in images:
+        result = localizer.localize(image, camera)
+        assert not result.success and result.pose is None
