@@ -4,12 +4,16 @@ One timed update = what the server does when the density map changes: build the
 density map from every agent's position (when density is on), then plan every
 agent's route (paths included). Agents stand on random free cells (seeded).
 Each configuration is warmed up once (compiled code, worker start-up) before timing.
+The clock is wall time, or with ``Clock.CPU`` the process's own CPU time, which
+stays close to the single-core cost on a machine busy with other jobs (only
+meaningful in-process, with one worker).
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
+from enum import Enum
 
 import numpy as np
 from tqdm import tqdm
@@ -18,6 +22,17 @@ from density import kernel_for, node_density
 from floorplan.model import Floorplan
 from routing.planners import Algorithm
 from routing.workers import Mode, WorkerPool
+
+
+class Clock(str, Enum):
+    """What a timing measures."""
+
+    WALL = "wall"
+    CPU = "cpu"
+
+    def now(self) -> float:
+        """The current reading in seconds."""
+        return time.perf_counter() if self is Clock.WALL else time.process_time()
 
 
 @dataclass(frozen=True)
@@ -47,20 +62,20 @@ def random_agents(plan: Floorplan, count: int, *, seed: int = 0) -> np.ndarray:
 
 
 def time_update(pool: WorkerPool, xy: np.ndarray, *, algorithm: Algorithm, use_density: bool,
-                beta: float = 0.5) -> float:
+                beta: float = 0.5, clock: Clock = Clock.WALL) -> float:
     """Seconds for one update: density map (if on), push to workers, every agent's route."""
     kernel = kernel_for(pool.planner.graph.plan)
     starts = pool.planner.graph.node_at(xy)
-    started = time.perf_counter()
+    started = clock.now()
     pool.push_density(node_density(kernel, xy) if use_density else None)
     mode = Mode.FIELD if algorithm is Algorithm.FIELD else Mode.PER_USER
     pool.plan(starts, mode=mode, algorithm=algorithm, beta=beta)
-    return time.perf_counter() - started
+    return clock.now() - started
 
 
 def run_benchmark(plan: Floorplan, *, agents: list[int], workers: list[int], repeats: int = 3,
                   algorithms: list[Algorithm] = list(Algorithm), densities: tuple[bool, ...] = (True, False),
-                  seed: int = 0) -> list[BenchResult]:
+                  seed: int = 0, clock: Clock = Clock.WALL) -> list[BenchResult]:
     """Time every (workers, algorithm, density, agents) configuration ``repeats`` times."""
     results: list[BenchResult] = []
     crowd = {n: random_agents(plan, n, seed=seed + n) for n in agents}
@@ -72,8 +87,8 @@ def run_benchmark(plan: Floorplan, *, agents: list[int], workers: list[int], rep
                     for use_density in densities:
                         for n in agents:
                             time_update(pool, crowd[n][:2], algorithm=algorithm, use_density=use_density)
-                            seconds = [time_update(pool, crowd[n], algorithm=algorithm, use_density=use_density)
-                                       for _ in range(repeats)]
+                            seconds = [time_update(pool, crowd[n], algorithm=algorithm, use_density=use_density,
+                                                   clock=clock) for _ in range(repeats)]
                             results.append(BenchResult(
                                 algorithm=algorithm.value, agents=n, workers=n_workers, density=use_density,
                                 seconds_median=float(np.median(seconds)), seconds_min=float(np.min(seconds)),

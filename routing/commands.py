@@ -13,7 +13,7 @@ import numpy as np
 from evac.cli import subcommand_group
 from evac.errors import EvacError
 from floorplan.io import load
-from routing.bench import markdown_table, run_benchmark
+from routing.bench import Clock, markdown_table, run_benchmark
 from routing.grid import build_graph
 from routing.planners import Algorithm, Planner
 from routing.plot import plot_benchmark
@@ -108,14 +108,17 @@ def run_route(args: argparse.Namespace) -> int:
 
 def run_bench(args: argparse.Namespace) -> int:
     """``evac bench routing``: time every planner and write the results JSON (and plot)."""
+    clock = Clock(args.clock)
+    if clock is Clock.CPU and max(args.workers) > 1:
+        raise BenchArgumentError("--clock cpu counts only this process's time: use it with --workers 1")
     plan = load(args.floorplan)
     densities = {"both": (True, False), "on": (True,), "off": (False,)}[args.density]
     results = run_benchmark(plan, agents=args.agents, workers=args.workers, repeats=args.repeats,
-                            algorithms=args.algorithms, densities=densities)
+                            algorithms=args.algorithms, densities=densities, clock=clock)
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"floorplan": plan.name, "results": [r.to_json() for r in results]}, indent=1))
-    print(f"median ms per update on '{plan.name}':\n" + markdown_table(results))
+    print(f"median ms per update ({clock.value} clock) on '{plan.name}':\n" + markdown_table(results))
     if args.plot:
         plot_benchmark(results, args.plot, title=f"routing on '{plan.name}' ({plan.free.sum()} free cells)")
         print(f"plot: {args.plot}")
@@ -130,14 +133,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Route every agent of AGENTS_CSV (header with columns x,y in world metres) to "
         "its most time-efficient exit. The density map is built from the agents themselves.")
     route.add_argument("floorplan", metavar="FLOORPLAN_YAML")
-    route.add_argument("--agents", required=True, metavar="AGENTS_CSV")
+    route.add_argument("--agents", required=True, metavar="AGENTS_CSV", help="CSV with header x,y (metres)")
     route.add_argument("--algorithm", choices=[a.value for a in Algorithm], default="field",
                        help="planner (all are exactly optimal; default: field)")
     route.add_argument("--beta", type=unit_interval, default=0.5,
                        help="weight of distance against density in the step cost (default 0.5)")
     route.add_argument("--gamma", type=non_negative_float, default=5.0, help="density gain (default 5)")
     route.add_argument("--no-density", action="store_true", help="route by distance only")
-    route.add_argument("--out", required=True, metavar="ROUTES_JSON")
+    route.add_argument("--out", required=True, metavar="ROUTES_JSON", help="where to write the routes")
     route.set_defaults(func=run_route)
 
     bench = subcommand_group(subparsers, "bench", help="benchmarks")
@@ -146,12 +149,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Times one density update (density map + every agent's route) for Dijkstra, "
         "A* per exit, multi-destination A* and the cost-to-go field, with 1..K worker processes.")
     routing.add_argument("floorplan", metavar="FLOORPLAN_YAML")
-    routing.add_argument("--agents", type=int_list, default=[50, 100, 200, 500, 1000])
-    routing.add_argument("--workers", type=int_list, default=[1, 2])
+    routing.add_argument("--agents", type=int_list, default=[50, 100, 200, 500, 1000],
+                         help="comma-separated crowd sizes (default 50,100,200,500,1000)")
+    routing.add_argument("--workers", type=int_list, default=[1, 2],
+                         help="comma-separated worker counts; 1 = in-process (default 1,2)")
     routing.add_argument("--repeats", type=lambda t: int_list(t)[0], default=5, help="timed runs per configuration")
     routing.add_argument("--algorithms", type=algorithm_list, default=list(Algorithm),
                          help="comma-separated subset of " + ",".join(a.value for a in Algorithm))
-    routing.add_argument("--density", choices=["both", "on", "off"], default="both")
-    routing.add_argument("--json", required=True, metavar="OUT_JSON")
-    routing.add_argument("--plot", metavar="OUT_PNG")
+    routing.add_argument("--density", choices=["both", "on", "off"], default="both",
+                         help="time with the density map, without, or both (default)")
+    routing.add_argument("--clock", choices=[c.value for c in Clock], default="wall",
+                         help="wall time (default) or this process's CPU time (with --workers 1)")
+    routing.add_argument("--json", required=True, metavar="OUT_JSON", help="results file")
+    routing.add_argument("--plot", metavar="OUT_PNG", help="log-scale chart like the paper's Fig. 9")
     routing.set_defaults(func=run_bench)

@@ -128,3 +128,12 @@ def test_demo_writes_its_picture(tmp_path, capsys):
     routes = json.loads((tmp_path / "routes.json").read_text())["routes"]
     assert len(routes) == 40 and all("exit" in r for r in routes)
     assert str((tmp_path / "demo.png").resolve()) in capsys.readouterr().out
+
+
+def test_bench_cpu_clock_needs_one_worker(tmp_path, capsys):
+    args = ["bench", "routing", SMALL, "--agents", "5", "--algorithms", "field", "--repeats", "1",
+            "--clock", "cpu", "--json", str(tmp_path / "b.json")]
+    assert main([*args, "--workers", "1,2"]) == 2
+    assert "--workers 1" in capsys.readouterr().err
+    assert main([*args, "--workers", "1"]) == 0
+    assert len(json.loads((tmp_path / "b.json").read_text())["results"]) == 2
