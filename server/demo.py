@@ -23,6 +23,8 @@ from server.launch import BackgroundServer, build_service
 from server.replay import ReplayConfig, replay
 from server.screenshot import BrowserError, dashboard_screenshot
 
+CLIENT_TTL_S = 120.0
+"""Clients stay listed until the end of the demo, so its summary shows everyone's last route."""
 QUERY_FPS = 5.0
 """Frame rate of the headsets' recorded walks (they send a subset of these frames)."""
 
@@ -99,7 +101,7 @@ def run_server_demo(config: ServerDemoConfig) -> dict:
         print(f"frames skipped: no sample map ({sources.skipped}); running the pose-only part")
     walks = pose_walks(floorplan_yaml, count=12)
     service = build_service(ServerConfig(floorplan=floorplan_yaml, map_dir=sources.map_dir,
-                                         workers=config.workers))
+                                         workers=config.workers, client_ttl_s=CLIENT_TTL_S))
     results: dict = {}
     with BackgroundServer(service) as url:
         print(f"server: {url}  (dashboard {url}/, API docs {url}/docs)")
