@@ -37,7 +37,7 @@ from synth.effects import Effects, blur_poses, exposure_gain, sensor_noise
 from synth.renderer import Renderer, to_bgr8
 from synth.walk import WalkKind, make_walk
 
-SYNTH_VERSION = 6
+SYNTH_VERSION = 7
 """Bump when rendering or walks change, so cached footage is rendered again."""
 DEPTH_SCALE = 1000.0
 """Depth PNG units per metre."""

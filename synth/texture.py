@@ -21,6 +21,8 @@ from synth.noise import (OCTAVE_SALT, edge_coverage, fractal, hash_at, octave_an
 SKIRTING_HEIGHT = 0.1
 FRAME_WIDTH = 0.08
 SCUFF_CELL = 0.05
+SPECK_CELL = 0.05
+SPECK_DENSITY = 0.08
 CEILING_TILE = 0.6
 SKY_TOP, SKY_HORIZON = np.array([0.70, 0.80, 0.93], np.float32), np.array([0.93, 0.94, 0.95], np.float32)
 
@@ -128,6 +130,18 @@ def _wall(building: Building, materials: Materials, hits: Hits) -> Paint:
     return paint
 
 
+@numba.njit(cache=True, inline="always")
+def _speck(u, v, seed, footprint):
+    """Coverage of sparse small marks (nail holes, pen dots, chips): about one per 3 dm^2."""
+    ix, iy = int(np.floor(u / SPECK_CELL)), int(np.floor(v / SPECK_CELL))
+    if hash_at(ix, iy, seed + 31) > SPECK_DENSITY:
+        return 0.0
+    cx = (ix + 0.2 + 0.6 * hash_at(ix, iy, seed + 32)) * SPECK_CELL
+    cy = (iy + 0.2 + 0.6 * hash_at(ix, iy, seed + 33)) * SPECK_CELL
+    radius = 0.002 + 0.005 * hash_at(ix, iy, seed + 34)
+    return edge_coverage(np.hypot(u - cx, v - cy), radius, footprint) * min(radius / max(footprint, 1e-4), 1.0)
+
+
 @numba.njit(cache=True)
 def _paint_walls(p, surface, footprint, u_axis, normal, seed, room_of, door_lo, door_hi, u_lo, u_hi, z_lo,
                  dado_height, door_height, wall_height, stride, paint_entry, dado_entry, rail_entry,
@@ -146,6 +160,7 @@ def _paint_walls(p, surface, footprint, u_axis, normal, seed, room_of, door_lo, 
                  + octave_at(u, v, np.int64(seed[s]), w, 0.01, 1.0, 0.06, turn_c, turn_s))
         low = min(max(1.3 - v / 1.1, 0.35), 1.0)
         shade *= 1.0 - 0.3 * min(max((mid * low - 0.7) * 9.0, 0.0), 1.0)
+        shade *= 1.0 - 0.45 * _speck(u, v, np.int64(seed[s]), w)
         rail = edge_coverage(abs(v - dado), 0.012, w) if dado > 0 else 0.0
         skirting = edge_coverage(v, SKIRTING_HEIGHT, w)
         frame = 0.0  # strips beside openings, and along the bottom of lintels

@@ -26,6 +26,8 @@ MIN_ROOM_AREA = 2.0
 """Free areas smaller than this (m^2) are not rooms worth visiting."""
 PLACE_SPACING = 4.0
 """Corridor junctions and ends closer than this (m) merge into one place."""
+EXIT_STAND_BACK = 2.5
+"""Mapping walks look around this far (m) inside each exit."""
 EXIT_STOP = 1.0
 """A query walk ends this far (m) before the exit's outer edge (the map ends there)."""
 JUNCTION_REACH = 1.2
@@ -58,7 +60,7 @@ class Place:
 LOOKS = {
     PlaceKind.ROOM: (120.0, 240.0, 360.0),
     PlaceKind.JUNCTION: (55.0, -55.0, 0.0),
-    PlaceKind.EXIT: (40.0, -40.0, 0.0),
+    PlaceKind.EXIT: (50.0, -50.0, 180.0),  # then face back inside: the view out shows nothing to map
 }
 """Head-turn offsets (deg) at each kind of place; rooms get a full turn."""
 
@@ -95,15 +97,16 @@ def find_places(building: Building, planner: RoutePlanner) -> list[Place]:
             continue
         best = np.unravel_index(np.argmax(np.where(cells, planner.clearance, -1)), cells.shape)
         places.append(Place(PlaceKind.ROOM, plan.cell_to_world(*best)))
-    places += _corridor_places(plan, corridor, planner)
-    for region in plan.exits:
-        cells = plan.region_cells(region)
-        inner = ndimage.binary_dilation(cells, iterations=4) & corridor & (planner.clearance >= 0.5)
-        if inner.any():
-            centre = np.mean(region.polygon, axis=0)
-            rc = np.argwhere(inner)
-            xy = plan.cell_to_world(rc[:, 0], rc[:, 1])
-            places.append(Place(PlaceKind.EXIT, xy[np.argmin(np.linalg.norm(xy - centre, axis=1))]))
+    exit_centres = [np.mean(region.polygon, axis=0) for region in plan.exits]
+    places += [p for p in _corridor_places(plan, corridor, planner)  # exits get their own stop
+               if all(np.linalg.norm(p.xy - c) > EXIT_STAND_BACK + 1.0 for c in exit_centres)]
+    rc = np.argwhere(corridor & (planner.clearance >= 0.5))
+    open_xy = plan.cell_to_world(rc[:, 0], rc[:, 1])
+    for region in plan.exits:  # stand back from the doorway: a view out of it shows nothing to map
+        distance = np.linalg.norm(open_xy - np.mean(region.polygon, axis=0), axis=1)
+        best = int(np.argmin(np.abs(distance - EXIT_STAND_BACK)))
+        if abs(distance[best] - EXIT_STAND_BACK) < 1.5:
+            places.append(Place(PlaceKind.EXIT, open_xy[best]))
     return places
 
 
