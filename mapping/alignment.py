@@ -1,7 +1,7 @@
 """Bring a map into the floorplan frame: up axis, floor height, 2D similarity, wall ICP.
 
-1. Up: the mean of the cameras' up vectors (a walking person holds the device roughly
-   upright; trackers keep gravity); the floor plane (open3d ``segment_plane`` on the
+1. Up: the normal of the plane of the cameras' right vectors (a walking person holds the
+   device with little roll; trackers keep gravity); the floor plane (open3d ``segment_plane`` on the
    points below the cameras) gives the height: the floor becomes z = 0.
 2. Plan position: a 2D similarity (Umeyama) from anchors ``frame, x, y`` (where the
    recording person stood), or the identity when the poses are already floorplan poses.
@@ -9,7 +9,9 @@
    heights) against the floorplan's wall faces.
    The refinement is kept only when it lowers the residual by ``min_icp_gain`` (relative):
    along a corridor the walls barely constrain the along-corridor shift, and a map from
-   good poses is better left alone than slid by a few jamb points.
+   good poses is better left alone than slid by a few jamb points. Maps bent onto >= 3
+   anchors skip it (:func:`wall_check` only): on the school walk ICP moved such a map,
+   5 mm from ground truth after the best rigid fit, by 3.8 cm.
 The residual reported is the median distance of wall points to the nearest wall face.
 """
 
@@ -36,6 +38,7 @@ class AlignmentConfig:
     """Thresholds of the alignment."""
 
     floor_distance_m: float = 0.03
+    floor_near_m: float = 3.5
     max_floor_tilt_deg: float = 10.0
     wall_band: tuple[float, float] = (0.3, 2.0)
     icp_distances_m: tuple[float, ...] = (0.5, 0.15, 0.05)
@@ -110,9 +113,17 @@ def read_anchors(path: str | Path) -> np.ndarray:
 
 
 def camera_up(poses: np.ndarray) -> Alignment:
-    """Rotation taking the cameras' mean up direction (-y of OpenCV cameras) to +z."""
-    up = -poses[:, :3, 1].mean(axis=0)
-    up /= np.linalg.norm(up)
+    """Rotation taking the up direction to +z: the normal of the plane the cameras' x axes span.
+
+    A person holds the device with little roll, so the cameras' right vectors stay horizontal
+    whatever the pitch; the mean up vector (-y) would instead lean by the mean pitch.
+    The sign follows the cameras' mean -y.
+    """
+    right = poses[:, :3, 0]
+    _, vectors = np.linalg.eigh(right.T @ right)
+    up = vectors[:, 0]
+    if up @ -poses[:, :3, 1].mean(axis=0) < 0:
+        up = -up
     return Alignment(scale=1.0, rotation=_rotation_between(up, np.array([0.0, 0.0, 1.0])),
                      translation=np.zeros(3), method="camera-up")
 
@@ -134,16 +145,22 @@ def floor(poses: np.ndarray, points: np.ndarray, config: AlignmentConfig = Align
 def _floor_height(points: np.ndarray, centres: np.ndarray, config: AlignmentConfig) -> float | None:
     """Height of the floor plane under the cameras, or None.
 
-    The floor is the densest 2 cm height slab below the cameras (walls spread over all heights);
-    ``segment_plane`` on the points near it must find a near-horizontal plane, whose inliers'
-    median height is returned.
+    Only points within ``floor_near_m`` of a camera count. The floor is the lowest well-populated height: the first 2 cm slab (3-slab moving average)
+    holding >= 30 % of the fullest slab's points below the cameras (textured lower walls put
+    as many points at every height up to half a metre as the floor has, so the densest
+    slab is not always the floor). ``segment_plane`` on the points near it must find a
+    near-horizontal plane, whose inliers' median height is returned.
     """
     below = points[points[:, 2] < np.median(centres[:, 2]) - 0.5]
+    near, _ = cKDTree(centres).query(below)
+    below = below[near < config.floor_near_m]  # far floor points, seen at grazing angles, scatter in height
     if len(below) < 50:
         return None
-    counts, edges = np.histogram(below[:, 2], bins=np.arange(below[:, 2].min(), below[:, 2].max() + 0.02, 0.02))
-    peak = edges[np.argmax(counts)] + 0.01
-    slab = below[np.abs(below[:, 2] - peak) < 0.1]
+    edges = np.arange(below[:, 2].min(), below[:, 2].max() + 0.02, 0.02)
+    counts = np.convolve(np.histogram(below[:, 2], bins=edges)[0], np.ones(3) / 3, mode="same")
+    first = int(np.argmax(counts >= 0.3 * counts.max()))
+    peak = first + int(np.argmax(counts[first:first + 8]))  # the floor's own peak, 15 cm above its edge
+    slab = below[np.abs(below[:, 2] - edges[peak] - 0.01) < 0.04]
     if len(slab) < 30:
         return None
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(slab))
@@ -278,10 +295,7 @@ def refine_with_walls(points: np.ndarray, plan: Floorplan, config: AlignmentConf
     sampled faces was measured to shift a map with exact poses by 2.3 cm along a corridor
     (the samples' spacing biases it); point-to-line does not.
     """
-    low, high = config.wall_band
-    walls = points[(points[:, 2] > low) & (points[:, 2] < high)]
-    if len(walls) < 20:
-        raise AlignmentError(f"only {len(walls)} map points at wall height; cannot fit the walls")
+    walls = _wall_points(points, config)
     targets, normals = wall_faces(plan, samples=config.wall_samples_per_cell)
     tree = cKDTree(targets)
     yaw, shift = 0.0, np.zeros(2)
@@ -305,12 +319,24 @@ def refine_with_walls(points: np.ndarray, plan: Floorplan, config: AlignmentConf
     icp = Alignment(scale=1.0, rotation=rotation, translation=np.array([*shift, 0.0]), method="wall-icp",
                     wall_points=len(walls))
     icp.residual_m = wall_residual(icp.apply_points(walls), plan)
-    before = wall_residual(walls, plan)
-    if icp.residual_m > (1 - config.min_icp_gain) * before:
-        kept = identity("wall-check")
-        kept.residual_m, kept.wall_points = before, len(walls)
-        return kept
-    return icp
+    unchanged = wall_check(points, plan, config)
+    return icp if icp.residual_m <= (1 - config.min_icp_gain) * unchanged.residual_m else unchanged
+
+
+def wall_check(points: np.ndarray, plan: Floorplan, config: AlignmentConfig = AlignmentConfig()) -> Alignment:
+    """The identity, carrying the wall residual of the (floorplan-frame) map points as they are."""
+    walls = _wall_points(points, config)
+    checked = identity("wall-check")
+    checked.residual_m, checked.wall_points = wall_residual(walls, plan), len(walls)
+    return checked
+
+
+def _wall_points(points: np.ndarray, config: AlignmentConfig) -> np.ndarray:
+    low, high = config.wall_band
+    walls = points[(points[:, 2] > low) & (points[:, 2] < high)]
+    if len(walls) < 20:
+        raise AlignmentError(f"only {len(walls)} map points at wall height; cannot fit the walls")
+    return walls
 
 
 def _rotation_2d(angle: float) -> np.ndarray:

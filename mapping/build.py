@@ -114,18 +114,22 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
         raise MapBuildError("without --device-poses the map's scale and place are unknown: give --anchors")
     if anchor_rows is not None and (anchor_rows[:, 0].min() < 0 or anchor_rows[:, 0].max() >= len(frames)):
         raise MapBuildError(f"anchor frames must lie in 0..{len(frames) - 1}")
+    laps = _Laps()
     keyframes = select_keyframes(frames, camera=cam, orb=config.orb, policy=config.keyframes, progress=progress)
+    laps.lap("keyframes")
     if len(keyframes) < 3:
         raise MapBuildError(f"only {len(keyframes)} keyframes in {footage}: the footage is too short or featureless")
     flat = FlatFeatures.of(keyframes)
     vocabulary = Vocabulary.train(flat.descriptors, image_ids=flat.keyframe, k=config.vocabulary_k)
     words = vocabulary.words(flat.descriptors)
+    laps.lap("vocabulary")
     bows = [vocabulary.bow_from_words(words[flat.offsets[k]:flat.offsets[k + 1]]) for k in range(len(keyframes))]
     database = KeyframeDatabase(vocabulary.num_words)
     for index, bow in enumerate(bows):
         database.add(index, bow)
     pairs = candidate_pairs(keyframes, bows, database, config.pairs)
     matches = match_pairs(keyframes, pairs, flat.offsets, config=config.pairs, progress=progress)
+    laps.lap("matching")
     timestamps = np.array([k.timestamp for k in keyframes])
     anchor_stamps = None if anchor_rows is None else frames.timestamps[anchor_rows[:, 0].astype(int)]
     if device_poses is not None:
@@ -142,19 +146,22 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
         centres, warped = poses[:, :3, 3], False
         anchor_positions = np.stack([np.interp(anchor_stamps, timestamps[registered], centres[:, axis])
                                      for axis in range(3)], axis=1)
+    laps.lap("reconstruction")
     if len(cloud.xyz) < 50:
         raise MapBuildError(f"only {len(cloud.xyz)} map points could be triangulated")
     transform = _align(poses, cloud.xyz, plan, config.alignment, anchor_rows=anchor_rows,
                        anchor_positions=anchor_positions, warped=warped)
     bundle = _assemble(keyframes, registered, flat, words, vocabulary, cloud, transform.apply_points(cloud.xyz),
                        transform.apply_poses(poses), cam, plan, config)
+    laps.lap("alignment_and_points")
     seconds = time.perf_counter() - started
     bundle.alignment = transform.summary()
     bundle.build = {"footage": str(footage), "frames": len(frames), "device_poses": device_poses is not None,
                     "anchors": 0 if anchor_rows is None else len(anchor_rows),
                     "config": _jsonable(dataclasses.asdict(config))}
     bundle.stats = {"mean_reprojection_px": reprojection, "alignment_residual_m": transform.residual_m,
-                    "build_seconds": seconds, "keyframe_pairs": len(pairs), "matches": len(matches)}
+                    "build_seconds": seconds, "stage_seconds": laps.seconds, "keyframe_pairs": len(pairs),
+                    "matches": len(matches)}
     written = save_bundle(bundle, out)
     report = BuildReport(out=written, keyframes=bundle.num_keyframes, map_points=bundle.num_points,
                          mean_reprojection_px=reprojection, alignment_residual_m=transform.residual_m,
@@ -163,6 +170,19 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
         from mapping.plot import plot_overview
         report.plot = plot_overview(bundle, plan, written / "overview.png")
     return report
+
+
+class _Laps:
+    """Wall-clock seconds per pipeline stage."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.seconds[name] = round(now - self._last, 3)
+        self._last = now
 
 
 def _poses_at(path: str | Path, timestamps: np.ndarray, *, tolerance: float) -> np.ndarray:
@@ -210,7 +230,8 @@ def _align(poses: np.ndarray, points: np.ndarray, plan: floorplan.Floorplan, con
         coarse = _keep_anchor_stats(up.then(placed, method="camera-up+anchors"), placed)
     floor = align.floor(coarse.apply_poses(poses), coarse.apply_points(points), config)
     coarse = _keep_anchor_stats(coarse.then(floor, method=f"{coarse.method}+{floor.method}"), coarse)
-    icp = align.refine_with_walls(coarse.apply_points(points), plan, config)
+    placed = coarse.apply_points(points)
+    icp = align.wall_check(placed, plan, config) if warped else align.refine_with_walls(placed, plan, config)
     final = _keep_anchor_stats(coarse.then(icp, method=f"{coarse.method}+{icp.method}"), coarse)
     final.residual_m, final.wall_points = icp.residual_m, icp.wall_points
     return final

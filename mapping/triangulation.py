@@ -23,9 +23,8 @@ class TriangulationConfig:
 
     max_error_px: float = 3.0
     min_views: int = 2
-    min_angle_deg: float = 1.5
+    min_angle_deg: float = 2.0
     min_depth_m: float = 0.1
-    refine_poses: bool = False
     ba_iterations: int = 50
     loss_scale_px: float = 1.0
 
@@ -114,7 +113,7 @@ def _accepted(track: np.ndarray, feature: np.ndarray, xyz: np.ndarray, centres: 
 def bundle_adjust(cloud: PointCloud, feature_xy: np.ndarray, feature_keyframe: np.ndarray, keyframe_offsets: np.ndarray,
                   poses: np.ndarray, camera: Camera, config: TriangulationConfig = TriangulationConfig()
                   ) -> tuple[PointCloud, np.ndarray, float]:
-    """Refine points (and, with ``config.refine_poses``, poses but the first two) with pycolmap.
+    """Refine the points with pycolmap bundle adjustment, the keyframe poses held fixed.
 
     Returns:
         (refined cloud with observations above ``max_error_px`` dropped, refined poses (K, 4, 4),
@@ -128,14 +127,9 @@ def bundle_adjust(cloud: PointCloud, feature_xy: np.ndarray, feature_keyframe: n
     options.ceres.loss_function_scale = config.loss_scale_px
     options.ceres.solver_options.max_num_iterations = config.ba_iterations
     options.ceres.solver_options.num_threads = 1
-    if not config.refine_poses:
-        options.refine_rig_from_world = False
+    options.refine_rig_from_world = False  # freeing the poses (all but every 10th) was measured worse
     pycolmap.bundle_adjustment(reconstruction, options)
-    refined_poses = poses.copy()
-    if config.refine_poses:
-        for image_id, image in reconstruction.images.items():
-            refined_poses[image_id - 1] = np.linalg.inv(
-                np.vstack([image.cam_from_world().matrix(), [0, 0, 0, 1]]))
+    refined_poses = poses
     xyz = np.array([reconstruction.points3D[i + 1].xyz for i in range(len(cloud.xyz))]).reshape(-1, 3)
     extrinsics = world_to_camera(refined_poses)[feature_keyframe[cloud.obs_feature]]
     pixels, depth = project(camera, extrinsics, xyz[cloud.obs_point])

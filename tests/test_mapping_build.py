@@ -1,0 +1,120 @@
+"""End to end: synthetic footage of the small floor -> `evac map build` -> bundle checked against ground truth."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from evac.cli import main as evac
+from evac.trajectory import pose_errors, read_tum
+from floorplan.bundled import path as bundled_path
+from mapping.alignment import AlignmentError, read_anchors, similarity_2d, warp_by_anchors
+from mapping.bundle import load_bundle
+from mapping.frames import FootageError, open_footage
+from synth.building import build_building
+from synth.footage import cached_walk
+
+CLIP = {"walk": "mapping", "seconds": 40.0, "fps": 2.5, "seed": 3, "width": 480, "height": 360}
+
+
+@pytest.fixture(scope="module")
+def clip():
+    return cached_walk(bundled_path("small"), progress=False, **CLIP)
+
+
+@pytest.fixture(scope="module")
+def built(clip, tmp_path_factory):
+    """A map built from the drifting device poses and anchors taken from ground truth every 4 s."""
+    work = tmp_path_factory.mktemp("map")
+    truth = read_tum(clip / "groundtruth.txt")
+    frames = np.arange(0, len(truth), int(4 * CLIP["fps"]))
+    rows = [f"{f},{truth.poses[f, 0, 3]:.4f},{truth.poses[f, 1, 3]:.4f}" for f in frames]
+    (work / "anchors.csv").write_text("frame,x,y\n" + "\n".join(rows) + "\n")
+    code = evac(["map", "build", "--footage", str(clip / "frames"), "--camera", str(clip / "camera.yaml"),
+                 "--floorplan", str(bundled_path("small")), "--device-poses", str(clip / "device_poses.txt"),
+                 "--anchors", str(work / "anchors.csv"), "--out", str(work / "map")])
+    assert code == 0
+    return work, truth
+
+
+@pytest.mark.slow
+def test_keyframes_and_points_match_ground_truth(built, small_plan):
+    work, truth = built
+    bundle = load_bundle(work / "map", floorplan=small_plan)
+    found, true_poses = truth.at(bundle.keyframe_timestamps)
+    assert found.all() and bundle.num_keyframes >= 8
+    translation, rotation = pose_errors(bundle.keyframe_poses, true_poses)
+    assert np.median(translation) < 0.05 and np.median(rotation) < 1.0
+    building = build_building(small_plan)
+    scene = o3d.t.geometry.RaycastingScene()
+    mesh = o3d.t.geometry.TriangleMesh()
+    mesh.vertex.positions = o3d.core.Tensor(building.vertices)
+    mesh.triangle.indices = o3d.core.Tensor(building.triangles)
+    scene.add_triangles(mesh)
+    distance = scene.compute_distance(o3d.core.Tensor(bundle.points_xyz.astype(np.float32))).numpy()
+    assert bundle.num_points > 1000 and np.median(distance) < 0.05
+    assert bundle.stats["mean_reprojection_px"] < 1.5 and len(bundle.covisibility) > 0
+    assert (work / "map" / "overview.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_map_info_json_and_keyframe_export(built, capsys):
+    work, truth = built
+    capsys.readouterr()
+    assert evac(["map", "info", str(work / "map"), "--json", "--keyframes", str(work / "kf.txt")]) == 0
+    info = json.loads(capsys.readouterr().out)
+    for key in ("keyframes", "map_points", "mean_reprojection_px", "alignment_residual_m", "build_seconds"):
+        assert info[key] is not None
+    exported = read_tum(work / "kf.txt")
+    assert len(exported) == info["keyframes"]
+    assert np.all(np.isin(np.round(exported.timestamps, 4), np.round(truth.timestamps, 4)))
+
+
+def test_cli_refuses_bad_input(tmp_path, clip, capsys):
+    base = ["map", "build", "--footage", str(clip / "frames"), "--camera", str(clip / "camera.yaml"),
+            "--floorplan", str(bundled_path("small")), "--out", str(tmp_path / "map")]
+    assert evac(base) == 2  # neither device poses nor anchors: scale and place unknown
+    (tmp_path / "one.csv").write_text("frame,x,y\n0,1,2\n")
+    assert evac(base + ["--anchors", str(tmp_path / "one.csv")]) == 2
+    corrupt = tmp_path / "corrupt"
+    corrupt.mkdir()
+    (corrupt / "manifest.json").write_text("{")
+    assert evac(["map", "info", str(corrupt)]) == 2
+    assert "corrupt manifest" in capsys.readouterr().err
+
+
+def test_footage_folder_timestamps_come_from_meta(clip):
+    footage = open_footage(clip / "frames")
+    truth = read_tum(clip / "groundtruth.txt")
+    assert len(footage) == len(truth) and np.allclose(footage.timestamps, truth.timestamps, atol=1e-6)
+    with pytest.raises(FootageError):
+        open_footage(clip / "nothing-here")
+
+
+def test_anchor_warp_undoes_heading_and_scale_drift():
+    times = np.linspace(0, 60, 301)
+    truth = np.column_stack([np.cos(times / 10) * 20, np.sin(times / 7) * 10, np.full_like(times, 1.6)])
+    yaw, scale = np.radians(0.05) * times, 1 + 0.0005 * times  # drift growing with time
+    drifted = np.column_stack([scale * (np.cos(yaw) * truth[:, 0] - np.sin(yaw) * truth[:, 1]),
+                               scale * (np.sin(yaw) * truth[:, 0] + np.cos(yaw) * truth[:, 1]), truth[:, 2]])
+    poses = np.repeat(np.eye(4)[None], len(times), axis=0)
+    poses[:, :3, 3] = drifted
+    anchors = np.arange(0, len(times), 25)
+    warped = warp_by_anchors(poses, times, times[anchors], drifted[anchors], truth[anchors, :2])
+    error = np.linalg.norm(warped[:, :2, 3] - truth[:, :2], axis=1)
+    assert np.median(error) < 0.03 and error.max() < 0.06
+    plain = similarity_2d(drifted[anchors, :2], truth[anchors, :2])
+    assert np.median(np.linalg.norm(plain.apply_points(drifted)[:, :2] - truth[:, :2], axis=1)) > 5 * np.median(error)
+
+
+def test_read_anchors_checks_rows(tmp_path):
+    good = tmp_path / "a.csv"
+    good.write_text("frame,x,y\n0,1.5,2\n10,3,4\n")
+    assert read_anchors(good).tolist() == [[0, 1.5, 2], [10, 3, 4]]
+    bad = tmp_path / "b.csv"
+    bad.write_text("0,1,x\n1,2,3\n")
+    with pytest.raises(AlignmentError):
+        read_anchors(bad)
