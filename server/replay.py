@@ -27,6 +27,7 @@ from evac.trajectory import quaternion_xyzw
 from server.footage import Recording, load_recording
 
 DRAIN_TIMEOUT_S = 10.0
+RSS_SAMPLE_S = 10.0
 GOLDEN = 0.6180339887498949
 
 
@@ -256,18 +257,28 @@ async def run_replay(config: ReplayConfig) -> dict:
         headsets = [Headset(recording=recordings[i % len(recordings)], token=token,
                             offset_s=(i * GOLDEN % 1.0) * recordings[i % len(recordings)].duration_s)
                     for i, token in enumerate(tokens)]
-        rss_before = await server_rss_mb(http)
+        rss = {"start": await server_rss_mb(http), "samples": []}
         line = StartLine(expected=len(headsets))
         phases = [(i * GOLDEN % 1.0) / config.rate_hz for i in range(len(headsets))]
         if config.transport == "ws":
             runs = [stream_ws(h, config, line, p) for h, p in zip(headsets, phases)]
         else:
             runs = [stream_http(h, config, line, p, http) for h, p in zip(headsets, phases)]
+        sampler = asyncio.create_task(sample_rss(http, rss["samples"], line))
         await asyncio.gather(*runs)
+        sampler.cancel()
         elapsed = asyncio.get_running_loop().time() - line.start
-        rss_after = await server_rss_mb(http)
-    return summarise(config, [h.stats for h in headsets], elapsed_s=elapsed,
-                     rss_mb={"start": rss_before, "end": rss_after})
+        rss["end"] = await server_rss_mb(http)
+    return summarise(config, [h.stats for h in headsets], elapsed_s=elapsed, rss_mb=rss)
+
+
+async def sample_rss(http: httpx.AsyncClient, samples: list, line: StartLine) -> None:
+    """Every ``RSS_SAMPLE_S`` of streaming, ``[seconds, MB]`` of the server's resident memory."""
+    await line.go.wait()
+    loop = asyncio.get_running_loop()
+    while True:
+        await asyncio.sleep(RSS_SAMPLE_S)
+        samples.append([round(loop.time() - line.start, 1), await server_rss_mb(http)])
 
 
 def summarise(config: ReplayConfig, stats: list[HeadsetStats], *, elapsed_s: float, rss_mb: dict) -> dict:
