@@ -130,7 +130,7 @@ def run_experiment(graph: GridGraph, network: FloorNetwork, strategy_name: str, 
     label = f"{plan.name} {strategy_name} {engine.value} n={agents}"
     for starts in tqdm(crowds, desc=label, disable=not progress, leave=False):
         record = run_trial(engine, sim, starts, strategy_name, network)
-        result.egress_s.append(record.egress_s)
+        result.egress_s.append(min(record.egress_s, sim.config.max_time_s))  # capped if someone never got out
         result.exit_times.append(record.exit_time_s)
     result.wall_seconds = time.perf_counter() - started
     result.lower_bound_s = bounds if bounds is not None else [quickest_egress_s(network, s) for s in crowds]

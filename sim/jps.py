@@ -29,14 +29,18 @@ class JupedsimConfig:
     """JuPedSim run parameters.
 
     Attributes:
-        dt_s: JuPedSim's time step (its default is 0.01 s).
+        dt_s: JuPedSim's time step (its default is 0.01 s; 0.05 s is 2.5x faster than 0.02 s
+            and gave 78.8 s instead of 72.3 s on one 502-person crowd on the paper's map).
         time_gap_s: CollisionFreeSpeedModel time gap.
         check_every_s: how often exits are looked at and strategies re-planned.
+        stall_s: a run stops when nobody has left for this long (CFSM agents can deadlock in
+            corners); those still inside count as not evacuated.
     """
 
-    dt_s: float = 0.02
+    dt_s: float = 0.05
     time_gap_s: float = 1.0
     check_every_s: float = 0.5
+    stall_s: float = 120.0
 
 
 def _import_jupedsim():
@@ -85,12 +89,15 @@ def run_jupedsim(plan: Floorplan, starts: np.ndarray, strategy: Strategy, *,
     switches = 0
     per_check = max(1, int(round(config.check_every_s / config.dt_s)))
     next_replan = strategy.replan_every_s or np.inf
-    while sim.agent_count() > 0 and sim.elapsed_time() < crowd.max_time_s:
+    last_exit = 0.0
+    while (sim.agent_count() > 0 and sim.elapsed_time() < crowd.max_time_s
+           and sim.elapsed_time() - last_exit < config.stall_s):
         for _ in range(per_check):
             sim.iterate()
             for agent in sim.removed_agents():
                 person = person_of[agent]
                 exit_time[person], exit_used[person] = sim.elapsed_time(), exits[person]
+                last_exit = sim.elapsed_time()
         if sim.elapsed_time() >= next_replan and sim.agent_count() > 0:
             switches += _replan(sim, strategy, person_of, exits, stages, journeys)
             next_replan += strategy.replan_every_s
