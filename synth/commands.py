@@ -12,13 +12,14 @@ from synth.footage import FootageError, render_walk
 from synth.walk import WalkKind
 
 
-def _distortion(text: str) -> tuple[float, float, float, float]:
+def parse_distortion(text: str) -> tuple[float, float, float, float]:
+    """``K1,K2,P1,P2`` as four floats."""
     try:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected K1,K2,P1,P2 numbers, got {text!r}") from None
+        raise FootageError(f"--distortion expects four numbers K1,K2,P1,P2, got {text!r}") from None
     if len(values) != 4:
-        raise argparse.ArgumentTypeError(f"expected four numbers K1,K2,P1,P2, got {text!r}")
+        raise FootageError(f"--distortion expects four numbers K1,K2,P1,P2, got {text!r}")
     return values  # type: ignore[return-value]
 
 
@@ -37,7 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--hfov", type=float, default=65.0, help="horizontal field of view (deg)")
-    p.add_argument("--distortion", type=_distortion, default=(0.0, 0.0, 0.0, 0.0), metavar="K1,K2,P1,P2")
+    p.add_argument("--distortion", default="0,0,0,0", metavar="K1,K2,P1,P2")
     p.add_argument("--noise", action="store_true", help="sensor noise")
     p.add_argument("--blur", action="store_true", help="motion blur")
     p.add_argument("--exposure-drift", action="store_true", help="slowly drifting exposure")
@@ -62,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     """Render and print the footage summary (meta.json) as JSON."""
     out = render_walk(args.floorplan, args.out, walk=args.walk, seconds=args.seconds, fps=args.fps,
                       seed=args.seed, width=args.width, height=args.height, hfov=args.hfov,
-                      distortion=args.distortion, noise=args.noise, blur=args.blur,
+                      distortion=parse_distortion(args.distortion), noise=args.noise, blur=args.blur,
                       exposure_drift=args.exposure_drift, jpeg_quality=args.jpeg_quality, depth=args.depth,
                       video=args.video, progress=not args.quiet)
     meta_path = out / "meta.json"

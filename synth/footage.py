@@ -174,7 +174,11 @@ def cached_walk(floorplan_yaml: str | Path, *, progress: bool = True, **options)
 
 def render_spec(plan: Floorplan, spec: FootageSpec, out_dir: Path, *, progress: bool = True) -> Path:
     """Render footage for a loaded floorplan and a spec into ``out_dir``."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "frames").mkdir(exist_ok=True)
+    except OSError as err:
+        raise FootageError(f"cannot create the output folder {out_dir}: {err.strerror}") from None
     building = build_building(plan, seed=spec.seed)
     camera = spec.camera()
     truth = make_walk(building, WalkKind(spec.walk), fps=spec.fps, seed=spec.seed, seconds=spec.seconds)

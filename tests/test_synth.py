@@ -126,6 +126,8 @@ def test_cli_writes_consistent_footage(tmp_path, capsys):
     (["synth", "/nonexistent/map.yaml", "--out", "OUT"], "floorplan file not found"),
     (["synth", "SMALL", "--out", "OUT", "--fps", "0"], "fps must lie"),
     (["synth", "SMALL", "--out", "OUT", "--hfov", "400"], "hfov must lie"),
+    (["synth", "SMALL", "--out", "OUT", "--distortion", "0.1,x"], "--distortion expects four numbers"),
+    (["synth", "SMALL", "--out", "/proc/version/clip"], "cannot create the output folder"),
 ])
 def test_cli_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, message):
     argv = [str(bundled_path("small")) if a == "SMALL" else str(tmp_path / "o") if a == "OUT" else a for a in argv]
