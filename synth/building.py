@@ -92,14 +92,6 @@ class Building:
         """Number of surfaces."""
         return len(self.kind)
 
-    def room_at(self, xy: np.ndarray) -> np.ndarray:
-        """Room label under world points (..., 2); -1 in walls, openings and off the map."""
-        row, col = self.plan.world_to_cell(xy)
-        inside = self.plan.in_bounds(row, col)
-        out = np.full(inside.shape, -1, dtype=np.int32)
-        out[inside] = self.room_of_cell[row[inside], col[inside]]
-        return out
-
 
 @dataclass
 class _Faces:
@@ -204,49 +196,61 @@ def _merge_runs(faces: _Faces) -> dict[str, np.ndarray]:
     return out
 
 
-def _assemble(plan: Floorplan, config: BuildingConfig, runs: dict[str, np.ndarray],
-              openings: np.ndarray, rooms: np.ndarray, seed: int) -> Building:
+def _run_ends(plan: Floorplan, runs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World (x, y) of both ends of each run's bottom edge, and each run's grid step to its free side.
+
+    Returns:
+        (a, b, step): (n, 2) ends at ``along_lo`` and past ``along_hi``; (n, 2) drow, dcol.
+    """
     res, (ox, oy), nrows = plan.resolution, plan.origin, plan.shape[0]
-    side = runs["side"]
-    step = np.array([s[0] for s in _SIDES])[side]  # (n, 2) drow, dcol
-    normal2 = np.array([s[1] for s in _SIDES])[side]
+    step = np.array([s[0] for s in _SIDES])[runs["side"]]
     horizontal = step[:, 1] != 0  # faces normal to x: the line is a column boundary
-    # Endpoints of each run's bottom edge in world xy.
     line, lo, hi = runs["line"], runs["along_lo"], runs["along_hi"]
     x_line = ox + (line + (step[:, 1] > 0)) * res
     y_line = oy + (nrows - line - (step[:, 0] > 0)) * res
-    a_x = np.where(horizontal, x_line, ox + lo * res)
-    b_x = np.where(horizontal, x_line, ox + (hi + 1) * res)
-    a_y = np.where(horizontal, oy + (nrows - lo) * res, y_line)
-    b_y = np.where(horizontal, oy + (nrows - 1 - hi) * res, y_line)
-    normal = np.column_stack([normal2, np.zeros(len(side))])
-    u_axis = np.cross(-normal, [0.0, 0.0, 1.0])
-    u_a, u_b = a_x * u_axis[:, 0] + a_y * u_axis[:, 1], b_x * u_axis[:, 0] + b_y * u_axis[:, 1]
-    z_lo = np.where(runs["lintel"], config.door_height, 0.0)
-    z_hi = np.full(len(side), config.wall_height)
-    door_a, door_b = _openings_beyond(plan, openings, runs, step)
-    door_lo = np.where(u_a <= u_b, door_a, door_b)
-    door_hi = np.where(u_a <= u_b, door_b, door_a)
-    plane = hash_u32(side * 1_000_003 + line, 17, seed)  # one seed per wall plane: lintels continue walls
+    a = np.column_stack([np.where(horizontal, x_line, ox + lo * res),
+                         np.where(horizontal, oy + (nrows - lo) * res, y_line)])
+    b = np.column_stack([np.where(horizontal, x_line, ox + (hi + 1) * res),
+                         np.where(horizontal, oy + (nrows - 1 - hi) * res, y_line)])
+    return a, b, step
 
-    quads = np.stack([np.column_stack([a_x, a_y, z_lo]), np.column_stack([b_x, b_y, z_lo]),
-                      np.column_stack([b_x, b_y, z_hi]), np.column_stack([a_x, a_y, z_hi])], axis=1)
-    lintel_cells = np.argwhere(openings)
-    under = _cell_quads(plan, lintel_cells, config.door_height)
+
+def _flat_quads(plan: Floorplan, config: BuildingConfig, openings: np.ndarray) -> np.ndarray:
+    """Lintel undersides (one per opening cell), then the floor (reaching outside) and the ceiling."""
+    under = _cell_quads(plan, np.argwhere(openings), config.door_height)
     xmin, xmax, ymin, ymax = plan.extent
     slab = lambda z, m: np.array([[[xmin - m, ymin - m, z], [xmax + m, ymin - m, z],
                                    [xmax + m, ymax + m, z], [xmin - m, ymax + m, z]]])
-    # The floor reaches beyond the walls: the ground seen through exits.
-    all_quads = np.concatenate([quads, under, slab(0.0, OUTSIDE_GROUND), slab(config.wall_height, 0.0)])
-    n_wall, n_under = len(quads), len(under)
-    kinds = np.concatenate([runs["kind"], np.full(n_under, SurfaceKind.LINTEL),
-                            [SurfaceKind.FLOOR, SurfaceKind.CEILING]]).astype(np.int8)
-    extra = n_under + 2
-    normals = np.concatenate([normal, np.tile([0.0, 0.0, -1.0], (n_under, 1)), [[0, 0, 1.0], [0, 0, -1.0]]])
-    vertices = all_quads.reshape(-1, 3).astype(np.float32)
-    base = 4 * np.arange(len(all_quads))[:, None]
+    return np.concatenate([under, slab(0.0, OUTSIDE_GROUND), slab(config.wall_height, 0.0)])
+
+
+def _mesh(quads: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vertices, triangles (two per quad) and the quad (surface) of each triangle."""
+    base = 4 * np.arange(len(quads))[:, None]
     triangles = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]]).astype(np.int32)
-    tri_surface = np.concatenate([np.arange(len(all_quads))] * 2).astype(np.int32)
+    tri_surface = np.concatenate([np.arange(len(quads))] * 2).astype(np.int32)
+    return quads.reshape(-1, 3).astype(np.float32), triangles, tri_surface
+
+
+def _assemble(plan: Floorplan, config: BuildingConfig, runs: dict[str, np.ndarray],
+              openings: np.ndarray, rooms: np.ndarray, seed: int) -> Building:
+    """Wall runs plus lintel undersides, floor and ceiling as one mesh with its surface table."""
+    a, b, step = _run_ends(plan, runs)
+    normal = np.column_stack([np.array([s[1] for s in _SIDES])[runs["side"]], np.zeros(len(a))])
+    u_axis = np.cross(-normal, [0.0, 0.0, 1.0])
+    u_a, u_b = np.einsum("ij,ij->i", a, u_axis[:, :2]), np.einsum("ij,ij->i", b, u_axis[:, :2])
+    z_lo = np.where(runs["lintel"], config.door_height, 0.0)
+    z_hi = np.full(len(a), config.wall_height)
+    door_a, door_b = _openings_beyond(plan, openings, runs, step)
+    walls = np.stack([np.column_stack([a, z_lo]), np.column_stack([b, z_lo]),
+                      np.column_stack([b, z_hi]), np.column_stack([a, z_hi])], axis=1)
+    flat = _flat_quads(plan, config, openings)
+    extra = len(flat)  # the lintel undersides, the floor and the ceiling
+    vertices, triangles, tri_surface = _mesh(np.concatenate([walls, flat]))
+    kinds = np.concatenate([runs["kind"], np.full(extra - 2, SurfaceKind.LINTEL),
+                            [SurfaceKind.FLOOR, SurfaceKind.CEILING]]).astype(np.int8)
+    normals = np.concatenate([normal, np.tile([0.0, 0.0, -1.0], (extra - 2, 1)), [[0, 0, 1.0], [0, 0, -1.0]]])
+    plane = hash_u32(runs["side"] * 1_000_003 + runs["line"], 17, seed)  # one seed per wall plane
     pad = lambda values, fill: np.concatenate([values, np.full(extra, fill, dtype=np.asarray(values).dtype)])
     return Building(
         plan=plan, config=config, vertices=vertices, triangles=triangles, tri_surface=tri_surface,
@@ -257,7 +261,8 @@ def _assemble(plan: Floorplan, config: BuildingConfig, runs: dict[str, np.ndarra
         u_lo=pad(np.minimum(u_a, u_b).astype(np.float32), 0.0),
         u_hi=pad(np.maximum(u_a, u_b).astype(np.float32), 0.0),
         z_lo=pad(z_lo.astype(np.float32), 0.0), z_hi=pad(z_hi.astype(np.float32), 0.0),
-        door_lo=pad(door_lo, False), door_hi=pad(door_hi, False),
+        door_lo=pad(np.where(u_a <= u_b, door_a, door_b), False),
+        door_hi=pad(np.where(u_a <= u_b, door_b, door_a), False),
         room_of_cell=rooms, opening_cells=openings,
     )
 
