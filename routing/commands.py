@@ -120,7 +120,8 @@ def run_bench(args: argparse.Namespace) -> int:
     out.write_text(json.dumps({"floorplan": plan.name, "results": [r.to_json() for r in results]}, indent=1))
     print(f"median ms per update ({clock.value} clock) on '{plan.name}':\n" + markdown_table(results))
     if args.plot:
-        plot_benchmark(results, args.plot, title=f"routing on '{plan.name}' ({plan.free.sum()} free cells)")
+        plot_benchmark(results, args.plot,
+                       title=f"routing on '{plan.name}' ({plan.free.sum()} free cells, {clock.value} clock)")
         print(f"plot: {args.plot}")
     print(f"results: {out}")
     return 0
