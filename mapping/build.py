@@ -26,6 +26,7 @@ from mapping.features import OrbConfig
 from mapping.frames import open_footage
 from mapping.keyframes import Keyframe, KeyframePolicy, select_keyframes
 from mapping.points import covisibility_edges, representative_descriptors, viewing_geometry
+from mapping.sfm import reconstruct_without_poses
 from mapping.tracks import PairConfig, build_tracks, candidate_pairs, match_pairs
 from mapping.triangulation import PointCloud, TriangulationConfig, bundle_adjust, triangulate_tracks
 from mapping.vocabulary import KeyframeDatabase, Vocabulary
@@ -140,9 +141,7 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
                                                    config.triangulation)
         registered = np.arange(len(keyframes))
     else:
-        from mapping.sfm import reconstruct_without_poses
-        cloud, poses, registered, reprojection = reconstruct_without_poses(flat, matches, cam, keyframes,
-                                                                         progress=progress)
+        cloud, poses, registered, reprojection = reconstruct_without_poses(flat, matches, cam)
         centres, warped = poses[:, :3, 3], False
         anchor_positions = np.stack([np.interp(anchor_stamps, timestamps[registered], centres[:, axis])
                                      for axis in range(3)], axis=1)

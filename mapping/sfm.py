@@ -24,16 +24,14 @@ class ReconstructionError(EvacError):
     """Structure from motion that found no usable model."""
 
 
-def reconstruct_without_poses(flat, matches: np.ndarray, camera: Camera, keyframes, *, progress: bool = True,
-                              seed: int = 0) -> tuple[PointCloud, np.ndarray, np.ndarray, float]:
+def reconstruct_without_poses(flat, matches: np.ndarray, camera: Camera, *, seed: int = 0
+                              ) -> tuple[PointCloud, np.ndarray, np.ndarray, float]:
     """Poses and points of the keyframes from matches alone.
 
     Arguments:
         flat: :class:`mapping.build.FlatFeatures` of the keyframes.
         matches: (m, 2) global feature index pairs (verified).
         camera: intrinsics of the (undistorted) keypoints.
-        keyframes: the keyframes (for their count and names).
-        progress: unused by pycolmap (it logs instead); kept for a uniform signature.
         seed: pycolmap's random seed.
     Returns:
         (point cloud with global feature ids, camera-to-world poses (R, 4, 4) of the
@@ -41,7 +39,7 @@ def reconstruct_without_poses(flat, matches: np.ndarray, camera: Camera, keyfram
     """
     with tempfile.TemporaryDirectory(prefix="evac-sfm-") as work:
         database_path = Path(work) / "database.db"
-        _write_database(database_path, flat, matches, camera, len(keyframes))
+        _write_database(database_path, flat, matches, camera, len(flat.offsets) - 1)
         pycolmap.geometric_verification(database_path)
         options = pycolmap.IncrementalPipelineOptions()
         options.ba_refine_focal_length = options.ba_refine_principal_point = False
