@@ -71,6 +71,14 @@ def non_negative_float(text: str) -> float:
     return value
 
 
+def positive_int(text: str) -> int:
+    """argparse type: one integer >= 1."""
+    values = int_list(text)
+    if len(values) != 1:
+        raise argparse.ArgumentTypeError(f"expected one positive integer, got {text!r}")
+    return values[0]
+
+
 def int_list(text: str) -> list[int]:
     """argparse type: comma-separated positive integers."""
     try:
@@ -154,7 +162,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                          help="comma-separated crowd sizes (default 50,100,200,500,1000)")
     routing.add_argument("--workers", type=int_list, default=[1, 2],
                          help="comma-separated worker counts; 1 = in-process (default 1,2)")
-    routing.add_argument("--repeats", type=lambda t: int_list(t)[0], default=5, help="timed runs per configuration")
+    routing.add_argument("--repeats", type=positive_int, default=5, help="timed runs per configuration (default 5)")
     routing.add_argument("--algorithms", type=algorithm_list, default=list(Algorithm),
                          help="comma-separated subset of " + ",".join(a.value for a in Algorithm))
     routing.add_argument("--density", choices=["both", "on", "off"], default="both",

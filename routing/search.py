@@ -17,6 +17,13 @@ from routing.grid import MIN_STEP_COST
 
 
 @numba.njit(cache=True, inline="always")
+def _put(keys: np.ndarray, vals: np.ndarray, i: int, key: float, val: int) -> None:
+    """Store (key, val) at heap slot ``i``."""
+    keys[i] = key
+    vals[i] = val
+
+
+@numba.njit(cache=True, inline="always")
 def _heap_push(keys: np.ndarray, vals: np.ndarray, size: int, key: float, val: int) -> int:
     """Push (key, val) onto the binary min-heap held in ``keys[:size]``; returns the new size."""
     i = size
@@ -24,11 +31,9 @@ def _heap_push(keys: np.ndarray, vals: np.ndarray, size: int, key: float, val: i
         parent = (i - 1) >> 1
         if keys[parent] <= key:
             break
-        keys[i] = keys[parent]
-        vals[i] = vals[parent]
+        _put(keys, vals, i, keys[parent], vals[parent])
         i = parent
-    keys[i] = key
-    vals[i] = val
+    _put(keys, vals, i, key, val)
     return size + 1
 
 
@@ -47,11 +52,9 @@ def _heap_pop(keys: np.ndarray, vals: np.ndarray, size: int) -> tuple[float, int
             child += 1
         if keys[child] >= key:
             break
-        keys[i] = keys[child]
-        vals[i] = vals[child]
+        _put(keys, vals, i, keys[child], vals[child])
         i = child
-    keys[i] = key
-    vals[i] = val
+    _put(keys, vals, i, key, val)
     return top_key, top_val, size
 
 
