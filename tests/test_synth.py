@@ -9,7 +9,7 @@ import pytest
 import floorplan
 from evac.camera import Camera, read_camera
 from evac.cli import main
-from evac.trajectory import read_tum
+from evac.trajectory import pose_errors, read_tum
 from floorplan.bundled import path as bundled_path
 from synth import Renderer, WalkKind, build_building, make_walk, read_depth, render_walk
 from synth.bench import gray, orb_matches, verified_matches
@@ -169,3 +169,69 @@ def test_camera_effects_change_images_not_ground_truth(tmp_path):
         b = cv2.imread(str(rough / "frames" / name)).astype(float)
         assert np.abs(a - b).mean() > 2
         assert (rough / "frames" / name).stat().st_size < (clean / "frames" / name).stat().st_size
+
+
+@pytest.fixture(scope="module")
+def small_walks(small_renderer):
+    building = small_renderer.building
+    return {(kind, seed): make_walk(building, kind, fps=10, seed=seed) for kind in WalkKind for seed in (0, 1)}
+
+
+def test_walks_are_human_smooth_and_deterministic(small_renderer, small_walks):
+    from synth.route import RoutePlanner
+
+    planner = RoutePlanner(small_renderer.building.plan)
+    for (kind, seed), walk in small_walks.items():
+        xyz = walk.positions
+        speed = np.linalg.norm(np.diff(xyz[:, :2], axis=0), axis=1) * 10
+        turn = [rotation_angle_deg(p[:3, :3].T @ q[:3, :3]) * 10 for p, q in zip(walk.poses[:-1], walk.poses[1:])]
+        assert speed.max() < 1.6, (kind, seed)
+        if speed.sum() / 10 > 10:  # long enough to reach walking pace (short query walks are not)
+            assert 1.0 < np.median(speed[speed > 0.5]) < 1.5, (kind, seed)
+        assert 1.45 < xyz[:, 2].min() and xyz[:, 2].max() < 1.85
+        assert max(turn) < 70.0
+        assert planner.clearance_at(xyz[:, :2]).min() >= 0.25
+        again = make_walk(small_renderer.building, kind, fps=10, seed=seed)
+        np.testing.assert_array_equal(again.poses, walk.poses)
+    for kind in WalkKind:
+        first, second = small_walks[kind, 0], small_walks[kind, 1]
+        assert len(first) != len(second) or not np.allclose(first.poses, second.poses)
+
+
+def test_mapping_walk_enters_every_room(small_renderer, small_walks):
+    from synth.walk import PlaceKind, find_places
+    from synth.route import RoutePlanner
+
+    rooms = [p.xy for p in find_places(small_renderer.building, RoutePlanner(small_renderer.building.plan))
+             if p.kind == PlaceKind.ROOM]
+    assert len(rooms) == 6
+    positions = small_walks[WalkKind.MAPPING, 0].positions[:, :2]
+    for centre in rooms:
+        assert np.linalg.norm(positions - centre, axis=1).min() < 0.5
+
+
+def test_device_poses_drift_slowly_from_the_start_frame(small_walks):
+    from synth.device import device_trajectory
+
+    truth = small_walks[WalkKind.MAPPING, 0]
+    device = device_trajectory(truth, seed=0)
+    np.testing.assert_allclose(device.poses[0], np.eye(4), atol=1e-9)
+    error, _ = pose_errors(truth.poses[0] @ device.poses, truth.poses)
+    walked = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(truth.positions, axis=0), axis=1))])
+    assert error[-1] > 0.01  # it does drift ...
+    assert np.all(error <= 0.03 * walked + 0.02)  # ... by a few per cent of the distance walked at most
+
+
+def test_cached_walk_renders_once_and_never_returns_partial_footage(tmp_path, monkeypatch):
+    from synth import cached_walk
+
+    monkeypatch.setenv("EVAC_CACHE", str(tmp_path))
+    options = dict(walk="query", seconds=0.1, fps=10, seed=4, progress=False)
+    (tmp_path / "footage").mkdir()
+    first = cached_walk(bundled_path("small"), **options)
+    stamp = (first / "meta.json").stat().st_mtime_ns
+    assert cached_walk(bundled_path("small"), **options) == first
+    assert (first / "meta.json").stat().st_mtime_ns == stamp
+    assert not list((tmp_path / "footage").glob(".partial-*"))
+    other = cached_walk(bundled_path("small"), **{**options, "seed": 5})
+    assert other != first and other.parent == first.parent
