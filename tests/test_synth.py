@@ -11,9 +11,12 @@ from evac.camera import Camera, read_camera
 from evac.cli import main
 from evac.trajectory import pose_errors, read_tum
 from floorplan.bundled import path as bundled_path
-from synth import Renderer, WalkKind, build_building, make_walk, read_depth, render_walk
+from synth import Renderer, WalkKind, build_building, cached_walk, make_walk, read_depth, render_walk
 from synth.bench import gray, orb_matches, verified_matches
+from synth.device import device_trajectory
 from synth.motion import camera_poses
+from synth.route import RoutePlanner
+from synth.walk import PlaceKind, find_places
 
 CAMERA = Camera.from_hfov(640, 480, 65)
 
@@ -178,8 +181,6 @@ def small_walks(small_renderer):
 
 
 def test_walks_are_human_smooth_and_deterministic(small_renderer, small_walks):
-    from synth.route import RoutePlanner
-
     planner = RoutePlanner(small_renderer.building.plan)
     for (kind, seed), walk in small_walks.items():
         xyz = walk.positions
@@ -199,9 +200,6 @@ def test_walks_are_human_smooth_and_deterministic(small_renderer, small_walks):
 
 
 def test_mapping_walk_enters_every_room(small_renderer, small_walks):
-    from synth.walk import PlaceKind, find_places
-    from synth.route import RoutePlanner
-
     rooms = [p.xy for p in find_places(small_renderer.building, RoutePlanner(small_renderer.building.plan))
              if p.kind == PlaceKind.ROOM]
     assert len(rooms) == 6
@@ -211,8 +209,6 @@ def test_mapping_walk_enters_every_room(small_renderer, small_walks):
 
 
 def test_device_poses_drift_slowly_from_the_start_frame(small_walks):
-    from synth.device import device_trajectory
-
     truth = small_walks[WalkKind.MAPPING, 0]
     device = device_trajectory(truth, seed=0)
     np.testing.assert_allclose(device.poses[0], np.eye(4), atol=1e-9)
@@ -223,8 +219,6 @@ def test_device_poses_drift_slowly_from_the_start_frame(small_walks):
 
 
 def test_cached_walk_renders_once_and_never_returns_partial_footage(tmp_path, monkeypatch):
-    from synth import cached_walk
-
     monkeypatch.setenv("EVAC_CACHE", str(tmp_path))
     options = dict(walk="query", seconds=0.1, fps=10, seed=4, progress=False)
     (tmp_path / "footage").mkdir()
