@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml scripts/system-deps.sh
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/evac demo
+	$(VENV)/bin/evac demo --server
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest

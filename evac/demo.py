@@ -1,9 +1,14 @@
-"""``evac demo``: route a sample crowd on the bundled school floor and draw density + routes.
+"""``evac demo``: the main job on bundled data.
 
-People are sampled in the classrooms (free space cut off from the corridors when
-the doors are closed), a few rooms crowded, some already in the corridors; everyone is
-routed congestion-aware (the cost-to-go field) and, for comparison, by distance
-only. The picture and the routes go to ``out/demo/`` unless told otherwise.
+Routing picture: people are sampled in the classrooms of the bundled school floor (free space
+cut off from the corridors when the doors are closed), a few rooms crowded, some already in the
+corridors; everyone is routed congestion-aware (the cost-to-go field) and, for comparison, by
+distance only. The picture and the routes go to ``out/demo/`` unless told otherwise.
+
+With ``--server`` (what ``make demo`` runs) the live system follows: the sample map of a bundled
+floor is built (or reused from the cache), the server starts, a few headsets stream camera frames
+and a crowd streams poses; their routes and latency are printed, a dashboard screenshot and a
+density PNG are written, and the server stops (see :mod:`server.demo`).
 """
 
 from __future__ import annotations
@@ -85,15 +90,28 @@ def run(args: argparse.Namespace) -> int:
     print(f"{moved} of {len(xy)} people sent to another exit than the nearest because of congestion")
     print(f"picture: {picture.resolve()}\nroutes:  {(out_dir / 'routes.json').resolve()}"
           f"\n({time.perf_counter() - started:.1f} s)")
+    if args.server:
+        from server.demo import ServerDemoConfig, run_server_demo
+
+        print(f"\nlive server on '{args.server_floor}': {args.headsets} headsets streaming frames, "
+              f"{args.crowd} people streaming poses for {args.seconds:g} s")
+        run_server_demo(ServerDemoConfig(floor=args.server_floor, out=out_dir, headsets=args.headsets,
+                                         crowd=args.crowd, seconds=args.seconds))
     return 0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``evac demo``."""
-    parser = subparsers.add_parser("demo", help="route a sample crowd on a bundled floor and draw it",
-                                   description=__doc__)
+    parser = subparsers.add_parser("demo", description=__doc__,
+                                   help="the main job on bundled data: routing picture, then (--server) the live server")
     parser.add_argument("--floor", default="school", help="bundled floorplan (default: school)")
     parser.add_argument("--people", type=int, default=300, help="crowd size (default: 300)")
     parser.add_argument("--seed", type=int, default=0, help="random seed of the crowd")
     parser.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
+    parser.add_argument("--server", action="store_true",
+                        help="then run the live server part: sample map, server, headsets and a crowd streaming")
+    parser.add_argument("--server-floor", default="small", help="bundled floor of the server part (default: small)")
+    parser.add_argument("--headsets", type=int, default=3, help="headsets streaming frames (default: 3)")
+    parser.add_argument("--crowd", type=int, default=100, help="people streaming poses (default: 100)")
+    parser.add_argument("--seconds", type=float, default=20.0, help="streaming time (default: 20)")
     parser.set_defaults(func=run)

@@ -72,14 +72,14 @@ class HeadsetStats:
     exits: list[str] = field(default_factory=list)
 
     def record(self, answer: dict, latency_s: float) -> None:
-        """One answer (a reply, or dropped / throttle / error)."""
+        """One answer (a reply, or dropped / throttle / error); latency counts for replies only."""
         kind = answer.get("type", "reply")
         self.answers[kind] += 1
-        self.latencies_ms.append(latency_s * 1000.0)
         if kind == "error":
             self.errors[str(answer.get("status"))] += 1
         if kind != "reply":
             return
+        self.latencies_ms.append(latency_s * 1000.0)
         self.localized += bool(answer.get("success"))
         route = answer.get("route")
         if route and (not self.exits or self.exits[-1] != route["exit"]):

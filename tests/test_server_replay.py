@@ -77,3 +77,13 @@ def test_serve_cli_refuses_a_map_that_is_not_a_bundle(small_yaml, tmp_path, caps
     assert main(["serve", "--floorplan", str(small_yaml), "--map", str(tmp_path)]) == 2
     error = capsys.readouterr().err
     assert error.count("\n") == 1 and str(tmp_path) in error
+
+
+def test_crowd_walks_stay_on_the_walkable_floor(walks, small_yaml):
+    from evac.trajectory import read_tum
+    from floorplan.io import load
+
+    plan = load(small_yaml)
+    for folder in walks:
+        truth = read_tum(folder / "groundtruth.txt")
+        assert len(truth) > 10 and plan.is_free(truth.positions[:, :2]).all()
