@@ -38,7 +38,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--hfov", type=float, default=65.0, help="horizontal field of view (deg)")
-    p.add_argument("--distortion", default="0,0,0,0", metavar="K1,K2,P1,P2")
+    p.add_argument("--distortion", default="0,0,0,0", metavar="K1,K2,P1,P2",
+                   help="OpenCV distortion; write --distortion=-0.3,0.1,0,0 when K1 is negative")
     p.add_argument("--noise", action="store_true", help="sensor noise")
     p.add_argument("--blur", action="store_true", help="motion blur")
     p.add_argument("--exposure-drift", action="store_true", help="slowly drifting exposure")

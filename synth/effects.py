@@ -25,14 +25,16 @@ class Effects:
         blur: motion blur over ``shutter`` of the frame interval.
         exposure_drift: slowly varying exposure gain (about +-25 %).
         shutter: exposure time as a fraction of the frame interval (blur only).
-        blur_samples: renders averaged per blurred frame.
+        blur_pixels: blurred frames average renders spaced about this many pixels of image motion apart.
+        max_blur_samples: at most this many renders per blurred frame.
     """
 
     noise: bool = False
     blur: bool = False
     exposure_drift: bool = False
     shutter: float = 0.5
-    blur_samples: int = 4
+    blur_pixels: float = 2.0
+    max_blur_samples: int = 16
 
 
 def exposure_gain(t: float, *, seed: int) -> float:
@@ -49,11 +51,24 @@ def sensor_noise(linear: np.ndarray, *, seed: int, frame: int) -> np.ndarray:
     return linear + sigma * rng.standard_normal(linear.shape, dtype=np.float32)
 
 
-def blur_poses(trajectory: Trajectory, index: int, *, fps: float, effects: Effects) -> np.ndarray:
-    """Poses (k, 4, 4) spread over the exposure of frame ``index`` (centred on its timestamp)."""
+def blur_poses(trajectory: Trajectory, index: int, *, fps: float, focal: float, effects: Effects) -> np.ndarray:
+    """Poses (k, 4, 4) spread over the exposure of frame ``index`` (centred on its timestamp).
+
+    ``k`` grows with the image motion during the exposure (rotation, and translation seen at 1 m,
+    times the focal length ``focal`` in pixels) so that the average shows a smear, not ghosts.
+    """
     t = trajectory.timestamps
     half = 0.5 * effects.shutter / fps
-    times = np.clip(t[index] + np.linspace(-half, half, effects.blur_samples), t[0], t[-1])
+    ends = _interpolate(trajectory, np.clip(t[index] + np.array([-half, half]), t[0], t[-1]))
+    turn = Rotation.from_matrix(ends[0, :3, :3].T @ ends[1, :3, :3]).magnitude()
+    motion = focal * (turn + np.linalg.norm(ends[1, :3, 3] - ends[0, :3, 3]))
+    samples = int(np.clip(np.ceil(motion / effects.blur_pixels), 2, effects.max_blur_samples))
+    return _interpolate(trajectory, np.clip(t[index] + np.linspace(-half, half, samples), t[0], t[-1]))
+
+
+def _interpolate(trajectory: Trajectory, times: np.ndarray) -> np.ndarray:
+    """Poses at arbitrary times: linear in position, slerp in rotation between neighbouring samples."""
+    t = trajectory.timestamps
     lo = np.clip(np.searchsorted(t, times) - 1, 0, max(len(t) - 2, 0))
     hi = np.minimum(lo + 1, len(t) - 1)
     out = np.tile(np.eye(4), (len(times), 1, 1))

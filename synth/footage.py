@@ -39,6 +39,8 @@ from synth.walk import WalkKind, make_walk
 
 SYNTH_VERSION = 7
 """Bump when rendering or walks change, so cached footage is rendered again."""
+BLUR_VERSION = 2
+"""Bump when motion blur changes (keys only blurred footage, so other cached footage stays valid)."""
 DEPTH_SCALE = 1000.0
 """Depth PNG units per metre."""
 
@@ -113,7 +115,8 @@ class FootageSpec:
 def footage_key(plan: Floorplan, spec: FootageSpec) -> str:
     """Cache key: every parameter, the floor (grid, exits, doors) and the synth version."""
     digest = hashlib.sha256()
-    digest.update(json.dumps({"spec": asdict(spec), "version": SYNTH_VERSION}, sort_keys=True).encode())
+    versions = {"version": SYNTH_VERSION, **({"blur_version": BLUR_VERSION} if spec.blur else {})}
+    digest.update(json.dumps({"spec": asdict(spec), **versions}, sort_keys=True).encode())
     digest.update(plan.checksum().encode())
     for door in plan.doors:
         digest.update(door.name.encode())
@@ -239,7 +242,8 @@ def _frame(renderer: Renderer, truth: Trajectory, index: int, spec: FootageSpec,
         return frame.image, frame.depth
     linear = frame.linear
     if effects.blur:
-        extra = [renderer.render(pose).linear for pose in blur_poses(truth, index, fps=spec.fps, effects=effects)]
+        poses = blur_poses(truth, index, fps=spec.fps, focal=renderer.camera.fx, effects=effects)
+        extra = [renderer.render(pose).linear for pose in poses]
         linear = np.mean(extra, axis=0)
     if effects.exposure_drift:
         linear = linear * exposure_gain(float(truth.timestamps[index]), seed=spec.seed)
