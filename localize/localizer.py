@@ -12,7 +12,7 @@ at >= ``min_inliers`` inliers; otherwise ``success`` is False and there is no po
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +23,7 @@ from localize.errors import LocalizeError
 from localize.mapview import LocalizationMap
 from localize.matching import (BowMatchConfig, Matches, ProjectionConfig, QueryFrame, match_by_bow,
                                match_by_projection)
-from localize.pose import PnPConfig, chi2_inliers, estimate_pose, refine_pose
+from localize.pose import PnPConfig, chi2_inliers, estimate_pose, pose_uncertainty, refine_pose
 from localize.timing import StageTimer
 from mapping.bundle import MapBundle, load_bundle
 from mapping.features import OrbConfig, extract
@@ -44,6 +44,9 @@ class LocalizerConfig:
         min_bow_matches: a candidate needs this many BoW matches to try PnP.
         min_pnp_inliers: and this many inliers after the first refinement.
         min_inliers: inliers needed to accept a pose.
+        max_position_std_m: largest first-order camera-centre uncertainty accepted (a pose resting on a
+            small, nearly planar patch can fit 50+ inliers and still be a metre off; see
+            :func:`localize.pose.pose_uncertainty`).
         max_candidates: candidates verified at most per frame.
         covisible: covisible keyframes whose points are projected.
     """
@@ -57,6 +60,7 @@ class LocalizerConfig:
     min_bow_matches: int = 15
     min_pnp_inliers: int = 10
     min_inliers: int = 50
+    max_position_std_m: float = 0.05
     max_candidates: int = 8
     covisible: int = 10
 
@@ -71,6 +75,7 @@ class LocalizationResult:
         inliers: supporting 2D-3D correspondences.
         keyframe: the matched keyframe (None when none was).
         confidence: in [0, 1]: the inlier count over 2 x ``min_inliers``, capped at 1 (0 on failure).
+        position_std_m: first-order standard deviation of the camera centre (m; inf on failure).
         timings_ms: milliseconds per stage.
         matches: the inlier correspondences (query feature, map point); for trackers.
     """
@@ -80,6 +85,7 @@ class LocalizationResult:
     inliers: int = 0
     keyframe: int | None = None
     confidence: float = 0.0
+    position_std_m: float = float("inf")
     timings_ms: dict[str, float] = field(default_factory=dict)
     matches: Matches = field(default_factory=Matches.empty, repr=False)
 
@@ -102,16 +108,18 @@ class LocalizationResult:
         """JSON-ready summary (no arrays other than the pose as nested lists)."""
         return {"success": self.success, "pose": None if self.pose is None else self.pose.tolist(),
                 "x": self.x, "y": self.y, "heading": self.heading, "inliers": self.inliers,
-                "keyframe": self.keyframe, "confidence": self.confidence, "timings_ms": dict(self.timings_ms)}
+                "keyframe": self.keyframe, "confidence": self.confidence,
+                "position_std_m": self.position_std_m if self.success else None, "timings_ms": dict(self.timings_ms)}
 
 
 @dataclass
 class PoseHypothesis:
-    """A refined world-to-camera pose with its inlier correspondences."""
+    """A refined world-to-camera pose with its inlier correspondences (and, once assessed, its uncertainty)."""
 
     cam_from_world: np.ndarray
     matches: Matches
     keyframe: int
+    position_std_m: float = float("inf")
 
 
 def refine_with_matches(frame: QueryFrame, world: LocalizationMap, cam_from_world: np.ndarray, matches: Matches, *,
@@ -205,7 +213,10 @@ class Localizer:
             candidates = relocalization_candidates(frame.bow, self.world, config=config.candidates)
         for keyframe in candidates[:config.max_candidates].tolist():
             hypothesis = self.verify_candidate(frame, keyframe, timer=timer)
-            if hypothesis is not None and len(hypothesis.matches) >= config.min_inliers:
+            if hypothesis is None or len(hypothesis.matches) < config.min_inliers:
+                continue
+            hypothesis = self.assess(frame, hypothesis, timer=timer)
+            if self.acceptable(hypothesis):
                 return self.result(hypothesis, timer=timer)
         return LocalizationResult(success=False, keyframe=int(candidates[0]) if len(candidates) else None,
                                   timings_ms=dict(timer.stages))
@@ -250,10 +261,28 @@ class Localizer:
         with timer.stage("projection"):
             pose, matches = extend_by_projection(frame, world, cam_from_world, Matches.empty(), local,
                                                  projection=self.config.projection, pnp=self.config.pnp)
-        hypothesis = PoseHypothesis(cam_from_world=pose, matches=matches, keyframe=int(nearest[0]))
-        if len(matches) < self.config.min_inliers:
+        hypothesis = self.assess(frame, PoseHypothesis(cam_from_world=pose, matches=matches, keyframe=int(nearest[0])),
+                                 timer=timer)
+        if not self.acceptable(hypothesis):
             return LocalizationResult(success=False, keyframe=int(nearest[0]), timings_ms=dict(timer.stages))
         return self.result(hypothesis, timer=timer)
+
+    def assess(self, frame: QueryFrame, hypothesis: PoseHypothesis, *, timer: StageTimer) -> PoseHypothesis:
+        """The hypothesis with its first-order camera-centre uncertainty filled in."""
+        matches = hypothesis.matches
+        if len(matches) < 4:
+            return hypothesis
+        with timer.stage("uncertainty"):
+            position_std, _ = pose_uncertainty(hypothesis.cam_from_world, frame.features.xy[matches.features],
+                                               self.world.bundle.points_xyz[matches.points],
+                                               frame.features.octave[matches.features], frame.camera,
+                                               scale_factor=self.world.scale_factor)
+        return replace(hypothesis, position_std_m=position_std)
+
+    def acceptable(self, hypothesis: PoseHypothesis) -> bool:
+        """Enough inliers and a well-constrained camera centre (after :meth:`assess`)."""
+        return (len(hypothesis.matches) >= self.config.min_inliers
+                and hypothesis.position_std_m <= self.config.max_position_std_m)
 
     def result(self, hypothesis: PoseHypothesis, *, timer: StageTimer) -> LocalizationResult:
         """A successful result from a verified hypothesis."""
@@ -261,4 +290,5 @@ class Localizer:
         confidence = min(1.0, inliers / (2.0 * self.config.min_inliers))
         return LocalizationResult(success=True, pose=np.linalg.inv(hypothesis.cam_from_world), inliers=inliers,
                                   keyframe=hypothesis.keyframe, confidence=confidence,
+                                  position_std_m=hypothesis.position_std_m,
                                   timings_ms=dict(timer.stages), matches=hypothesis.matches)

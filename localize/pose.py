@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pycolmap
+from scipy.spatial.transform import Rotation
 
 from evac.camera import Camera
 
@@ -175,3 +176,37 @@ def refine_pose(cam_from_world: np.ndarray, points2d: np.ndarray, points3d: np.n
             break
     return PoseEstimate(cam_from_world=pose, inliers=chi2_inliers(pose, points2d, points3d, octaves, camera,
                                                                   config=config))
+
+
+def pose_uncertainty(cam_from_world: np.ndarray, points2d: np.ndarray, points3d: np.ndarray, octaves: np.ndarray,
+                     camera: Camera, *, scale_factor: float = 1.2) -> tuple[float, float]:
+    """First-order uncertainty of a pose from its inlier correspondences.
+
+    Gauss-Newton covariance ``(J^T W J)^-1`` of the camera centre and orientation (perturbed in the
+    world frame), with the keypoints' ORB sigma (``scale_factor ** octave`` pixels) as noise; the
+    Jacobian is taken numerically. A pose resting on a small, nearly planar patch comes out with a
+    large uncertainty even when its reprojection errors are small.
+
+    Returns:
+        (camera-centre standard deviation in metres, rotation standard deviation in degrees), each the
+        root of the summed variances over the three axes; inf when the problem is degenerate.
+    """
+    world_from_cam = np.linalg.inv(cam_from_world)
+    sigma = np.power(scale_factor, np.asarray(octaves, dtype=float))[:, None]
+
+    def residuals(delta: np.ndarray) -> np.ndarray:
+        pose = world_from_cam.copy()
+        pose[:3, :3] = Rotation.from_rotvec(delta[:3]).as_matrix() @ pose[:3, :3]
+        pose[:3, 3] = pose[:3, 3] + delta[3:]
+        uv, _ = project(np.linalg.inv(pose), points3d, camera)
+        return ((uv - points2d) / sigma).ravel()
+
+    step = 1e-6
+    base = residuals(np.zeros(6))
+    jacobian = np.column_stack([(residuals(step * np.eye(6)[k]) - base) / step for k in range(6)])
+    try:
+        covariance = np.linalg.inv(jacobian.T @ jacobian)
+    except np.linalg.LinAlgError:
+        return float("inf"), float("inf")
+    variances = np.clip(np.diag(covariance), 0.0, None)
+    return float(np.sqrt(variances[3:].sum())), float(np.degrees(np.sqrt(variances[:3].sum())))

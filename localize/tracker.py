@@ -45,8 +45,9 @@ class TrackerConfig:
         max_turn_deg: largest rotation away from the predicted pose accepted as tracking.
     """
 
-    motion: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=15.0, ratio=0.9))
-    motion_wide: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=30.0, ratio=0.9,
+    motion: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=15.0, ratio=0.8,
+                                                                                  max_distance=50))
+    motion_wide: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=30.0, ratio=0.8, max_distance=50,
                                                                                        neighbours=32))
     min_motion_matches: int = 20
     local_map: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=4.0, neighbours=6))
@@ -126,12 +127,12 @@ class Tracker:
         with timer.stage("local_map"):
             pose, matches = extend_by_projection(frame, world, pose, matches, local, projection=config.local_map,
                                                  pnp=pnp)
-        if len(matches) < (config.min_inliers if known_motion else config.min_inliers_after_fix):
-            return None
-        if not self.plausible_step(predicted, pose):
-            return None
-        return self.localizer.result(PoseHypothesis(cam_from_world=pose, matches=matches, keyframe=int(seeds[0])),
-                                     timer=timer)
+        needed = config.min_inliers if known_motion else config.min_inliers_after_fix
+        if len(matches) < needed or not self.plausible_step(predicted, pose):
+            return None  # tracked poses are gated by the motion model, not by the relocalizer's uncertainty cap
+        hypothesis = self.localizer.assess(frame, PoseHypothesis(cam_from_world=pose, matches=matches,
+                                                                 keyframe=int(seeds[0])), timer=timer)
+        return self.localizer.result(hypothesis, timer=timer)
 
     def plausible_step(self, predicted: np.ndarray, cam_from_world: np.ndarray) -> bool:
         """Whether a tracked pose stays within a frame's plausible motion of the prediction."""

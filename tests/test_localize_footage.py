@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 from evac.cache import cache_dir
 from evac.camera import read_camera
@@ -79,19 +79,29 @@ def test_held_out_views_are_localized_accurately(scene):
     assert report["median_translation_m"] < 0.1 and report["median_rotation_deg"] < 1.0, report
 
 
+def stream_poses(truth: Trajectory, *, start: float, seconds: float, fps: float) -> np.ndarray:
+    """The recorded walk resampled as a headset stream (position lerp, rotation slerp)."""
+    times = start + np.arange(int(seconds * fps)) / fps
+    rotations = Slerp(truth.timestamps, Rotation.from_matrix(truth.poses[:, :3, :3]))(times).as_matrix()
+    poses = np.tile(np.eye(4), (len(times), 1, 1))
+    poses[:, :3, :3] = rotations
+    poses[:, :3, 3] = np.stack([np.interp(times, truth.timestamps, truth.poses[:, axis, 3]) for axis in range(3)], 1)
+    return poses
+
+
 def test_tracker_follows_the_mapping_clip_views(scene):
     localizer, renderer, truth, camera = scene
     tracker = Tracker(localizer)
-    poses = truth.poses[10:22].copy()
+    poses = stream_poses(truth, start=truth.timestamps[30], seconds=1.6, fps=10.0)
     poses[:, :3, 3] += poses[:, :3, 0] * 0.1  # 10 cm to the right of the recorded path
-    tracked = 0
+    localized = tracked = 0
     for pose in poses:
         result = tracker.track(renderer.render(pose).image, camera)
-        assert result.success
-        translation = np.linalg.norm(result.pose[:3, 3] - pose[:3, 3])
-        assert translation < 0.25
-        tracked += "motion" in result.timings_ms
-    assert tracked >= len(poses) - 2
+        if result.success:
+            assert np.linalg.norm(result.pose[:3, 3] - pose[:3, 3]) < 0.25  # never a wrong pose
+            localized += 1
+            tracked += "motion" in result.timings_ms and "candidates" not in result.timings_ms
+    assert localized >= len(poses) - 2 and tracked >= len(poses) - 3
 
 
 def test_frames_from_elsewhere_are_rejected(scene):

@@ -11,7 +11,7 @@ from evac.trajectory import Trajectory, pose_errors
 from localize.alignment import AlignmentConfig, DeviceFrameAlignment, Similarity, fit_alignment, umeyama
 from localize.errors import AlignmentError, LocalizeError
 from localize.evaluate import evaluate
-from localize.pose import PnPConfig, estimate_pose, project, refine_pose
+from localize.pose import PnPConfig, estimate_pose, pose_uncertainty, project, refine_pose
 
 CAMERA = Camera.from_hfov(640, 480, 70.0)
 
@@ -168,3 +168,13 @@ def test_evaluation_refuses_missing_ground_truth():
     truth = trajectory(np.zeros((3, 3)), np.arange(3.0))
     with pytest.raises(LocalizeError):
         evaluate(trajectory(np.zeros((1, 3)), np.array([7.0])), truth, frames=3, ms_per_frame=np.ones(3))
+
+
+def test_pose_uncertainty_flags_a_small_planar_patch():
+    rng = np.random.default_rng(8)
+    truth, points2d, points3d, octaves = scene(rng, outliers=0)
+    spread, _ = pose_uncertainty(truth, points2d, points3d, octaves, CAMERA)
+    centre = points2d.mean(axis=0)
+    patch = np.linalg.norm(points2d - centre, axis=1) < 40  # the same points, seen only in a 80 px disc
+    narrow, _ = pose_uncertainty(truth, points2d[patch], points3d[patch], octaves[patch], CAMERA)
+    assert spread < 0.02 and narrow > 5 * spread
