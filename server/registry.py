@@ -30,7 +30,7 @@ class Client:
         id: public identifier.
         name: label given at registration.
         token: bearer secret.
-        worker: localization worker its frames go to (keeps trackers on one process).
+        worker: localization worker its frames go to (keeps trackers on one process); -1 until its first frame.
         last_seen: monotonic time of the last report (any kind).
         pose: latest camera-to-floorplan pose, None before the first.
         frame_ts: device timestamp of that pose.
@@ -45,7 +45,7 @@ class Client:
     id: str
     name: str
     token: str
-    worker: int
+    worker: int = -1
     last_seen: float = field(default_factory=time.monotonic)
     pose: Pose | None = None
     frame_ts: float | None = None
@@ -79,7 +79,7 @@ class Client:
 
 @dataclass
 class Registry:
-    """All registered clients, found by token; frames spread round-robin over ``workers``."""
+    """All registered clients, found by token; clients that send frames are spread over ``workers``."""
 
     workers: int = 1
     clients: dict[str, Client] = field(default_factory=dict)
@@ -90,7 +90,7 @@ class Registry:
         """A new client with a fresh id and token."""
         number = next(self.serial)
         client = Client(id=f"c{number}-{secrets.token_hex(3)}", name=name or f"device {number}",
-                        token=secrets.token_urlsafe(24), worker=number % max(self.workers, 1))
+                        token=secrets.token_urlsafe(24))
         self.clients[client.id] = client
         self.by_token[client.token] = client
         return client
@@ -105,6 +105,16 @@ class Registry:
             raise Unauthorized("unknown or expired token: register again with POST /v1/clients")
         client.last_seen = time.monotonic()
         return client
+
+    def worker_of(self, client: Client) -> int:
+        """The client's localization worker, chosen at its first frame: the one with fewest frame clients."""
+        if client.worker < 0:
+            load = [0] * max(self.workers, 1)
+            for other in self.clients.values():
+                if other.worker >= 0:
+                    load[other.worker] += 1
+            client.worker = load.index(min(load))
+        return client.worker
 
     def expire(self, *, ttl_s: float) -> list[Client]:
         """Remove and return the clients that have not reported for ``ttl_s`` seconds."""

@@ -68,7 +68,7 @@ class EvacService:
             started = time.monotonic()
             for client in self.registry.expire(ttl_s=self.config.client_ttl_s):
                 self.navigator.remove(client.id)
-                if self.pool is not None and client.source is not PoseSource.NONE:
+                if self.pool is not None and client.worker >= 0:
                     await self.pool.forget(client.id, worker=client.worker)
             await self.navigator.tick()
             await asyncio.sleep(max(0.0, period - (time.monotonic() - started)))
@@ -115,7 +115,7 @@ class EvacService:
         check_image_bytes(upload.image, max_bytes=self.config.max_image_bytes)
         job = FrameJob(client_id=client.id, image=upload.image, intrinsics=upload.intrinsics,
                        timestamp=upload.timestamp)
-        outcome = await self.pool.localize(job, worker=client.worker)
+        outcome = await self.pool.localize(job, worker=self.registry.worker_of(client))
         if outcome.error is not None:
             raise WORKER_ERRORS[outcome.error_status](outcome.error)
         localized = outcome.localized
