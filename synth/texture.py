@@ -29,7 +29,7 @@ SKY_TOP, SKY_HORIZON = np.array([0.70, 0.80, 0.93], np.float32), np.array([0.93,
 
 @dataclass(frozen=True)
 class Hits:
-    """Ray hits to colour.
+    """Ray hits to colour (all arrays C-contiguous: the compiled painters index them directly).
 
     Attributes:
         point: (n, 3) float32 world points.
@@ -40,9 +40,6 @@ class Hits:
     point: np.ndarray
     surface: np.ndarray
     footprint: np.ndarray
-
-    def subset(self, index: np.ndarray) -> "Hits":
-        return Hits(self.point[index], self.surface[index], self.footprint[index])
 
 
 @dataclass
@@ -57,18 +54,12 @@ class Paint:
     over: np.ndarray
     alpha: np.ndarray
     tone: np.ndarray
-    u: np.ndarray | None = None
+    u: np.ndarray
 
     @classmethod
     def empty(cls, n: int) -> "Paint":
         return cls(np.zeros(n, np.int32), np.zeros(n, np.int32), np.zeros(n, np.float32), np.ones(n, np.float32),
                    np.zeros(n, np.float32))
-
-    def put(self, index: np.ndarray, part: "Paint") -> None:
-        if part.u is not None:
-            self.u[index] = part.u
-        for key in ("base", "over", "alpha", "tone"):
-            getattr(self, key)[index] = getattr(part, key)
 
     def colour(self, palette: np.ndarray) -> np.ndarray:
         """The (n, 3) float32 colours."""
@@ -94,7 +85,7 @@ def shade(building: Building, materials: Materials, hits: Hits) -> Paint:
                            (SurfaceKind.LINTEL, _frame)):
         index = np.flatnonzero(kind == which)
         if len(index):
-            paint.put(index, painter(building, materials, hits.subset(index)))
+            painter(building, materials, hits, index, paint)
     return paint
 
 
@@ -104,30 +95,26 @@ def sky(direction_z: np.ndarray) -> np.ndarray:
     return SKY_HORIZON + (SKY_TOP - SKY_HORIZON) * t
 
 
-def _frame(building: Building, materials: Materials, hits: Hits) -> Paint:
+def _frame(building: Building, materials: Materials, hits: Hits, index: np.ndarray, paint: Paint) -> None:
     """Door jambs and lintel undersides: painted wood with a faint grain."""
-    p = hits.point
-    seed = building.seed[hits.surface]
-    grain = fractal(p[:, 0] + p[:, 1], p[:, 2] + p[:, 0] - p[:, 1], seed, hits.footprint,
-                    ((0.02, 0.05), (0.004, 0.04)), aspect=8.0)
-    n = len(p)
-    return Paint(np.full(n, materials.shared(SharedColour.FRAME), np.int32), np.zeros(n, np.int32),
-                 np.zeros(n, np.float32), 0.88 + grain)
+    p = hits.point[index]
+    grain = fractal(p[:, 0] + p[:, 1], p[:, 2] + p[:, 0] - p[:, 1], building.seed[hits.surface[index]],
+                    hits.footprint[index], ((0.02, 0.05), (0.004, 0.04)), aspect=8.0)
+    paint.base[index] = materials.shared(SharedColour.FRAME)
+    paint.over[index] = 0
+    paint.alpha[index] = 0.0
+    paint.tone[index] = 0.88 + grain
 
 
-def _wall(building: Building, materials: Materials, hits: Hits) -> Paint:
+def _wall(building: Building, materials: Materials, hits: Hits, index: np.ndarray, paint: Paint) -> None:
     """Painted plaster: room paint, optional dado, grain and mottling, scuffs, skirting, door frames."""
-    n = len(hits.surface)
-    paint = Paint(np.empty(n, np.int32), np.empty(n, np.int32), np.empty(n, np.float32), np.empty(n, np.float32),
-                  np.empty(n, np.float32))
-    b, p = building, np.ascontiguousarray(hits.point, dtype=np.float32)
-    _paint_walls(p, hits.surface, np.ascontiguousarray(hits.footprint, dtype=np.float32),
+    b = building
+    _paint_walls(index, hits.point, hits.surface, hits.footprint,
                  b.u_axis, b.normal, b.seed, b.room, b.door_lo, b.door_hi, b.u_lo, b.u_hi, b.z_lo,
                  materials.dado_height, b.config.door_height, b.config.wall_height, ROOM_STRIDE,
                  int(RoomColour.PAINT), int(RoomColour.DADO), int(RoomColour.RAIL),
                  materials.shared(SharedColour.FRAME), materials.shared(SharedColour.SKIRTING),
                  paint.base, paint.over, paint.alpha, paint.tone, paint.u)
-    return paint
 
 
 @numba.njit(cache=True, inline="always")
@@ -143,12 +130,12 @@ def _speck(u, v, seed, footprint):
 
 
 @numba.njit(cache=True)
-def _paint_walls(p, surface, footprint, u_axis, normal, seed, room_of, door_lo, door_hi, u_lo, u_hi, z_lo,
+def _paint_walls(index, p, surface, footprint, u_axis, normal, seed, room_of, door_lo, door_hi, u_lo, u_hi, z_lo,
                  dado_height, door_height, wall_height, stride, paint_entry, dado_entry, rail_entry,
                  frame_colour, skirting_colour, base, over, alpha, tone, u_out):  # pragma: no cover
     """Per wall point: palette blend and tone (see _wall)."""
     turn_c, turn_s = np.cos(octave_angle(0)), np.sin(octave_angle(0))
-    for i in range(surface.shape[0]):
+    for i in index:
         s, w, v = surface[i], footprint[i], p[i, 2]
         u = p[i, 0] * u_axis[s, 0] + p[i, 1] * u_axis[s, 1]
         room = room_of[s] + 1
@@ -182,31 +169,22 @@ def _paint_walls(p, surface, footprint, u_axis, normal, seed, room_of, door_lo, 
         u_out[i] = u
 
 
-def _floor(building: Building, materials: Materials, hits: Hits) -> Paint:
+def _floor(building: Building, materials: Materials, hits: Hits, index: np.ndarray, paint: Paint) -> None:
     """Tiles with per-tile tone, grout lines, terrazzo flecks and wear; paving outside."""
-    paint, p = _blank(hits), np.ascontiguousarray(hits.point, dtype=np.float32)
     plan = building.plan
-    _paint_floor(p, np.ascontiguousarray(hits.footprint, dtype=np.float32), int(building.seed[hits.surface[0]]),
+    _paint_floor(index, hits.point, hits.footprint, int(building.seed[hits.surface[index[0]]]),
                  building.room_of_cell, plan.free, plan.origin[0], plan.origin[1], plan.resolution,
                  materials.tile, ROOM_STRIDE, int(RoomColour.FLOOR), int(RoomColour.GROUT),
                  materials.shared(SharedColour.PAVING), _TURNS, paint.base, paint.over, paint.alpha, paint.tone)
-    return paint
 
 
-def _ceiling(building: Building, materials: Materials, hits: Hits) -> Paint:
+def _ceiling(building: Building, materials: Materials, hits: Hits, index: np.ndarray, paint: Paint) -> None:
     """Suspended ceiling: fissured mineral tiles on a T-bar grid, some tiles light panels."""
-    paint, p = _blank(hits), np.ascontiguousarray(hits.point, dtype=np.float32)
     plan = building.plan
-    _paint_ceiling(p, np.ascontiguousarray(hits.footprint, dtype=np.float32), int(building.seed[hits.surface[0]]),
+    _paint_ceiling(index, hits.point, hits.footprint, int(building.seed[hits.surface[index[0]]]),
                    building.room_of_cell, plan.origin[0], plan.origin[1], plan.resolution, materials.light_offset,
                    materials.shared(SharedColour.CEILING), materials.shared(SharedColour.LIGHT),
                    materials.shared(SharedColour.T_BAR), _TURNS, paint.base, paint.over, paint.alpha, paint.tone)
-    return paint
-
-
-def _blank(hits: Hits) -> Paint:
-    n = len(hits.surface)
-    return Paint(np.empty(n, np.int32), np.empty(n, np.int32), np.empty(n, np.float32), np.empty(n, np.float32))
 
 
 _TURNS = np.array([[np.cos(octave_angle(k)), np.sin(octave_angle(k))] for k in range(2)])
@@ -232,9 +210,9 @@ def _detail(x, y, seed, w, fine, fine_amplitude, finer, finer_amplitude, turns):
 
 
 @numba.njit(cache=True)
-def _paint_floor(p, footprint, seed, room_of_cell, free, x0, y0, resolution, tile, stride, floor_entry,
+def _paint_floor(index, p, footprint, seed, room_of_cell, free, x0, y0, resolution, tile, stride, floor_entry,
                  grout_entry, paving, turns, base, over, alpha, tone):  # pragma: no cover - compiled
-    for i in range(p.shape[0]):
+    for i in index:
         x, y, w = p[i, 0], p[i, 1], footprint[i]
         room, row, col = _grid_room(x, y, room_of_cell, x0, y0, resolution)
         flecks = _detail(x, y, seed, w, 0.03, 0.07, 0.008, 0.12, turns)
@@ -252,9 +230,9 @@ def _paint_floor(p, footprint, seed, room_of_cell, free, x0, y0, resolution, til
 
 
 @numba.njit(cache=True)
-def _paint_ceiling(p, footprint, seed, room_of_cell, x0, y0, resolution, light_offset, tile_colour,
+def _paint_ceiling(index, p, footprint, seed, room_of_cell, x0, y0, resolution, light_offset, tile_colour,
                    light_colour, bar_colour, turns, base, over, alpha, tone):  # pragma: no cover - compiled
-    for i in range(p.shape[0]):
+    for i in index:
         x, y, w = p[i, 0], p[i, 1], footprint[i]
         room, _, _ = _grid_room(x, y, room_of_cell, x0, y0, resolution)
         gx, gy = x / CEILING_TILE, y / CEILING_TILE
