@@ -19,7 +19,7 @@ from evac.errors import EvacError
 from floorplan.bundled import path as bundled_path
 from server.config import ServerConfig
 from server.crowd import pose_walks
-from server.launch import BackgroundServer, build_service
+from server.launch import ServerProcess
 from server.replay import ReplayConfig, replay
 from server.screenshot import BrowserError, dashboard_screenshot
 
@@ -100,10 +100,10 @@ def run_server_demo(config: ServerDemoConfig) -> dict:
     if sources.skipped:
         print(f"frames skipped: no sample map ({sources.skipped}); running the pose-only part")
     walks = pose_walks(floorplan_yaml, count=12)
-    service = build_service(ServerConfig(floorplan=floorplan_yaml, map_dir=sources.map_dir,
-                                         workers=config.workers, client_ttl_s=CLIENT_TTL_S))
+    server = ServerProcess(ServerConfig(floorplan=floorplan_yaml, map_dir=sources.map_dir, workers=config.workers,
+                                        client_ttl_s=CLIENT_TTL_S), log=config.out / "server.log")
     results: dict = {}
-    with BackgroundServer(service) as url:
+    with server as url:
         print(f"server: {url}  (dashboard {url}/, API docs {url}/docs)")
         threads = [stream_in_background(ReplayConfig(server=url, footage=walks, clients=config.crowd,
                                                      rate_hz=config.pose_rate_hz, mode="poses",

@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import asyncio
+import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
 
 import uvicorn
 
@@ -93,3 +99,52 @@ class BackgroundServer:
     def __exit__(self, *exc) -> None:
         self._server.should_exit = True
         self._thread.join(timeout=30)
+
+
+@dataclass
+class ServerProcess:
+    """``evac serve`` in a child process (its own interpreter, so clients in this process do not share
+    its GIL): ``with ServerProcess(config) as url: ...``; stopped with SIGINT (uvicorn's graceful stop)."""
+
+    config: ServerConfig
+    host: str = "127.0.0.1"
+    port: int = field(default_factory=free_port)
+    log: Path | None = None
+    _process: subprocess.Popen | None = None
+    _output: object = None
+
+    @property
+    def url(self) -> str:
+        """Base URL, e.g. ``http://127.0.0.1:8123``."""
+        return f"http://{self.host}:{self.port}"
+
+    def command(self) -> list[str]:
+        """The ``evac serve`` command line of the config."""
+        command = [sys.executable, "-m", "evac.cli", "serve", "--floorplan", str(self.config.floorplan),
+                   "--workers", str(self.config.workers), "--host", self.host, "--port", str(self.port),
+                   "--tick-hz", str(self.config.tick_hz), "--client-ttl", str(self.config.client_ttl_s)]
+        return command + (["--map", str(self.config.map_dir)] if self.config.map_dir is not None else [])
+
+    def __enter__(self) -> str:
+        self._output = open(self.log, "w") if self.log is not None else subprocess.DEVNULL
+        self._process = subprocess.Popen(self.command(), stdout=self._output, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        while time.monotonic() < deadline and self._process.poll() is None:
+            try:
+                if httpx.get(self.url + "/healthz", timeout=2).status_code == 200:
+                    return self.url
+            except httpx.HTTPError:
+                time.sleep(0.3)
+        self.__exit__()
+        raise RuntimeError(f"the server did not start (exit code {self._process.returncode}; log: {self.log})")
+
+    def __exit__(self, *exc) -> None:
+        if self._process.poll() is None:
+            self._process.send_signal(signal.SIGINT)
+            try:
+                self._process.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self._process.kill()
+                self._process.wait()
+        if self._output is not subprocess.DEVNULL:
+            self._output.close()

@@ -12,7 +12,7 @@ import numpy as np
 import floorplan
 from localize.errors import AlignmentError
 from server.config import ServerConfig
-from server.errors import BadImage, InvalidInput, NoMap, NotAligned, OutOfMap
+from server.errors import BadImage, InvalidInput, NoMap, NotAligned, OutOfMap, Overloaded
 from server.localization import FrameJob, LocalizationPool, check_image_bytes
 from server.messages import FrameUpload, PoseFrame, PoseReport
 from server.metrics import Metrics, server_rss_bytes
@@ -69,7 +69,8 @@ class EvacService:
             for client in self.registry.expire(ttl_s=self.config.client_ttl_s):
                 self.navigator.remove(client.id)
                 if self.pool is not None and client.worker >= 0:
-                    await self.pool.forget(client.id, worker=client.worker)
+                    with contextlib.suppress(Overloaded):  # a restarting worker has no state to drop
+                        await self.pool.forget(client.id, worker=client.worker)
             await self.navigator.tick()
             await asyncio.sleep(max(0.0, period - (time.monotonic() - started)))
 
@@ -124,7 +125,8 @@ class EvacService:
             self.accept_pose(client, Pose.from_matrix(localized.pose), frame_ts=upload.timestamp,
                              source=PoseSource.FRAME)
             if upload.device_pose is not None and client.alignment_due(self.config.alignment_interval_s):
-                await asyncio.to_thread(client.alignment.add, upload.device_pose, localized.pose)
+                with contextlib.suppress(AlignmentError):  # a degenerate refit keeps the previous fit
+                    await asyncio.to_thread(client.alignment.add, upload.device_pose, localized.pose)
         return self.reply(client, success=localized.success, frame_ts=upload.timestamp)
 
     def route_for(self, x: float, y: float) -> dict:
@@ -140,7 +142,8 @@ class EvacService:
             entry = {"id": client.id, "name": client.name, "source": client.source.value,
                      "last_seen_s": round(now - client.last_seen, 2),
                      "localized_s": None if client.localized_at is None else round(now - client.localized_at, 2),
-                     "route_changes": client.route_changes, "position": None, "heading_deg": None,
+                     "route_changes": client.route_changes, "frame_ts": client.frame_ts,
+                     "position": None, "heading_deg": None,
                      "exit": None, "waypoints": None}
             if client.pose is not None:
                 entry["position"] = [round(float(v), 3) for v in client.pose.xy]
