@@ -48,6 +48,7 @@ class BuildConfig:
     vocabulary_k: int = 10
     fps: float = 30.0
     pose_tolerance_s: float = 0.02
+    anchor_gap_s: float = 1.0
 
 
 @dataclass
@@ -142,9 +143,9 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
         registered = np.arange(len(keyframes))
     else:
         cloud, poses, registered, reprojection = reconstruct_without_poses(flat, matches, cam)
-        centres, warped = poses[:, :3, 3], False
-        anchor_positions = np.stack([np.interp(anchor_stamps, timestamps[registered], centres[:, axis])
-                                     for axis in range(3)], axis=1)
+        warped = False
+        anchor_rows, anchor_positions = _registered_anchors(anchor_rows, anchor_stamps, timestamps[registered],
+                                                            poses[:, :3, 3], config)
     laps.lap("reconstruction")
     if len(cloud.xyz) < 50:
         raise MapBuildError(f"only {len(cloud.xyz)} map points could be triangulated")
@@ -157,7 +158,7 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
     bundle.alignment = transform.summary()
     bundle.build = {"footage": str(footage), "frames": len(frames), "device_poses": device_poses is not None,
                     "anchors": 0 if anchor_rows is None else len(anchor_rows),
-                    "config": _jsonable(dataclasses.asdict(config))}
+                    "config": dataclasses.asdict(config)}
     bundle.stats = {"mean_reprojection_px": reprojection, "alignment_residual_m": transform.residual_m,
                     "build_seconds": seconds, "stage_seconds": laps.seconds, "keyframe_pairs": len(pairs),
                     "matches": len(matches)}
@@ -192,6 +193,22 @@ def _poses_at(path: str | Path, timestamps: np.ndarray, *, tolerance: float) -> 
         raise MapBuildError(f"{path}: no pose within {tolerance} s of {len(missing)} keyframe timestamps "
                             f"(first {missing[0]:.3f} s)")
     return poses
+
+
+def _registered_anchors(anchor_rows: np.ndarray, anchor_stamps: np.ndarray, registered_stamps: np.ndarray,
+                        centres: np.ndarray, config: BuildConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The anchors near a registered keyframe (in time) and their interpolated map positions.
+
+    SfM may register only part of the walk; an anchor outside it would pair with a wrong position.
+    """
+    gap = np.abs(anchor_stamps[:, None] - registered_stamps[None, :]).min(axis=1)
+    usable = gap <= config.anchor_gap_s
+    if usable.sum() < 2:
+        raise MapBuildError(f"only {int(usable.sum())} anchors lie within {config.anchor_gap_s} s of a keyframe "
+                            f"that structure from motion registered; need 2")
+    positions = np.stack([np.interp(anchor_stamps[usable], registered_stamps, centres[:, axis])
+                          for axis in range(3)], axis=1)
+    return anchor_rows[usable], positions
 
 
 def _device_prior(device_poses: str | Path, timestamps: np.ndarray, anchor_rows: np.ndarray | None,
@@ -270,11 +287,3 @@ def _assemble(keyframes: list[Keyframe], registered: np.ndarray, flat: FlatFeatu
         point_normals=normals, point_distance_range=ranges,
         covisibility=covisibility_edges(cloud.obs_point, obs_keyframe), vocabulary=vocabulary,
         floorplan_checksum=plan.checksum())
-
-
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    return value

@@ -46,10 +46,6 @@ class OrbConfig:
                               edgeThreshold=self.edge_threshold, patchSize=self.patch_size,
                               fastThreshold=self.fast_threshold)
 
-    def level_scales(self) -> np.ndarray:
-        """(nlevels,) scale of each pyramid level relative to the image: ``scale_factor**level``."""
-        return self.scale_factor ** np.arange(self.nlevels, dtype=float)
-
 
 @dataclass
 class Features:

@@ -46,7 +46,7 @@ def reconstruct_without_poses(flat, matches: np.ndarray, camera: Camera, *, seed
         options.ba_refine_extra_params = False
         options.num_threads = 1
         options.random_seed = seed
-        options.multiple_models = False
+        options.multiple_models = True  # a failed model (e.g. started on a pure rotation) is not the end
         models = pycolmap.incremental_mapping(database_path, work, Path(work) / "sparse", options)
     if not models:
         raise ReconstructionError("structure from motion registered no images; record slower or give "

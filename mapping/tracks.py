@@ -16,7 +16,7 @@ from scipy.sparse.csgraph import connected_components
 from tqdm import tqdm
 
 from mapping.keyframes import Keyframe, verified_matches
-from mapping.vocabulary import KeyframeDatabase, Vocabulary
+from mapping.vocabulary import KeyframeDatabase
 
 
 @dataclass(frozen=True)
@@ -86,14 +86,3 @@ def build_tracks(matches: np.ndarray, feature_keyframe: np.ndarray) -> Tracks:
     _, track = np.unique(labels[member], return_inverse=True)
     return Tracks(track=track.astype(np.int64), feature=member.astype(np.int64),
                   count=int(track.max()) + 1 if len(track) else 0)
-
-
-def keyframe_bows(keyframes: list[Keyframe], vocabulary: Vocabulary) -> tuple[list, KeyframeDatabase]:
-    """BoW vectors of all keyframes and a database holding them."""
-    database = KeyframeDatabase(vocabulary.num_words)
-    bows = []
-    for index, keyframe in enumerate(keyframes):
-        bow, _ = vocabulary.transform(keyframe.features.descriptors)
-        database.add(index, bow)
-        bows.append(bow)
-    return bows, database

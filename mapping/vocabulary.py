@@ -367,10 +367,6 @@ class KeyframeDatabase:
         """The BoW vector stored for a keyframe."""
         return self._bows[kf_id]
 
-    def keyframes_with_word(self, word: int) -> tuple[np.ndarray, np.ndarray]:
-        """(keyframe ids, weights) of the keyframes that contain ``word``."""
-        return np.array(self._keyframes[word], dtype=np.int64), np.array(self._weights[word])
-
     def words_shared(self, bow: BowVector) -> tuple[np.ndarray, np.ndarray]:
         """Keyframes sharing at least one word with ``bow`` and how many words each shares.
 
