@@ -11,8 +11,8 @@
   time, each group reserving the door and corridor capacity it will use when it
   gets there, so later groups see the queues earlier advice creates. Re-planned
   from live positions; people keep their exit unless the new plan needs the change.
-- ``best``: the strategy the project recommends: ``paper-replan``, the fastest in
-  our measurements (see README, "Crowd simulation").
+- ``best``: the strategy the project recommends: ``reserve``, the fastest in our
+  measurements (see README, "Crowd simulation").
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ class StrategyName(str, enum.Enum):
     BEST = "best"
 
 
-RECOMMENDED = StrategyName.PAPER_REPLAN
+RECOMMENDED = StrategyName.RESERVE
 """What ``best`` resolves to (and what the server should use by default)."""
 
 
