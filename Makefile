@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml scripts/system-deps.sh
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/evac demo --server
+	$(VENV)/bin/evac demo
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest

@@ -11,19 +11,34 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from evac.errors import EvacError
 
-COMMAND_MODULES: list[str] = [
-    "evac.demo",
-    "routing.commands",
-    "mapping.commands",
-    "localize.commands",
-    "sim.commands",
-    "server.commands",
-    "synth.commands",
-]
+COMMANDS: dict[str, tuple[str, ...]] = {
+    "demo": ("evac.demo",),
+    "route": ("routing.commands",),
+    "bench": ("routing.commands", "synth.commands"),
+    "map": ("mapping.commands",),
+    "localize": ("localize.commands",),
+    "simulate": ("sim.commands",),
+    "serve": ("server.commands",),
+    "replay": ("server.commands",),
+    "synth": ("synth.commands",),
+}
+"""Each subcommand and the modules that register it (and its children, for ``bench``)."""
+
+
+def command_modules(argv: list[str]) -> list[str]:
+    """The modules to import for this command line: only the named command's, else all.
+
+    Importing a part pulls in heavy libraries (open3d, pycolmap, matplotlib), so
+    ``evac route ...`` does not import the mapping stack.
+    """
+    named = next((arg for arg in argv if not arg.startswith("-")), None)
+    wanted = COMMANDS.get(named or "") or tuple(m for modules in COMMANDS.values() for m in modules)
+    return list(dict.fromkeys(wanted))
 
 
 def subcommand_group(subparsers: argparse._SubParsersAction, name: str, *,
@@ -40,8 +55,8 @@ def subcommand_group(subparsers: argparse._SubParsersAction, name: str, *,
     return subparsers.choices[name].get_default("_children")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full argument parser with every registered subcommand."""
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The argument parser, with the subcommands ``argv`` needs (all of them when None)."""
     parser = argparse.ArgumentParser(
         prog="evac",
         description="Congestion-aware indoor evacuation with AR devices: "
@@ -49,14 +64,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     subparsers.required = True
-    for name in COMMAND_MODULES:
+    for name in command_modules([] if argv is None else argv):
         importlib.import_module(name).register(subparsers)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
@@ -66,6 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("evac: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into e.g. `head`, which stopped reading
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@ cut off from the corridors when the doors are closed), a few rooms crowded, some
 corridors; everyone is routed congestion-aware (the cost-to-go field) and, for comparison, by
 distance only. The picture and the routes go to ``out/demo/`` unless told otherwise.
 
-With ``--server`` (what ``make demo`` runs) the live system follows: the sample map of a bundled
+Then (unless ``--routing-only``; ``make demo`` runs it all) the live system follows: the sample map of a bundled
 floor is built (or reused from the cache), the server starts, a few headsets stream camera frames
 and a crowd streams poses; their routes and latency are printed, a dashboard screenshot and a
 density PNG are written, and the server stops (see :mod:`server.demo`).
@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"{moved} of {len(xy)} people sent to another exit than the nearest because of congestion")
     print(f"picture: {picture.resolve()}\nroutes:  {(out_dir / 'routes.json').resolve()}"
           f"\n({time.perf_counter() - started:.1f} s)")
-    if args.server:
+    if not args.routing_only:
         from server.demo import ServerDemoConfig, run_server_demo
 
         print(f"\nlive server on '{args.server_floor}': {args.headsets} headsets streaming frames, "
@@ -103,13 +103,14 @@ def run(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``evac demo``."""
     parser = subparsers.add_parser("demo", description=__doc__,
-                                   help="the main job on bundled data: routing picture, then (--server) the live server")
+                                   help="the main job on bundled data: routing picture, then the live server with streaming clients")
     parser.add_argument("--floor", default="school", help="bundled floorplan (default: school)")
     parser.add_argument("--people", type=int, default=300, help="crowd size (default: 300)")
     parser.add_argument("--seed", type=int, default=0, help="random seed of the crowd")
     parser.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
-    parser.add_argument("--server", action="store_true",
-                        help="then run the live server part: sample map, server, headsets and a crowd streaming")
+    parser.add_argument("--routing-only", action="store_true",
+                        help="only the routing picture, without the live server part (sample map, server, "
+                        "headsets and a crowd streaming)")
     parser.add_argument("--server-floor", default="small", help="bundled floor of the server part (default: small)")
     parser.add_argument("--headsets", type=int, default=3, help="headsets streaming frames (default: 3)")
     parser.add_argument("--crowd", type=int, default=100, help="people streaming poses (default: 100)")

@@ -34,7 +34,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--walk", choices=[k.value for k in WalkKind], default=WalkKind.MAPPING.value)
     p.add_argument("--seconds", type=float, default=None, help="clip length cap (default: the whole walk)")
     p.add_argument("--fps", type=float, default=10.0)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="walk seed (route, pace, head motion, drift, noise)")
+    p.add_argument("--scene-seed", type=int, default=0,
+                   help="building appearance seed; keep it equal for the mapping and the query walks")
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--hfov", type=float, default=65.0, help="horizontal field of view (deg)")
@@ -63,7 +65,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Render and print the footage summary (meta.json) as JSON."""
     out = render_walk(args.floorplan, args.out, walk=args.walk, seconds=args.seconds, fps=args.fps,
-                      seed=args.seed, width=args.width, height=args.height, hfov=args.hfov,
+                      seed=args.seed, scene_seed=args.scene_seed, width=args.width, height=args.height, hfov=args.hfov,
                       distortion=parse_distortion(args.distortion), noise=args.noise, blur=args.blur,
                       exposure_drift=args.exposure_drift, jpeg_quality=args.jpeg_quality, depth=args.depth,
                       video=args.video, progress=not args.quiet)

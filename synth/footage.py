@@ -37,7 +37,7 @@ from synth.effects import Effects, blur_poses, exposure_gain, sensor_noise
 from synth.renderer import Renderer, to_bgr8
 from synth.walk import WalkKind, make_walk
 
-SYNTH_VERSION = 7
+SYNTH_VERSION = 8
 """Bump when rendering or walks change, so cached footage is rendered again."""
 BLUR_VERSION = 2
 """Bump when motion blur changes (keys only blurred footage, so other cached footage stays valid)."""
@@ -57,7 +57,9 @@ class FootageSpec:
         walk: "mapping" or "query".
         seconds: clip length cap (None: the whole walk).
         fps: frame rate.
-        seed: walk and texture seed.
+        seed: the walk's seed (route, pace, head motion, device drift, sensor noise).
+        scene_seed: the building's appearance (paint, tiles, posters); keep it fixed so that
+            every walk, mapping or query, sees the same building.
         width, height, hfov: pinhole camera (hfov in degrees).
         distortion: OpenCV (k1, k2, p1, p2); the images are rendered through it exactly.
         noise, blur, exposure_drift: camera effects.
@@ -70,6 +72,7 @@ class FootageSpec:
     seconds: float | None = None
     fps: float = 10.0
     seed: int = 0
+    scene_seed: int = 0
     width: int = 640
     height: int = 480
     hfov: float = 65.0
@@ -182,13 +185,13 @@ def render_spec(plan: Floorplan, spec: FootageSpec, out_dir: Path, *, progress: 
         (out_dir / "frames").mkdir(exist_ok=True)
     except OSError as err:
         raise FootageError(f"cannot create the output folder {out_dir}: {err.strerror}") from None
-    building = build_building(plan, seed=spec.seed)
+    building = build_building(plan, seed=spec.scene_seed)
     camera = spec.camera()
     truth = make_walk(building, WalkKind(spec.walk), fps=spec.fps, seed=spec.seed, seconds=spec.seconds)
     write_tum(out_dir / "groundtruth.txt", truth)
     write_tum(out_dir / "device_poses.txt", device_trajectory(truth, seed=spec.seed))
     write_camera(out_dir / "camera.yaml", camera)
-    renderer = Renderer(building, camera, seed=spec.seed)
+    renderer = Renderer(building, camera, seed=spec.scene_seed)
     timings = _render_frames(renderer, truth, spec, out_dir, progress=progress)
     meta = {
         "floorplan": str(plan.source) if plan.source else plan.name,
@@ -231,7 +234,14 @@ def _render_frames(renderer: Renderer, truth: Trajectory, spec: FootageSpec, out
     finally:
         if writer is not None:
             writer.release()
+    _write_frame_list(frames_dir, truth.timestamps)
     return timings
+
+
+def _write_frame_list(frames_dir: Path, timestamps: np.ndarray) -> None:
+    """``frames/rgb.txt`` (TUM RGB-D style ``timestamp filename``): the exact time of every frame."""
+    lines = ["# timestamp filename"] + [f"{t:.6f} {i:06d}.jpg" for i, t in enumerate(timestamps)]
+    (frames_dir / "rgb.txt").write_text("\n".join(lines) + "\n")
 
 
 def _frame(renderer: Renderer, truth: Trajectory, index: int, spec: FootageSpec,

@@ -1,8 +1,10 @@
 """Walks through a building: a systematic mapping tour, or an evacuee-like query walk.
 
-- ``mapping``: start at an exit, visit every room (walk in, look all around, walk
-  out) and every corridor junction and end (look both ways), in a short tour
-  order, like someone recording a building to map it.
+- ``mapping``: start at an exit, visit every room (walk in, walk a loop around
+  the room's middle so every wall is seen from moving viewpoints, walk out) and
+  every corridor junction and end (look both ways), in a short tour order, like
+  someone recording a building to map it. (Turning on the spot gives no
+  parallax, so walls seen only that way could not be triangulated.)
 - ``query``: start somewhere else on the floor (seeded), look around briefly,
   and walk the cheapest route to the nearest exit, glancing around at junctions.
 """
@@ -32,6 +34,8 @@ EXIT_STOP = 1.0
 """A query walk ends this far (m) before the exit's outer edge (the map ends there)."""
 JUNCTION_REACH = 1.2
 """A query walk passing a junction this close (m) stops to look around."""
+ROOM_LOOP_WALL_GAP = 1.3
+"""A mapping walk's loop round a room keeps this far (m) from the room's walls."""
 
 
 class WalkKind(str, Enum):
@@ -55,6 +59,8 @@ class Place:
 
     kind: PlaceKind
     xy: np.ndarray
+    extent: tuple[float, float, float, float] | None = None
+    """For rooms: world bounds (xmin, ymin, xmax, ymax) of the room's floor."""
 
 
 LOOKS = {
@@ -96,7 +102,9 @@ def find_places(building: Building, planner: RoutePlanner) -> list[Place]:
         if cells.sum() * plan.resolution**2 < MIN_ROOM_AREA:
             continue
         best = np.unravel_index(np.argmax(np.where(cells, planner.clearance, -1)), cells.shape)
-        places.append(Place(PlaceKind.ROOM, plan.cell_to_world(*best)))
+        rc = np.argwhere(cells)
+        (x0, y0), (x1, y1) = plan.cell_to_world(rc[:, 0], rc[:, 1]).min(0), plan.cell_to_world(rc[:, 0], rc[:, 1]).max(0)
+        places.append(Place(PlaceKind.ROOM, plan.cell_to_world(*best), extent=(x0, y0, x1, y1)))
     exit_centres = [np.mean(region.polygon, axis=0) for region in plan.exits]
     places += [p for p in _corridor_places(plan, corridor, planner)  # exits get their own stop
                if all(np.linalg.norm(p.xy - c) > EXIT_STAND_BACK + 1.0 for c in exit_centres)]
@@ -137,9 +145,32 @@ def mapping_legs(planner: RoutePlanner, places: list[Place], rng: np.random.Gene
     order = _tour(np.where(np.isfinite(costs), costs, 1e9), start, np.flatnonzero(reachable))
     legs: list[Leg] = [LookAround(LOOKS[PlaceKind.EXIT])]
     for a, b in zip(order[:-1], order[1:]):
-        legs.append(Stroll(planner.smooth(planner.path(int(nodes[a]), int(nodes[b])))))
-        legs.append(_look(places[b].kind, rng))
+        arrival = planner.smooth(planner.path(int(nodes[a]), int(nodes[b])))
+        legs.append(Stroll(arrival))
+        loop = _room_loop(planner, places[b], rng) if places[b].kind == PlaceKind.ROOM else None
+        legs.append(Stroll(loop) if loop is not None else _look(places[b].kind, rng))
     return legs
+
+
+def _room_loop(planner: RoutePlanner, room: Place, rng: np.random.Generator) -> np.ndarray | None:
+    """A walk from the room's middle once round the room, ROOM_LOOP_WALL_GAP from its walls, and back.
+
+    Walking along the walls (corners rounded) keeps walking pace and sees every wall from moving
+    viewpoints. Returns None where the room is too small or not rectangular enough for the loop
+    (the walker then looks around instead).
+    """
+    x0, y0, x1, y1 = room.extent
+    x0, y0, x1, y1 = x0 + ROOM_LOOP_WALL_GAP, y0 + ROOM_LOOP_WALL_GAP, x1 - ROOM_LOOP_WALL_GAP, y1 - ROOM_LOOP_WALL_GAP
+    if x1 - x0 < 1.0 or y1 - y0 < 1.0:
+        return None
+    corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+    first = int(np.argmin(np.linalg.norm(corners - room.xy, axis=1)))
+    turn = 1 if rng.random() < 0.5 else -1
+    ring = corners[[(first + turn * k) % 4 for k in range(5)]]
+    loop = planner.smooth(np.concatenate([room.xy[None], ring, room.xy[None]]))
+    if planner.clearance_at(loop).min() < 0.5:
+        return None
+    return loop
 
 
 def query_legs(planner: RoutePlanner, places: list[Place], rng: np.random.Generator) -> list[Leg]:

@@ -22,7 +22,7 @@ from localize.tracker import Tracker
 
 pytestmark = pytest.mark.slow
 
-MAPPING_CLIP = {"walk": "mapping", "seconds": 40.0, "fps": 2.5, "seed": 3, "width": 480, "height": 360}
+MAPPING_CLIP = {"walk": "mapping", "seconds": 40.0, "fps": 2.5, "seed": 3, "scene_seed": 0, "width": 480, "height": 360}
 
 
 def make_scene():
@@ -38,8 +38,8 @@ def make_scene():
                   device_poses=footage / "groundtruth.txt", config=BuildConfig(fps=MAPPING_CLIP["fps"]), plot=False,
                   progress=False)
     camera = read_camera(footage / "camera.yaml")
-    seed = MAPPING_CLIP["seed"]
-    renderer = Renderer(build_building(floorplan.load(bundled_path("small")), seed=seed), camera, seed=seed)
+    scene = MAPPING_CLIP["scene_seed"]
+    renderer = Renderer(build_building(floorplan.load(bundled_path("small")), seed=scene), camera, seed=scene)
     return Localizer(map_dir), renderer, read_tum(footage / "groundtruth.txt"), camera
 
 
@@ -92,7 +92,9 @@ def stream_poses(truth: Trajectory, *, start: float, seconds: float, fps: float)
 def test_tracker_follows_the_mapping_clip_views(scene):
     localizer, renderer, truth, camera = scene
     tracker = Tracker(localizer)
-    poses = stream_poses(truth, start=truth.timestamps[30], seconds=1.6, fps=10.0)
+    # a walking stretch of the room loop (the clip opens with a look out of the exit door,
+    # which shows nothing to track)
+    poses = stream_poses(truth, start=truth.timestamps[61], seconds=1.6, fps=10.0)
     poses[:, :3, 3] += poses[:, :3, 0] * 0.1  # 10 cm to the right of the recorded path
     localized = tracked = 0
     for pose in poses:

@@ -123,7 +123,7 @@ def test_worker_modes_give_the_same_routes(small_plan):
 
 
 def test_demo_writes_its_picture(tmp_path, capsys):
-    assert main(["demo", "--floor", "small", "--people", "40", "--out", str(tmp_path)]) == 0
+    assert main(["demo", "--routing-only", "--floor", "small", "--people", "40", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "demo.png").stat().st_size > 20_000
     routes = json.loads((tmp_path / "routes.json").read_text())["routes"]
     assert len(routes) == 40 and all("exit" in r for r in routes)

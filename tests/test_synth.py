@@ -116,7 +116,7 @@ def test_cli_writes_consistent_footage(tmp_path, capsys):
     assert len(truth) == len(device) == 3 == len(list((out / "frames").glob("*.jpg")))
     np.testing.assert_allclose(device.poses[0], np.eye(4), atol=1e-6)
     # the same walk and the same view render again from the written ground truth
-    renderer = Renderer(build_building(floorplan.load(bundled_path("small")), seed=2), camera, seed=2)
+    renderer = Renderer(build_building(floorplan.load(bundled_path("small"))), camera)  # scene seed 0
     depth = read_depth(out / "depth" / "000002.png")
     rendered = renderer.render(truth.poses[2]).depth
     valid = np.isfinite(depth)
@@ -188,7 +188,8 @@ def test_walks_are_human_smooth_and_deterministic(small_renderer, small_walks):
         turn = [rotation_angle_deg(p[:3, :3].T @ q[:3, :3]) * 10 for p, q in zip(walk.poses[:-1], walk.poses[1:])]
         assert speed.max() < 1.6, (kind, seed)
         if speed.sum() / 10 > 10:  # long enough to reach walking pace (short query walks are not)
-            assert 1.0 < np.median(speed[speed > 0.5]) < 1.5, (kind, seed)
+            moving = speed[speed > 0.5]  # pace 1.2-1.5 m/s on straights; slower round corners and room loops
+            assert 1.2 < np.percentile(moving, 90) < 1.5 and 0.8 < np.median(moving), (kind, seed)
         assert 1.45 < xyz[:, 2].min() and xyz[:, 2].max() < 1.85
         assert max(turn) < 70.0
         assert planner.clearance_at(xyz[:, :2]).min() >= 0.25
