@@ -98,7 +98,7 @@ def build_kernel(plan: Floorplan, *, gamma: float = 5.0, radius_m: float = 2.0) 
                          free_flat=free_flat, matrix=matrix)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _scatter(ptr: np.ndarray, target: np.ndarray, weight: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """``counts @ matrix`` for a CSR matrix, skipping the (many) nodes nobody stands on."""
     out = np.zeros(len(counts))

@@ -64,7 +64,7 @@ def _step(length_m: float, beta: float, node_cost: float) -> float:
     return max(beta * length_m + node_cost, MIN_STEP_COST)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _best_first(ptr, other, length_m, node_cost, beta, start, goal, heuristic,
                 g, g_stamp, closed_stamp, pred, search_id, heap_keys, heap_vals):
     """A* (Dijkstra when ``heuristic`` is 0) from ``start`` until the first goal node is closed.
@@ -96,7 +96,7 @@ def _best_first(ptr, other, length_m, node_cost, beta, start, goal, heuristic,
     return np.inf, -1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def plan_each(ptr, other, length_m, node_cost, beta, starts, goals, heuristics):
     """Plan every start on its own: one best-first search per (start, goal set); keep the cheapest.
 
@@ -152,7 +152,7 @@ def plan_each(ptr, other, length_m, node_cost, beta, starts, goals, heuristics):
     return cost, goal_node, flat, offsets
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def reverse_field(ptr, other, length_m, node_cost, beta, sources):
     """Multi-source Dijkstra backwards from ``sources`` (exit nodes) over the in-edges CSR.
 
@@ -190,7 +190,7 @@ def reverse_field(ptr, other, length_m, node_cost, beta, sources):
     return cost, next_node, source
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def follow_all(next_node, starts):
     """Walk ``next_node`` from every start; returns ``(walk (N, L) padded with the last node, length)``."""
     length = np.ones(len(starts), dtype=np.int64)
