@@ -34,9 +34,14 @@ def sight_line_cells(dr: int, dc: int) -> np.ndarray:
 def line_is_clear(free: np.ndarray, r0: int, c0: int, r1: int, c1: int) -> bool:
     """True if the sight line between the centres of cells (r0, c0) and (r1, c1) stays in free cells."""
     rows, cols = free.shape
-    cells = sight_line_cells(r1 - r0, c1 - c0)
-    for k in range(len(cells)):
-        r, c = r0 + cells[k, 0], c0 + cells[k, 1]
-        if r < 0 or r >= rows or c < 0 or c >= cols or not free[r, c]:
-            return False
+    dr, dc = r1 - r0, c1 - c0
+    samples = 8 * max(abs(dr), abs(dc)) + 1
+    for s in range(samples):  # the cells of sight_line_cells, visited without building the array
+        t = s / (samples - 1) if samples > 1 else 0.0
+        for er in (-SIGHT_MARGIN, SIGHT_MARGIN):
+            r = r0 + int(np.floor(t * dr + er + 0.5))
+            for ec in (-SIGHT_MARGIN, SIGHT_MARGIN):
+                c = c0 + int(np.floor(t * dc + ec + 0.5))
+                if r < 0 or r >= rows or c < 0 or c >= cols or not free[r, c]:
+                    return False
     return True

@@ -1,9 +1,7 @@
 """The master's routing state: live density map, cost-to-go field on a fixed tick, routes per position.
 
-Routes are read off the latest field. Per request that is cheap: the walk from the client's cell is
-followed (a few microseconds), the ETA is the sum of per-tick move times along it, and the line-of-sight
-waypoints of the client's previous route are reused when the client is still on that route and the
-field still sends it the same way (one sight-line check instead of simplifying the whole walk).
+Routes are read off the latest field's :class:`server.routetable.RouteTable` (first corners memoized
+per field version and shared by all clients, ETAs one table), so a request costs table look-ups.
 """
 
 from __future__ import annotations
@@ -11,56 +9,17 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
 
 from density import DensityMap, people_per_m2
-from density.sightline import line_is_clear
 from floorplan.model import Floorplan
-from routing.eta import WalkingModel
 from routing.field import CostField, compute_field
 from routing.grid import GridGraph, build_graph
-from routing.simplify import simplify_cells
 from server.errors import OutOfMap
 from server.instructions import route_instructions
-
-
-@dataclass(frozen=True)
-class RoutePlan:
-    """One route read off the field.
-
-    Attributes:
-        exit_index: index of the exit in the floorplan.
-        exit_name: its name.
-        walk: (L,) graph nodes from the start cell to the exit.
-        corners: indices into ``walk`` of the waypoints (first 0, last L - 1); legs have line of sight.
-        waypoints: world (x, y) of the corners, rounded to mm, as the API sends them.
-        eta_s: estimated walking time (Weidmann's speed-density model, :mod:`routing.eta`).
-    """
-
-    exit_index: int
-    exit_name: str
-    walk: np.ndarray
-    corners: np.ndarray
-    waypoints: list[list[float]]
-    eta_s: float
-
-
-def step_times(graph: GridGraph, field: CostField, crowd: np.ndarray, *,
-               model: WalkingModel = WalkingModel()) -> np.ndarray:
-    """Seconds of every node's move to its next node on the field (0 at exits and where unreachable).
-
-    A move costs ``length / speed(crowd density of the cell entered)``, as in :func:`routing.eta.walk_eta_s`,
-    so a route's ETA is the sum over its walk.
-    """
-    moving = np.flatnonzero(field.next_node >= 0)
-    ahead = field.next_node[moving]
-    offsets = graph.cell_rc[ahead] - graph.cell_rc[moving]
-    times = np.zeros(graph.nodes)
-    times[moving] = graph.plan.resolution * np.hypot(offsets[:, 0], offsets[:, 1]) / model.speed(crowd[ahead])
-    return times
+from server.routetable import RoutePlan, RouteTable, step_times
 
 
 class Navigator:
@@ -84,8 +43,8 @@ class Navigator:
         self.graph: GridGraph = build_graph(plan)
         self.density = DensityMap(plan, gamma=gamma, max_age_s=max_age_s)
         self.grid = np.zeros(plan.shape)
-        self.field: CostField = compute_field(self.graph, None, beta=beta)
-        self.move_s = step_times(self.graph, self.field, np.zeros(self.graph.nodes))
+        self.node_world: list[list[float]] = np.round(self.graph.node_xy(np.arange(self.graph.nodes)), 3).tolist()
+        self.routes = self._route_table(compute_field(self.graph, None, beta=beta), np.zeros(self.graph.nodes))
         self.density_version = 0
         self.ticks = 0
         self.field_seconds = 0.0
@@ -101,22 +60,31 @@ class Navigator:
         """A client left: it no longer adds to the density."""
         self.density.remove(client_id)
 
+    @property
+    def field(self) -> CostField:
+        """The latest cost-to-go field."""
+        return self.routes.field
+
     async def tick(self) -> None:
-        """Recompute density, field and move times in a thread, then swap them in."""
+        """Recompute density, field and route table in a thread, then swap them in."""
         version = self.density.version
         start = time.perf_counter()
-        self.grid, self.field, self.move_s = await asyncio.to_thread(self._compute, time.monotonic())
+        self.grid, self.routes = await asyncio.to_thread(self._compute, time.monotonic())
         self.density_version = version
         self.field_seconds = time.perf_counter() - start
         self.computed_at = time.monotonic()
         self.ticks += 1
 
-    def _compute(self, now: float) -> tuple[np.ndarray, CostField, np.ndarray]:
-        """Density grid at ``now``, its field and move times (runs in a worker thread)."""
+    def _compute(self, now: float) -> tuple[np.ndarray, RouteTable]:
+        """Density grid at ``now`` and the route table of its field (runs in a worker thread)."""
         grid = self.density.grid(now)
-        field = compute_field(self.graph, grid, beta=self.beta)
         crowd = people_per_m2(grid[self.graph.cell_rc[:, 0], self.graph.cell_rc[:, 1]], gamma=self.gamma)
-        return grid, field, step_times(self.graph, field, crowd)
+        return grid, self._route_table(compute_field(self.graph, grid, beta=self.beta), crowd)
+
+    def _route_table(self, field: CostField, crowd: np.ndarray) -> RouteTable:
+        """The routes of a field under per-node crowd densities (people/m^2)."""
+        return RouteTable(field, step_times(self.graph, field, crowd), free=self.plan.free,
+                          node_world=self.node_world, exit_names=self.plan.exit_names())
 
     def cell_of(self, x: float, y: float) -> tuple[int, int]:
         """(row, col) of a world point, as :meth:`Floorplan.world_to_cell` but for one point in plain Python."""
@@ -136,50 +104,13 @@ class Navigator:
             raise OutOfMap(f"no exit can be reached from ({xy[0]:.2f}, {xy[1]:.2f})")
         return node
 
-    def route(self, xy: np.ndarray, *, previous: RoutePlan | None = None) -> RoutePlan:
-        """The optimal route from a position in the latest field (reusing ``previous`` where still valid)."""
-        node = self.node_at(xy)
-        walk, length = self.field.follow(np.array([node]))
-        walk = walk[0, : length[0]]
-        if previous is not None:
-            plan = self._continued(previous, walk)
-            if plan is not None:
-                return plan
-        kept = self.graph.node_of_cell[tuple(simplify_cells(self.plan.free, self.graph.cell_rc[walk]).T)]
-        return self._plan(walk, np.flatnonzero(np.isin(walk, kept)))
+    def route(self, xy: np.ndarray) -> RoutePlan:
+        """The optimal route from a position in the latest field."""
+        return self.routes.plan(self.node_at(xy))
 
-    def _continued(self, previous: RoutePlan, walk: np.ndarray) -> RoutePlan | None:
-        """``previous`` from the client's current node on, if the field still sends it the same way."""
-        found = np.flatnonzero(previous.walk == walk[0])
-        if not found.size or len(previous.walk) - found[0] != len(walk):
-            return None
-        position = int(found[0])
-        if not (previous.walk[position:] == walk).all():
-            return None
-        ahead = int(np.searchsorted(previous.corners, position, side="right"))
-        later = previous.corners[ahead:] - position
-        if later.size:
-            (r0, c0), (r1, c1) = self.graph.cell_rc[walk[0]], self.graph.cell_rc[walk[later[0]]]
-            if not line_is_clear(self.plan.free, r0, c0, r1, c1):
-                return None
-        row, col = self.graph.cell_rc[walk[0]]
-        start = self.plan.cell_to_world(row, col)
-        return RoutePlan(exit_index=previous.exit_index, exit_name=previous.exit_name, walk=walk,
-                         corners=np.concatenate(([0], later)),
-                         waypoints=[[round(float(start[0]), 3), round(float(start[1]), 3)], *previous.waypoints[ahead:]],
-                         eta_s=float(self.move_s[walk].sum()))
-
-    def _plan(self, walk: np.ndarray, corners: np.ndarray) -> RoutePlan:
-        """A RoutePlan of a walk with its waypoint indices."""
-        exit_index = int(self.field.exit_index[walk[0]])
-        return RoutePlan(exit_index=exit_index, exit_name=self.plan.exits[exit_index].name, walk=walk,
-                         corners=corners, waypoints=np.round(self.graph.node_xy(walk[corners]), 3).tolist(),
-                         eta_s=float(self.move_s[walk].sum()))
-
-    def route_json(self, xy: np.ndarray, *, heading_deg: float | None,
-                   previous: RoutePlan | None = None) -> tuple[dict, RoutePlan]:
+    def route_json(self, xy: np.ndarray, *, heading_deg: float | None) -> tuple[dict, RoutePlan]:
         """The reply's ``route`` object for a position, and the plan behind it."""
-        plan = self.route(xy, previous=previous)
+        plan = self.route(xy)
         waypoints = [[round(float(xy[0]), 3), round(float(xy[1]), 3)], *plan.waypoints[1:]]
         return {
             "exit": plan.exit_name,

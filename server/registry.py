@@ -10,7 +10,7 @@ from itertools import count
 
 from localize.alignment import DeviceFrameAlignment
 from server.errors import Unauthorized
-from server.navigator import RoutePlan
+from server.routetable import RoutePlan
 from server.poses import Pose
 
 

@@ -112,18 +112,36 @@ def pose_message(recording: Recording, index: int) -> dict:
 
 
 @dataclass
+class MessageBook:
+    """The messages of every sample of the recordings, built once when first needed and shared by all
+    headsets (so the replay's own CPU goes to sending and timing, not to building messages)."""
+
+    mode: str
+    built: dict[tuple[Path, int], dict] = field(default_factory=dict)
+
+    def message(self, recording: Recording, index: int) -> dict:
+        """The fields of sample ``index`` of a recording (read-only)."""
+        key = (recording.path, index)
+        message = self.built.get(key)
+        if message is None:
+            build = frame_message if self.mode == "frames" else pose_message
+            message = self.built[key] = build(recording, index)
+        return message
+
+
+@dataclass
 class Headset:
     """One simulated device: its walk, where in the walk it starts, its token and its statistics."""
 
     recording: Recording
     offset_s: float
     token: str
+    book: MessageBook
     stats: HeadsetStats = field(default_factory=HeadsetStats)
 
-    def message(self, mode: str, walk_time_s: float) -> dict:
-        """The message for the moment ``walk_time_s`` into this headset's replay."""
-        index = self.recording.index_at(self.offset_s + walk_time_s)
-        return frame_message(self.recording, index) if mode == "frames" else pose_message(self.recording, index)
+    def message(self, walk_time_s: float) -> dict:
+        """The message for the moment ``walk_time_s`` into this headset's replay (read-only)."""
+        return self.book.message(self.recording, self.recording.index_at(self.offset_s + walk_time_s))
 
 
 @dataclass
@@ -179,7 +197,7 @@ async def stream_ws_session(headset: Headset, config: ReplayConfig, websocket, s
     try:
         for k in range(int(config.seconds * config.rate_hz)):
             await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
-            message = {"type": kind, "seq": k, **headset.message(config.mode, k / config.rate_hz)}
+            message = {"type": kind, "seq": k, **headset.message(k / config.rate_hz)}
             sent_at[k] = time.perf_counter()
             await websocket.send(msgpack.packb(message, use_bin_type=True))
             headset.stats.sent += 1
@@ -201,7 +219,7 @@ async def stream_http(headset: Headset, config: ReplayConfig, line: StartLine, p
     k = 0
     while k < int(config.seconds * config.rate_hz):
         await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
-        message = headset.message(config.mode, k / config.rate_hz)
+        message = headset.message(k / config.rate_hz)
         sent = time.perf_counter()
         headset.stats.sent += 1
         try:
@@ -218,10 +236,10 @@ async def stream_http(headset: Headset, config: ReplayConfig, line: StartLine, p
 async def post_message(http: httpx.AsyncClient, mode: str, message: dict, headers: dict) -> httpx.Response:
     """POST one frame (multipart) or pose (JSON)."""
     if mode == "frames":
-        image = message.pop("image")
-        form = {key: ",".join(map(str, v)) if isinstance(v, list) else str(v) for key, v in message.items()}
+        form = {key: ",".join(map(str, v)) if isinstance(v, list) else str(v) for key, v in message.items()
+                if key != "image"}
         return await http.post("/v1/frames", headers=headers, data=form,
-                               files={"image": ("frame.jpg", image, "image/jpeg")})
+                               files={"image": ("frame.jpg", message["image"], "image/jpeg")})
     return await http.post("/v1/poses", headers=headers, json=message)
 
 
@@ -254,7 +272,8 @@ async def run_replay(config: ReplayConfig) -> dict:
             tokens = await asyncio.gather(*(register(http, f"{config.name} {i}") for i in range(config.clients)))
         except httpx.HTTPError as err:
             raise ReplayError(f"cannot reach the server at {config.server}: {err}") from None
-        headsets = [Headset(recording=recordings[i % len(recordings)], token=token,
+        book = MessageBook(mode=config.mode)
+        headsets = [Headset(recording=recordings[i % len(recordings)], token=token, book=book,
                             offset_s=(i * GOLDEN % 1.0) * recordings[i % len(recordings)].duration_s)
                     for i, token in enumerate(tokens)]
         rss = {"start": await server_rss_mb(http), "samples": []}

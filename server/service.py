@@ -79,8 +79,7 @@ class EvacService:
         route = None
         if client.pose is not None:
             try:
-                route, plan = self.navigator.route_json(client.pose.xy, heading_deg=heading_deg(client.pose),
-                                                        previous=client.route)
+                route, plan = self.navigator.route_json(client.pose.xy, heading_deg=heading_deg(client.pose))
             except OutOfMap:
                 client.route = None  # off the walkable floor: no route until it is back
             else:

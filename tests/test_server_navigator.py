@@ -1,15 +1,20 @@
-"""Routes as the server reads them off the field: ETA, reuse of the previous route, snapping, instructions."""
+"""Routes as the server reads them off the field: ETA, memoized corners, new field versions, snapping, instructions."""
 
 from __future__ import annotations
+
+import asyncio
 
 import numpy as np
 import pytest
 
+from density import people_per_m2
 from density.sightline import line_is_clear
+from routing.simplify import simplify_cells
 from routing.eta import walk_eta_s
 from server.errors import OutOfMap
 from server.instructions import route_instructions
-from server.navigator import Navigator, step_times
+from server.navigator import Navigator
+from server.routetable import step_times
 
 
 @pytest.fixture(scope="module")
@@ -34,25 +39,40 @@ def test_move_times_sum_to_the_routing_eta(navigator):
     np.testing.assert_allclose(got, expected, rtol=1e-12)
 
 
-def test_walking_along_a_route_reuses_it_and_matches_a_fresh_route(navigator, monkeypatch):
-    import server.navigator
+def fresh_route(navigator: Navigator, node: int) -> tuple[list[list[float]], float]:
+    """Waypoints and ETA of a node's route computed from scratch: follow the field, simplify the walk."""
+    walk, length = navigator.field.follow(np.array([node]))
+    walk = walk[0, : length[0]]
+    crowd = people_per_m2(navigator.grid[tuple(navigator.graph.cell_rc.T)], gamma=navigator.gamma)
+    eta = step_times(navigator.graph, navigator.field, crowd)[walk].sum()
+    corners = simplify_cells(navigator.plan.free, navigator.graph.cell_rc[walk])
+    return np.round(navigator.plan.cell_to_world(corners[:, 0], corners[:, 1]), 3).tolist(), eta
 
-    simplified = []
-    original = server.navigator.simplify_cells
-    monkeypatch.setattr(server.navigator, "simplify_cells", lambda *a: simplified.append(1) or original(*a))
-    start = navigator.graph.node_xy(np.flatnonzero(navigator.field.exit_index >= 0)[1500])
-    plan = navigator.route(start)
-    walk_xy = navigator.graph.node_xy(plan.walk)
-    steps = walk_xy[1:-1:3]
-    for xy in steps:
-        plan = navigator.route(xy, previous=plan)
-        fresh = navigator.route(xy)
-        assert plan.exit_index == fresh.exit_index
-        assert plan.waypoints[-1] == fresh.waypoints[-1]
-        assert plan.eta_s == pytest.approx(fresh.eta_s)
+
+def test_memoized_routes_equal_simplified_walks(navigator):
+    nodes = np.flatnonzero(navigator.field.exit_index >= 0)
+    for node in [*nodes[::53], *nodes[::53][::-1]]:  # the second pass reads the memo filled by the first
+        plan = navigator.routes.plan(int(node))
+        waypoints, eta = fresh_route(navigator, int(node))
+        assert plan.waypoints == waypoints
+        assert plan.eta_s == pytest.approx(eta, rel=1e-9)
+        assert plan.exit_index == navigator.field.exit_index[node]
         assert legs_are_clear(navigator, plan.waypoints)
-        assert (plan.walk == fresh.walk).all()
-    assert len(steps) >= 5 and len(simplified) <= 1 + len(steps) + len(steps) // 2  # most steps reused it
+
+
+def test_a_new_field_version_gives_the_new_route(small_plan):
+    navigator = Navigator(small_plan)
+    start = np.array([4.0, 7.0])
+    before = navigator.route(start)
+    ahead = np.array(before.waypoints[1])  # crowd the first leg: the field must send the person elsewhere
+    for i, t in enumerate(np.linspace(0.1, 0.9, 40)):
+        navigator.report(f"p{i}", start + t * (ahead - start))
+    asyncio.run(navigator.tick())
+    after = navigator.route(start)
+    node = navigator.node_at(start)
+    waypoints, eta = fresh_route(navigator, node)
+    assert after.waypoints == waypoints and after.eta_s == pytest.approx(eta, rel=1e-9)
+    assert after.waypoints != before.waypoints and after.eta_s > before.eta_s
 
 
 def test_positions_in_walls_snap_to_the_floor_or_are_refused(navigator, small_plan):
