@@ -76,8 +76,11 @@ def _write_point(result: Experiment, out: Path) -> dict:
     summary = result.summary()
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     bound = float(np.mean(result.lower_bound_s))
+    walk = float(np.mean(result.free_walk_s))
     details = {"lower_bound_s": result.lower_bound_s, "mean_lower_bound_s": round(bound, 2),
                "ratio_to_bound": round(summary["mean_egress_s"] / bound, 3),
+               "free_walk_s": result.free_walk_s, "mean_free_walk_s": round(walk, 2),
+               "ratio_to_free_walk": round(summary["mean_egress_s"] / walk, 3),
                "not_evacuated": int(sum(np.isinf(t).sum() for t in result.exit_times))}
     (out / "details.json").write_text(json.dumps(details, indent=2) + "\n")
     curve = remaining_curve(result.exit_times)
@@ -133,8 +136,8 @@ def _run_sweep(plan, graph, network, strategies: list[str], engines: list[Engine
                 point = _write_point(result, args.out / engine.value / f"d{density:g}" / name)
                 points.append({"density": density, **point})
                 curves[name] = remaining_curve(result.exit_times)
-                rows += [[density, agents, name, engine.value, k, e, b]
-                         for k, (e, b) in enumerate(zip(result.egress_s, bounds))]
+                rows += [[density, agents, name, engine.value, k, e, b, w]
+                         for k, (e, b, w) in enumerate(zip(result.egress_s, bounds, result.free_walk_s))]
                 _save_sweep(args.out, rows, points)
             plot_remaining(curves, args.out / f"remaining_d{density:g}_{engine.value}.png",
                            title=f"{plan.name}: {agents} people ({density:g}/m$^2$), {args.trials} trials, "
@@ -145,14 +148,15 @@ def _run_sweep(plan, graph, network, strategies: list[str], engines: list[Engine
         plot_sweep(series, args.out / f"egress_vs_density_{engine.value}.png",
                    title=f"{plan.name}: egress time vs density ({engine.value}, {args.trials} trials/point)")
     print(json.dumps([{k: p[k] for k in ("density", "strategy", "engine", "agents", "mean_egress_s", "ci98_s",
-                                         "ratio_to_bound")} for p in points]))
+                                         "ratio_to_bound", "ratio_to_free_walk")} for p in points]))
 
 
 def _save_sweep(out: Path, rows: list[list], points: list[dict]) -> None:
     """Write sweep.csv (one row per trial) and sweep.json (one record per point) so far."""
     with open(out / "sweep.csv", "w", newline="") as handle:
         writer = csv.writer(handle)
-        writer.writerow(["density", "agents", "strategy", "engine", "trial", "egress_s", "lower_bound_s"])
+        writer.writerow(["density", "agents", "strategy", "engine", "trial", "egress_s", "lower_bound_s",
+                         "free_walk_s"])
         writer.writerows(rows)
     (out / "sweep.json").write_text(json.dumps(points, indent=1) + "\n")
 

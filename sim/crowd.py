@@ -1,7 +1,8 @@
 """Our microscopic crowd simulator: discs in continuous space on the floorplan, vectorised with numpy.
 
 Each tick of ``dt`` every person
-1. aims at the point ``LOOKAHEAD_M`` down the path of its assigned exit's field,
+1. aims at the point ``LOOKAHEAD_M`` down the path of its assigned exit's field and,
+   when someone slower is in the way, turns up to 40 degrees into the freest lane,
 2. walks at Weidmann's speed for the density in the half-disc ahead of it
    (people per walkable m^2), never faster than the SLIP gait bound,
 3. is separated from overlapping neighbours (cKDTree pairs, equal shares),
@@ -36,7 +37,8 @@ class CrowdConfig:
         density_radius_m: radius of the half-disc ahead in which local density is counted.
         time_gap_s: nobody walks faster than (headway - 2 radius) / time_gap (no bumping into the back ahead).
         creep_speed_mps: everyone keeps pressing on at least this slowly (lets jams at corners resolve).
-        steering: strength with which people ahead turn one's direction aside (0: none).
+        lane_angles_deg: directions (from the desired one) among which people pick a free lane
+            (``(0,)``: everyone keeps to their path, queueing in single file).
         max_time_s: simulated time after which a run stops (people left count as not evacuated).
         separation_passes: sweeps of neighbour separation per tick.
     """
@@ -46,9 +48,9 @@ class CrowdConfig:
     gait: SlipGait = field(default_factory=SlipGait)
     diagram: Weidmann = field(default_factory=Weidmann)
     density_radius_m: float = 1.0
-    time_gap_s: float = 0.9
+    time_gap_s: float = 1.2
     creep_speed_mps: float = 0.2
-    steering: float = 0.3
+    lane_angles_deg: tuple[float, ...] = (0.0, -20.0, 20.0, -40.0, 40.0)
     max_time_s: float = 1800.0
     separation_passes: int = 2
 
@@ -125,25 +127,45 @@ def _scatter_add(target: np.ndarray, index: np.ndarray, values: np.ndarray) -> n
                               for k in range(values.shape[1])], axis=1)
 
 
-def steer(xy: np.ndarray, heading: np.ndarray, pairs: np.ndarray, *, body: float, strength: float) -> np.ndarray:
-    """Turn each walking direction away from the people ahead (as the collision-free speed model does).
+def lane_headways(xy: np.ndarray, directions: np.ndarray, pairs: np.ndarray, *, body: float) -> np.ndarray:
+    """(N, K) distance to the nearest person in one's lane along each of K candidate ``directions`` (N, K, 2).
 
-    Everyone of a neighbour ``pairs`` row in front of a person pushes their direction
-    away by ``strength * exp((2 body - distance) / body)``, so people behind someone
-    step aside into free lanes instead of queueing in single file.
+    Someone is in the lane of a direction when ahead along it and within ``2 * body`` of its line.
     """
+    headway = np.full(directions.shape[:2], np.inf)
     if not len(pairs):
-        return heading
-    push = np.zeros_like(heading)
+        return headway
     for me, other in ((pairs[:, 0], pairs[:, 1]), (pairs[:, 1], pairs[:, 0])):
         gap = xy[other] - xy[me]
-        dist = np.maximum(np.linalg.norm(gap, axis=1), 1e-9)
-        ahead = np.einsum("ij,ij->i", heading[me], gap) > 0
-        weight = np.where(ahead, strength * np.exp((2 * body - dist) / body), 0.0)
-        push = _scatter_add(push, me, -gap / dist[:, None] * weight[:, None])
-    steered = heading + push
-    norm = np.linalg.norm(steered, axis=1, keepdims=True)
-    return np.where(norm > 1e-9, steered / np.maximum(norm, 1e-9), heading)
+        d = directions[me]
+        along = np.einsum("pkj,pj->pk", d, gap)
+        across = np.abs(d[..., 0] * gap[:, None, 1] - d[..., 1] * gap[:, None, 0])
+        rows, cols = np.nonzero((along > 0) & (across < 2 * body))
+        np.minimum.at(headway, (me[rows], cols), along[rows, cols])
+    return headway
+
+
+def choose_lanes(xy: np.ndarray, heading: np.ndarray, pairs: np.ndarray, walls: WallMap, *, body: float,
+                 angles_deg: tuple[float, ...], max_speed: float, time_gap: float) -> np.ndarray:
+    """Each person's walking direction: the candidate that gains most ground towards the goal.
+
+    People behind someone slower step into a free lane beside them (the visual heuristic of
+    Moussaid, Helbing & Theraulaz 2011): of the directions at ``angles_deg`` from the desired
+    ``heading``, each person takes the one maximising ``speed * cos(angle)``, where the speed is
+    the headway-limited speed ``(headway - 2 body) / time_gap`` along it (at most ``max_speed``)
+    and a direction is blocked where a wall is closer than ``body`` to the point 0.5 m along it.
+    Without this, everyone on a grid path queues in single file however wide the corridor.
+    """
+    angles = np.radians(np.asarray(angles_deg))
+    cos, sin = np.cos(angles), np.sin(angles)
+    directions = np.stack([heading[:, None, 0] * cos - heading[:, None, 1] * sin,
+                           heading[:, None, 0] * sin + heading[:, None, 1] * cos], axis=-1)
+    headway = lane_headways(xy, directions, pairs, body=body)
+    probe = (xy[:, None, :] + 0.5 * directions).reshape(-1, 2)
+    blocked = (walls.wall_distance(probe, reach_m=body + 0.1) < body).reshape(headway.shape)
+    speed = np.minimum(np.maximum(headway - 2 * body, 0.0) / time_gap, max_speed)
+    gain = np.where(blocked & (angles[None, :] != 0), -np.inf, speed * cos[None, :] - 1e-3 * np.abs(angles)[None, :])
+    return directions[np.arange(len(xy)), gain.argmax(axis=1)]
 
 
 def look_ahead(xy: np.ndarray, heading: np.ndarray, pairs: np.ndarray, *, radius: float, body: float,
@@ -203,8 +225,10 @@ class CrowdSim:
         heading = self.headings(xy, nodes, exits, fields)
         reach = max(cfg.density_radius_m, cfg.max_speed_mps * cfg.time_gap_s + 2 * cfg.radius_m)
         pairs = cKDTree(xy).query_pairs(reach, output_type="ndarray")
-        if cfg.steering > 0:
-            heading = steer(xy, heading, pairs, body=cfg.radius_m, strength=cfg.steering)
+        if len(cfg.lane_angles_deg) > 1:
+            heading = choose_lanes(xy, heading, pairs, self.walls, body=cfg.radius_m,
+                                   angles_deg=cfg.lane_angles_deg, max_speed=cfg.max_speed_mps,
+                                   time_gap=cfg.time_gap_s)
         seen = look_ahead(xy, heading, pairs, radius=cfg.density_radius_m, body=cfg.radius_m,
                           free_share=self._free_share[nodes])
         speed = np.minimum.reduce([cfg.diagram.speed(seen.density), np.full(len(xy), cfg.gait.max_speed_mps),

@@ -17,6 +17,7 @@ from tqdm import tqdm
 from floorplan.model import Floorplan
 from routing.grid import GridGraph
 from sim.crowd import CrowdSim, EgressRecord
+from sim.fields import distance_fields
 from sim.network import FloorNetwork, quickest_egress_s
 from sim.spawn import sample_starts
 from sim.strategies import make_strategy
@@ -42,6 +43,7 @@ class Experiment:
         egress_s: total egress time of each trial.
         exit_times: (trials, agents) each person's exit time.
         lower_bound_s: quickest-flow egress time of each trial's crowd on the network model.
+        free_walk_s: each trial's farthest walk to the nearest exit at the gait bound, alone.
         wall_seconds: computing time of all trials.
     """
 
@@ -52,6 +54,7 @@ class Experiment:
     egress_s: list[float] = field(default_factory=list)
     exit_times: list[np.ndarray] = field(default_factory=list)
     lower_bound_s: list[float] = field(default_factory=list)
+    free_walk_s: list[float] = field(default_factory=list)
     wall_seconds: float = 0.0
 
     @property
@@ -103,6 +106,15 @@ def run_trial(engine: Engine, sim: CrowdSim, starts: np.ndarray, strategy_name: 
     return sim.run(starts, strategy)
 
 
+def free_walk_s(graph: GridGraph, starts: np.ndarray, *, speed_mps: float) -> float:
+    """How long the person farthest from every exit needs to walk to the nearest one alone.
+
+    No strategy gets everyone out sooner (up to the 8-connected grid path being at most
+    8 % longer than the straight-line shortest path).
+    """
+    return float(distance_fields(graph).cost[:, graph.node_at(starts)].min(axis=0).max() / speed_mps)
+
+
 def trial_starts(plan: Floorplan, agents: int, seed: int, trials: int) -> list[np.ndarray]:
     """Start positions of every trial (seed + k for trial k)."""
     return [sample_starts(plan, agents, np.random.default_rng(seed + k)) for k in range(trials)]
@@ -134,4 +146,5 @@ def run_experiment(graph: GridGraph, network: FloorNetwork, strategy_name: str, 
         result.exit_times.append(record.exit_time_s)
     result.wall_seconds = time.perf_counter() - started
     result.lower_bound_s = bounds if bounds is not None else [quickest_egress_s(network, s) for s in crowds]
+    result.free_walk_s = [round(free_walk_s(graph, s, speed_mps=sim.config.max_speed_mps), 2) for s in crowds]
     return result

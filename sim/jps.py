@@ -53,7 +53,8 @@ def _import_jupedsim():
 
 
 def run_jupedsim(plan: Floorplan, starts: np.ndarray, strategy: Strategy, *,
-                 crowd: CrowdConfig | None = None, config: JupedsimConfig | None = None) -> EgressRecord:
+                 crowd: CrowdConfig | None = None, config: JupedsimConfig | None = None,
+                 observer=None) -> EgressRecord:
     """Evacuate people from ``starts`` in JuPedSim, exits chosen (and re-chosen) by ``strategy``.
 
     Arguments:
@@ -62,6 +63,8 @@ def run_jupedsim(plan: Floorplan, starts: np.ndarray, strategy: Strategy, *,
         strategy: the router.
         crowd: body radius, free speed and time limit are taken from it.
         config: JuPedSim parameters.
+        observer: optional callable ``(t, xy, active)`` called every ``check_every_s`` (as in
+            :meth:`sim.crowd.CrowdSim.run`; people who left keep their last position).
     Returns:
         The evacuation record.
     """
@@ -90,6 +93,7 @@ def run_jupedsim(plan: Floorplan, starts: np.ndarray, strategy: Strategy, *,
     per_check = max(1, int(round(config.check_every_s / config.dt_s)))
     next_replan = strategy.replan_every_s or np.inf
     last_exit = 0.0
+    xy_now = np.array(starts, dtype=float)
     while (sim.agent_count() > 0 and sim.elapsed_time() < crowd.max_time_s
            and sim.elapsed_time() - last_exit < config.stall_s):
         for _ in range(per_check):
@@ -101,6 +105,10 @@ def run_jupedsim(plan: Floorplan, starts: np.ndarray, strategy: Strategy, *,
         if sim.elapsed_time() >= next_replan and sim.agent_count() > 0:
             switches += _replan(sim, strategy, person_of, exits, stages, journeys)
             next_replan += strategy.replan_every_s
+        if observer is not None:
+            for agent in sim.agents():
+                xy_now[person_of[agent.id]] = agent.position
+            observer(sim.elapsed_time(), xy_now, ~np.isfinite(exit_time))
     return EgressRecord(exit_time_s=exit_time, exit_used=exit_used, switches=switches)
 
 

@@ -13,7 +13,7 @@ from floorplan.bundled import path as bundled_path
 from floorplan.model import Floorplan, Region
 from routing.grid import build_graph
 from sim.crowd import CrowdConfig, CrowdSim
-from sim.experiment import mean_ci, remaining_curve
+from sim.experiment import free_walk_s, mean_ci, remaining_curve
 from sim.gait import SlipGait, Weidmann
 from sim.network import build_network, quickest_egress_s
 from sim.spawn import SpawnError, candidate_positions, sample_starts
@@ -37,7 +37,7 @@ def door_plan(width_m: float, *, res: float = 0.25) -> Floorplan:
     return Floorplan(free=free, resolution=res, exits=[exit_region], name=f"door{width_m:g}")
 
 
-def door_flow(width_m: float, people: int = 80) -> float:
+def door_flow(width_m: float, people: int = 80, *, config: CrowdConfig | None = None) -> float:
     """Persons per second through the door in steady state (10th to 90th percentile of crossings)."""
     plan = door_plan(width_m)
     graph = build_graph(plan)
@@ -50,18 +50,33 @@ def door_flow(width_m: float, people: int = 80) -> float:
         for person in np.flatnonzero(xy[:, 0] > 10.0 + plan.resolution / 2):
             crossed.setdefault(int(person), t)
 
-    record = CrowdSim(graph).run(starts, make_strategy("nearest", graph), observer=watch)
+    record = CrowdSim(graph, config or CrowdConfig()).run(starts, make_strategy("nearest", graph), observer=watch)
     assert np.isfinite(record.egress_s)
     times = np.sort(list(crossed.values()))
     a, b = int(0.1 * len(times)), int(0.9 * len(times))
     return (b - a) / (times[b] - times[a])
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("width_m", [1.0, 2.0])
+@pytest.mark.parametrize("width_m", [1.0, 2.0, 4.0])
 def test_door_capacity_is_plausible(width_m):
     specific = door_flow(width_m) / width_m
     assert 1.0 <= specific <= 2.0, f"{specific:.2f} persons/m/s through a {width_m} m door"
+
+
+def test_crowds_use_the_width_of_wide_openings():
+    """Lane choice: people behind someone step into free lanes, so a 4 m opening is not single file."""
+    lanes = door_flow(4.0)
+    single_file = door_flow(4.0, config=CrowdConfig(lane_angles_deg=(0.0,)))
+    assert lanes >= 1.5 * single_file, f"{lanes:.2f} vs {single_file:.2f} persons/s"
+
+
+def test_lone_walker_takes_the_free_walk_time(small_plan):
+    graph = build_graph(small_plan)
+    start = np.array([[12.0, 7.0]])
+    walk = free_walk_s(graph, start, speed_mps=CrowdConfig().max_speed_mps)
+    assert walk == pytest.approx(11.5 / CrowdConfig().max_speed_mps, rel=0.1)  # about 11.5 m to either side
+    record = CrowdSim(graph).run(start, make_strategy("nearest", graph))
+    assert walk / 1.09 <= record.egress_s <= walk * 1.1
 
 
 def test_gait_and_fundamental_diagram():
