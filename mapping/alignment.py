@@ -39,6 +39,7 @@ class AlignmentConfig:
 
     floor_distance_m: float = 0.03
     floor_near_m: float = 3.5
+    floor_wall_clearance_m: float = 0.3
     max_floor_tilt_deg: float = 10.0
     wall_band: tuple[float, float] = (0.3, 2.0)
     icp_distances_m: tuple[float, ...] = (0.5, 0.15, 0.05)
@@ -128,13 +129,20 @@ def camera_up(poses: np.ndarray) -> Alignment:
                      translation=np.zeros(3), method="camera-up")
 
 
-def floor(poses: np.ndarray, points: np.ndarray, config: AlignmentConfig = AlignmentConfig()) -> Alignment:
+def floor(poses: np.ndarray, points: np.ndarray, config: AlignmentConfig = AlignmentConfig(), *,
+          plan: Floorplan | None = None) -> Alignment:
     """Height shift putting the floor plane under the cameras at z = 0 (metric, z-up input).
+
+    With ``plan`` (points already placed on it) only points at least ``floor_wall_clearance_m``
+    from a wall face count: textured skirting boards put a dense slab of points some 10 cm above
+    the floor (measured: the floor found 12.6 cm too high on the small floor's v8 footage).
 
     The tilt stays that of the cameras' up vectors: a floor seen along a narrow corridor
     fixes its height well but its tilt across the corridor poorly (measured 1.5 deg off).
     Identity (method "no-floor") when no floor plane is found among the points.
     """
+    if plan is not None:
+        points = points[wall_distances(points, plan, samples=4) >= config.floor_wall_clearance_m]
     height = _floor_height(points, poses[:, :3, 3], config)
     if height is None:
         return identity("no-floor")

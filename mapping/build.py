@@ -26,7 +26,7 @@ from mapping.features import OrbConfig
 from mapping.frames import open_footage
 from mapping.keyframes import Keyframe, KeyframePolicy, select_keyframes
 from mapping.points import covisibility_edges, representative_descriptors, viewing_geometry
-from mapping.sfm import reconstruct_without_poses
+from mapping.sfm import SfmConfig, reconstruct_without_poses
 from mapping.tracks import PairConfig, build_tracks, candidate_pairs, match_pairs
 from mapping.triangulation import PointCloud, TriangulationConfig, bundle_adjust, triangulate_tracks
 from mapping.vocabulary import KeyframeDatabase, Vocabulary
@@ -44,6 +44,7 @@ class BuildConfig:
     keyframes: KeyframePolicy = KeyframePolicy()
     pairs: PairConfig = PairConfig()
     triangulation: TriangulationConfig = TriangulationConfig()
+    sfm: SfmConfig = SfmConfig()
     alignment: align.AlignmentConfig = align.AlignmentConfig()
     vocabulary_k: int = 10
     fps: float = 30.0
@@ -135,17 +136,21 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
     timestamps = np.array([k.timestamp for k in keyframes])
     anchor_stamps = None if anchor_rows is None else frames.timestamps[anchor_rows[:, 0].astype(int)]
     if device_poses is not None:
-        poses, anchor_positions, warped = _device_prior(device_poses, timestamps, anchor_rows, anchor_stamps, config)
-        cloud = triangulate_tracks(build_tracks(matches, flat.keyframe), flat.xy, flat.keyframe, poses, cam,
-                                   config.triangulation)
-        cloud, poses, reprojection = bundle_adjust(cloud, flat.xy, flat.keyframe, flat.offsets, poses, cam,
-                                                   config.triangulation)
-        registered = np.arange(len(keyframes))
+        raw = _poses_at(device_poses, timestamps, tolerance=config.pose_tolerance_s)
+        registered, sfm_models, sfm_reprojection = np.arange(len(keyframes)), None, None
+        anchor_source = None if anchor_rows is None else \
+            _poses_at(device_poses, anchor_stamps, tolerance=config.pose_tolerance_s)[:, :3, 3]
     else:
-        cloud, poses, registered, reprojection = reconstruct_without_poses(flat, matches, cam)
-        warped = False
-        anchor_rows, anchor_positions = _registered_anchors(anchor_rows, anchor_stamps, timestamps[registered],
-                                                            poses[:, :3, 3], config)
+        recovered = reconstruct_without_poses(flat, matches, cam, config=config.sfm)
+        registered, raw, sfm_models = recovered.registered, recovered.poses, recovered.models
+        sfm_reprojection = recovered.reprojection_px
+        usable = _registered_anchors(anchor_stamps, timestamps[registered], config)
+        anchor_rows, anchor_stamps = anchor_rows[usable], anchor_stamps[usable]
+        anchor_source = np.stack([np.interp(anchor_stamps, timestamps[registered], raw[:, axis, 3])
+                                  for axis in range(3)], axis=1)
+    poses, anchor_positions, warped = _placed_poses(raw, timestamps[registered], anchor_rows, anchor_stamps,
+                                                    anchor_source, metric=device_poses is not None)
+    cloud, poses, reprojection = _points_from_poses(flat, matches, registered, poses, cam, config)
     laps.lap("reconstruction")
     if len(cloud.xyz) < 50:
         raise MapBuildError(f"only {len(cloud.xyz)} map points could be triangulated")
@@ -161,7 +166,8 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
                     "config": dataclasses.asdict(config)}
     bundle.stats = {"mean_reprojection_px": reprojection, "alignment_residual_m": transform.residual_m,
                     "build_seconds": seconds, "stage_seconds": laps.seconds, "keyframe_pairs": len(pairs),
-                    "matches": len(matches)}
+                    "matches": len(matches), "sfm_models": sfm_models,
+                    "sfm_reprojection_px": sfm_reprojection}
     written = save_bundle(bundle, out)
     report = BuildReport(out=written, keyframes=bundle.num_keyframes, map_points=bundle.num_points,
                          mean_reprojection_px=reprojection, alignment_residual_m=transform.residual_m,
@@ -195,9 +201,9 @@ def _poses_at(path: str | Path, timestamps: np.ndarray, *, tolerance: float) -> 
     return poses
 
 
-def _registered_anchors(anchor_rows: np.ndarray, anchor_stamps: np.ndarray, registered_stamps: np.ndarray,
-                        centres: np.ndarray, config: BuildConfig) -> tuple[np.ndarray, np.ndarray]:
-    """The anchors near a registered keyframe (in time) and their interpolated map positions.
+def _registered_anchors(anchor_stamps: np.ndarray, registered_stamps: np.ndarray, config: BuildConfig
+                        ) -> np.ndarray:
+    """Which anchors lie near a registered keyframe (in time): (n,) bool.
 
     SfM may register only part of the walk; an anchor outside it would pair with a wrong position.
     """
@@ -206,30 +212,53 @@ def _registered_anchors(anchor_rows: np.ndarray, anchor_stamps: np.ndarray, regi
     if usable.sum() < 2:
         raise MapBuildError(f"only {int(usable.sum())} anchors lie within {config.anchor_gap_s} s of a keyframe "
                             f"that structure from motion registered; need 2")
-    positions = np.stack([np.interp(anchor_stamps[usable], registered_stamps, centres[:, axis])
-                          for axis in range(3)], axis=1)
-    return anchor_rows[usable], positions
+    return usable
 
 
-def _device_prior(device_poses: str | Path, timestamps: np.ndarray, anchor_rows: np.ndarray | None,
-                  anchor_stamps: np.ndarray | None, config: BuildConfig
+def _placed_poses(raw: np.ndarray, timestamps: np.ndarray, anchor_rows: np.ndarray | None,
+                  anchor_stamps: np.ndarray | None, anchor_source: np.ndarray | None, *, metric: bool
                   ) -> tuple[np.ndarray, np.ndarray | None, bool]:
-    """Keyframe poses from the device: levelled, and bent onto the anchors when there are >= 3.
+    """Keyframe poses levelled, and bent onto the anchors when there are >= 3.
 
+    Arguments:
+        raw: (K, 4, 4) device or SfM poses.
+        timestamps: (K,) their times.
+        anchor_rows, anchor_stamps: anchors ``frame, x, y`` and their times (or None).
+        anchor_source: (n, 3) positions of the raw trajectory at the anchors.
+        metric: the raw poses are in metres (device); SfM poses with 2 anchors are first scaled
+            and placed by the anchors' similarity, so triangulation thresholds in metres hold.
     Returns:
         (poses (K, 4, 4), anchor positions in the poses' frame or None, whether the poses were warped
         onto the floorplan).
     """
-    raw = _poses_at(device_poses, timestamps, tolerance=config.pose_tolerance_s)
-    up = align.camera_up(raw)
-    poses = up.apply_poses(raw)
     if anchor_rows is None:
         return raw, None, False  # the device frame is taken as the floorplan frame
-    positions = up.apply_points(_poses_at(device_poses, anchor_stamps, tolerance=config.pose_tolerance_s)[:, :3, 3])
-    if len(anchor_rows) < 3:
+    up = align.camera_up(raw)
+    poses, positions = up.apply_poses(raw), up.apply_points(anchor_source)
+    if len(anchor_rows) >= 3:
+        return align.warp_by_anchors(poses, timestamps, anchor_stamps, positions, anchor_rows[:, 1:3]), None, True
+    if metric:
         return poses, positions, False
-    warped = align.warp_by_anchors(poses, timestamps, anchor_stamps, positions, anchor_rows[:, 1:3])
-    return warped, None, True
+    placed = align.from_anchors(anchor_rows, positions)
+    return placed.apply_poses(poses), placed.apply_points(positions), False
+
+
+def _points_from_poses(flat: FlatFeatures, matches: np.ndarray, registered: np.ndarray, poses: np.ndarray,
+                       camera: Camera, config: BuildConfig) -> tuple[PointCloud, np.ndarray, float]:
+    """Triangulate the tracks among the registered keyframes with their poses, then bundle-adjust.
+
+    Returns:
+        (point cloud, poses (R, 4, 4) of the registered keyframes, mean reprojection error px).
+    """
+    count = len(flat.offsets) - 1
+    between = np.isin(flat.keyframe[matches], registered).all(axis=1)
+    full = np.repeat(np.eye(4)[None], count, axis=0)
+    full[registered] = poses
+    cloud = triangulate_tracks(build_tracks(matches[between], flat.keyframe), flat.xy, flat.keyframe, full, camera,
+                               config.triangulation)
+    cloud, full, reprojection = bundle_adjust(cloud, flat.xy, flat.keyframe, flat.offsets, full, camera,
+                                              config.triangulation)
+    return cloud, full[registered], reprojection
 
 
 def _align(poses: np.ndarray, points: np.ndarray, plan: floorplan.Floorplan, config: align.AlignmentConfig, *,
@@ -244,7 +273,7 @@ def _align(poses: np.ndarray, points: np.ndarray, plan: floorplan.Floorplan, con
         up = align.camera_up(poses)
         placed = align.from_anchors(anchor_rows, up.apply_points(anchor_positions))
         coarse = _keep_anchor_stats(up.then(placed, method="camera-up+anchors"), placed)
-    floor = align.floor(coarse.apply_poses(poses), coarse.apply_points(points), config)
+    floor = align.floor(coarse.apply_poses(poses), coarse.apply_points(points), config, plan=plan)
     coarse = _keep_anchor_stats(coarse.then(floor, method=f"{coarse.method}+{floor.method}"), coarse)
     placed = coarse.apply_points(points)
     icp = align.wall_check(placed, plan, config) if warped else align.refine_with_walls(placed, plan, config)
