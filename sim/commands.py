@@ -12,7 +12,7 @@ import numpy as np
 import floorplan
 from evac.errors import EvacError
 from routing.grid import build_graph
-from sim.experiment import Engine, Experiment, remaining_curve, run_experiment, trial_starts
+from sim.experiment import Engine, Experiment, paired, remaining_curve, run_experiment, trial_starts
 from sim.network import build_network, quickest_egress_s
 from sim.plots import plot_remaining, plot_sweep
 from sim.spawn import agents_for_density
@@ -32,7 +32,8 @@ def register(subparsers) -> None:
         "DIR/remaining.csv, DIR/remaining.png, DIR/details.json. With --sweep D1,D2,...: every strategy "
         "(comma list) and engine (comma list) at every density, writing DIR/sweep.csv, DIR/sweep.json, "
         "egress_vs_density_<engine>.png, remaining_d<D>_<engine>.png and one point's files per "
-        "DIR/<engine>/d<D>/<strategy>/. 'best' is the recommended strategy.")
+        "DIR/<engine>/d<D>/<strategy>/; sweep.json compares every point trial by trial with the first "
+        "strategy of the list (paired t-test). 'best' is the recommended strategy.")
     parser.add_argument("floorplan", metavar="FLOORPLAN_YAML")
     parser.add_argument("--strategy", default="best", help=f"{names} (comma list with --sweep)")
     size = parser.add_mutually_exclusive_group()
@@ -129,12 +130,14 @@ def _run_sweep(plan, graph, network, strategies: list[str], engines: list[Engine
         agents = agents_for_density(plan, density)
         bounds = _bounds(plan, network, agents, args)
         for engine in engines:
-            curves = {}
+            curves, done = {}, {}
             for name in strategies:
-                result = run_experiment(graph, network, name, engine=engine, agents=agents, trials=args.trials,
-                                        seed=args.seed, bounds=bounds)
+                result = done[name] = run_experiment(graph, network, name, engine=engine, agents=agents,
+                                                     trials=args.trials, seed=args.seed, bounds=bounds)
                 point = _write_point(result, args.out / engine.value / f"d{density:g}" / name)
-                points.append({"density": density, **point})
+                baseline = done.get(strategies[0])
+                points.append({"density": density, **point, "baseline": strategies[0],
+                               **paired(result, baseline).record()})
                 curves[name] = remaining_curve(result.exit_times)
                 rows += [[density, agents, name, engine.value, k, e, b, w]
                          for k, (e, b, w) in enumerate(zip(result.egress_s, bounds, result.free_walk_s))]
@@ -148,7 +151,8 @@ def _run_sweep(plan, graph, network, strategies: list[str], engines: list[Engine
         plot_sweep(series, args.out / f"egress_vs_density_{engine.value}.png",
                    title=f"{plan.name}: egress time vs density ({engine.value}, {args.trials} trials/point)")
     print(json.dumps([{k: p[k] for k in ("density", "strategy", "engine", "agents", "mean_egress_s", "ci98_s",
-                                         "ratio_to_bound", "ratio_to_free_walk")} for p in points]))
+                                         "ratio_to_bound", "ratio_to_free_walk", "vs_baseline_pct", "paired_p")}
+                      for p in points]))
 
 
 def _save_sweep(out: Path, rows: list[list], points: list[dict]) -> None:

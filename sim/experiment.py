@@ -62,6 +62,11 @@ class Experiment:
         """Number of trials run."""
         return len(self.egress_s)
 
+    @property
+    def finished(self) -> list[bool]:
+        """Per trial: did everyone get out?"""
+        return [bool(np.isfinite(t).all()) for t in self.exit_times]
+
     def summary(self) -> dict:
         """The issue's ``summary.json`` record."""
         mean, (lo, hi) = mean_ci(self.egress_s)
@@ -79,6 +84,43 @@ def mean_ci(values: list[float], *, confidence: float = CONFIDENCE) -> tuple[flo
         return mean, (mean, mean)
     half = float(stats.t.ppf(0.5 + confidence / 2, len(data) - 1) * data.std(ddof=1) / np.sqrt(len(data)))
     return mean, (mean - half, mean + half)
+
+
+@dataclass(frozen=True)
+class Paired:
+    """A strategy against a baseline on the same crowds (trial by trial).
+
+    Attributes:
+        trials: crowds both finished.
+        mean_diff_s: mean of (strategy - baseline) egress times.
+        ci98_s: Student-t 98 % interval of that mean.
+        p_value: two-sided paired t-test.
+        change_pct: mean_diff_s over the baseline's mean, in percent.
+    """
+
+    trials: int
+    mean_diff_s: float
+    ci98_s: tuple[float, float]
+    p_value: float
+    change_pct: float
+
+    def record(self) -> dict:
+        """JSON-ready fields."""
+        return {"paired_trials": self.trials, "paired_diff_s": round(self.mean_diff_s, 2),
+                "paired_ci98_s": [round(v, 2) for v in self.ci98_s], "paired_p": float(f"{self.p_value:.3g}"),
+                "vs_baseline_pct": round(self.change_pct, 1)}
+
+
+def paired(strategy: "Experiment", baseline: "Experiment") -> Paired:
+    """Paired comparison of per-trial egress times on the same crowds; crowds that either left
+    someone inside are left out."""
+    a, b = np.asarray(strategy.egress_s), np.asarray(baseline.egress_s)
+    both = np.asarray(strategy.finished) & np.asarray(baseline.finished)
+    diff = a[both] - b[both]
+    mean, ci = mean_ci(diff.tolist())
+    p = float(stats.ttest_rel(a[both], b[both]).pvalue) if len(diff) > 1 and diff.std() > 0 else 1.0
+    return Paired(trials=int(both.sum()), mean_diff_s=mean, ci98_s=ci, p_value=p,
+                  change_pct=100.0 * mean / float(b[both].mean()))
 
 
 def remaining_curve(exit_times: list[np.ndarray], *, confidence: float = CONFIDENCE) -> np.ndarray:

@@ -206,3 +206,35 @@ def test_tiny_jupedsim_run(small_plan):
     assert np.isfinite(record.exit_time_s).all()
     far = np.min(np.abs(starts[:, 0][:, None] - np.array([0.0, 24.0])[None, :]), axis=1).max()
     assert far / 1.4 <= record.egress_s <= 120
+
+
+def two_exit_plan(*, res: float = 0.25) -> Floorplan:
+    """A 10 m x 10 m room (x 2-12) with a 1 m door west to exit W at x = 0, and open to the east:
+    an 18 m hall to the full-height exit E at x = 30."""
+    rows, cols = int(10 / res), int(30 / res)
+    free = np.ones((rows, cols), dtype=bool)
+    free[0, :] = free[-1, :] = False
+    wall = int(2 / res)
+    free[:, wall] = False
+    free[rows // 2 - int(0.5 / res): rows // 2 + int(0.5 / res), wall] = True
+    west = Region("W", np.array([[0, 4.5], [res, 4.5], [res, 5.5], [0, 5.5]]))
+    east = Region("E", np.array([[30 - res, res], [30, res], [30, 10 - res], [30 - res, 10 - res]]))
+    return Floorplan(free=free, resolution=res, exits=[west, east], name="two-exit")
+
+
+def test_reserve_splits_a_crowd_at_a_narrow_door():
+    """Known answer: 70 people by a 1 m door (1.3-1.6 persons/s) should not all queue there when
+    a wide exit is 18 m farther; three people should simply take the nearest exit."""
+    plan = two_exit_plan()
+    graph = build_graph(plan)
+    room = candidate_positions(plan)
+    room = room[(room[:, 0] > 2.5) & (room[:, 0] < 11.0)]
+    sim = CrowdSim(graph, CrowdConfig(max_time_s=400))
+    crowd = room[np.random.default_rng(0).choice(len(room), 70, replace=False)]
+    near = sim.run(crowd, make_strategy("nearest", graph))
+    ours = sim.run(crowd, make_strategy("reserve", graph))
+    assert (near.exit_used == 0).all()  # everyone is nearer the west door
+    assert (ours.exit_used == 1).sum() >= 20
+    assert ours.egress_s <= 0.8 * near.egress_s
+    few = crowd[:3]
+    assert (sim.run(few, make_strategy("reserve", graph)).exit_used == 0).all()
