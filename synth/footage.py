@@ -37,7 +37,7 @@ from synth.effects import Effects, blur_poses, exposure_gain, sensor_noise
 from synth.renderer import Renderer, to_bgr8
 from synth.walk import WalkKind, make_walk
 
-SYNTH_VERSION = 8
+SYNTH_VERSION = 10
 """Bump when rendering or walks change, so cached footage is rendered again."""
 BLUR_VERSION = 2
 """Bump when motion blur changes (keys only blurred footage, so other cached footage stays valid)."""

@@ -56,9 +56,15 @@ class MotionConfig:
 
 @dataclass(frozen=True)
 class Stroll:
-    """Walk along a polyline (k, 2) of world points spaced a few cm apart."""
+    """Walk along a polyline (k, 2) of world points spaced a few cm apart.
+
+    Attributes:
+        path: the polyline.
+        gaze: a world point (2,) the head keeps facing while walking; None: look ahead along the path.
+    """
 
     path: np.ndarray
+    gaze: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -118,7 +124,7 @@ def animate(legs: list[Leg], *, fps: float, seed: int, max_seconds: float | None
     position = first.path[0] if first is not None else np.zeros(2)
     for leg in legs:
         if isinstance(leg, Stroll):
-            _stroll(track, leg.path, speed, config, seed)
+            _stroll(track, leg.path, speed, config, seed, gaze=leg.gaze)
             position = leg.path[-1]
         else:
             _look(track, position, track.last_yaw(start_yaw), leg, config)
@@ -171,8 +177,10 @@ def _heading(path: np.ndarray, index: int, lookahead: float) -> float:
     return float(np.arctan2(delta[1], delta[0]))
 
 
-def _stroll(track: _Track, path: np.ndarray, speed: float, config: MotionConfig, seed: int) -> None:
-    """Time a walk along ``path``: curve speed limit, acceleration from rest to rest."""
+def _stroll(track: _Track, path: np.ndarray, speed: float, config: MotionConfig, seed: int, *,
+            gaze: np.ndarray | None = None) -> None:
+    """Time a walk along ``path``: curve speed limit, acceleration from rest to rest; the head looks
+    ahead along the path, or at ``gaze`` when given."""
     if len(path) < 2:
         return
     seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
@@ -194,6 +202,10 @@ def _stroll(track: _Track, path: np.ndarray, speed: float, config: MotionConfig,
     times = np.arange(0.0, t[-1], SIM_DT)
     at = np.interp(times, t, s)
     xy = np.column_stack([np.interp(at, s, path[:, 0]), np.interp(at, s, path[:, 1])])
+    if gaze is not None:
+        towards = np.asarray(gaze, dtype=float) - xy
+        track.append(xy, np.arctan2(towards[:, 1], towards[:, 0]), np.zeros(len(times)), np.interp(times, t, v))
+        return
     ahead = np.minimum(np.searchsorted(s, at + config.lookahead), len(path) - 1)
     delta = path[ahead] - xy
     yaw = np.arctan2(delta[:, 1], delta[:, 0])

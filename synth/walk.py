@@ -1,10 +1,14 @@
 """Walks through a building: a systematic mapping tour, or an evacuee-like query walk.
 
 - ``mapping``: start at an exit, visit every room (walk in, walk a loop around
-  the room's middle so every wall is seen from moving viewpoints, walk out) and
-  every corridor junction and end (look both ways), in a short tour order, like
-  someone recording a building to map it. (Turning on the spot gives no
-  parallax, so walls seen only that way could not be triangulated.)
+  the room's middle looking ahead so every wall is seen from moving viewpoints,
+  walk it back the other way looking across the room, walk out), every
+  corridor junction and end (look both ways) and the inside of every exit
+  (sidestep across in front of it, look around), in a short tour order that
+  returns to the start exit (so corridors are walked both ways), like someone
+  recording a building to map it. (Turning on the spot gives no parallax, so
+  walls seen only that way could not be triangulated; walls seen only from
+  along them cannot be matched from across the room.)
 - ``query``: start somewhere else on the floor (seeded), look around briefly,
   and walk the cheapest route to the nearest exit, glancing around at junctions.
 """
@@ -30,10 +34,15 @@ PLACE_SPACING = 4.0
 """Corridor junctions and ends closer than this (m) merge into one place."""
 EXIT_STAND_BACK = 2.5
 """Mapping walks look around this far (m) inside each exit."""
-EXIT_STOP = 1.0
-"""A query walk ends this far (m) before the exit's outer edge (the map ends there)."""
+EXIT_STOP = EXIT_STAND_BACK
+"""A query walk ends this far (m) before the exit's outer edge: where the mapping walk stands to look
+round the exit (nearer, the view is the featureless outside, which no map covers)."""
+MIN_QUERY_WALK = 2.0
+"""A query walk walks at least this far (m)."""
 JUNCTION_REACH = 1.2
 """A query walk passing a junction this close (m) stops to look around."""
+EXIT_SIDESTEP = 0.6
+"""Mapping walks sidestep this far (m) each way in front of each exit."""
 ROOM_LOOP_WALL_GAP = 1.3
 """A mapping walk's loop round a room keeps this far (m) from the room's walls."""
 
@@ -61,6 +70,8 @@ class Place:
     xy: np.ndarray
     extent: tuple[float, float, float, float] | None = None
     """For rooms: world bounds (xmin, ymin, xmax, ymax) of the room's floor."""
+    faces: np.ndarray | None = None
+    """For exits: the exit's centre (the mapping walk sidesteps in front of it, facing it)."""
 
 
 LOOKS = {
@@ -114,7 +125,7 @@ def find_places(building: Building, planner: RoutePlanner) -> list[Place]:
         distance = np.linalg.norm(open_xy - np.mean(region.polygon, axis=0), axis=1)
         best = int(np.argmin(np.abs(distance - EXIT_STAND_BACK)))
         if abs(distance[best] - EXIT_STAND_BACK) < 1.5:
-            places.append(Place(PlaceKind.EXIT, open_xy[best]))
+            places.append(Place(PlaceKind.EXIT, open_xy[best], faces=np.mean(region.polygon, axis=0)))
     return places
 
 
@@ -134,7 +145,7 @@ def _corridor_places(plan: Floorplan, corridor: np.ndarray, planner: RoutePlanne
 
 
 def mapping_legs(planner: RoutePlanner, places: list[Place], rng: np.random.Generator) -> list[Leg]:
-    """Tour every place from a random exit, nearest-first then improved by 2-opt."""
+    """Tour every place from a random exit and back to it, nearest-first then improved by 2-opt."""
     exits = [i for i, p in enumerate(places) if p.kind == PlaceKind.EXIT]
     if not exits:
         raise RouteError("the floorplan has no exit the walk could start from")
@@ -148,12 +159,39 @@ def mapping_legs(planner: RoutePlanner, places: list[Place], rng: np.random.Gene
         arrival = planner.smooth(planner.path(int(nodes[a]), int(nodes[b])))
         legs.append(Stroll(arrival))
         loop = _room_loop(planner, places[b], rng) if places[b].kind == PlaceKind.ROOM else None
-        legs.append(Stroll(loop) if loop is not None else _look(places[b].kind, rng))
+        sweep = _exit_sweep(planner, places[b]) if places[b].kind == PlaceKind.EXIT else None
+        if loop is not None:
+            legs += _room_legs(planner, places[b], loop)
+        else:
+            legs += ([Stroll(sweep, gaze=places[b].faces)] if sweep is not None else []) + [_look(places[b].kind, rng)]
     return legs
 
 
+def _exit_sweep(planner: RoutePlanner, place: Place) -> np.ndarray | None:
+    """A sidestep across the corridor in front of an exit and back (the walker keeps facing the exit).
+
+    The exit end is otherwise seen only while walking straight at it, where image motion (and so
+    triangulation parallax) vanishes; stepping sideways gives its walls and signs parallax.
+    Returns None where the corridor is too narrow.
+    """
+    towards = place.faces - place.xy
+    side = np.array([-towards[1], towards[0]]) / max(float(np.linalg.norm(towards)), 1e-9)
+    reach = min(EXIT_SIDESTEP, float(planner.clearance_at(place.xy[None])[0]) - 0.4)
+    if reach < 0.3:
+        return None
+    sweep = planner.smooth(place.xy + np.outer([0.0, reach, -reach, 0.0], side))
+    return sweep if planner.clearance_at(sweep).min() >= 0.3 else None
+
+
+def _room_legs(planner: RoutePlanner, room: Place, ring: np.ndarray) -> list[Leg]:
+    """From the room's middle to the ring, round it looking ahead, back round it looking at the middle, out."""
+    middle = room.xy[None]
+    return [Stroll(planner.smooth(np.concatenate([middle, ring[:1]]))), Stroll(ring),
+            Stroll(ring[::-1], gaze=room.xy), Stroll(planner.smooth(np.concatenate([ring[:1], middle])))]
+
+
 def _room_loop(planner: RoutePlanner, room: Place, rng: np.random.Generator) -> np.ndarray | None:
-    """A walk from the room's middle once round the room, ROOM_LOOP_WALL_GAP from its walls, and back.
+    """A closed ring once round the room, ROOM_LOOP_WALL_GAP from its walls, from the corner nearest its middle.
 
     Walking along the walls (corners rounded) keeps walking pace and sees every wall from moving
     viewpoints. Returns None where the room is too small or not rectangular enough for the loop
@@ -166,20 +204,15 @@ def _room_loop(planner: RoutePlanner, room: Place, rng: np.random.Generator) -> 
     corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
     first = int(np.argmin(np.linalg.norm(corners - room.xy, axis=1)))
     turn = 1 if rng.random() < 0.5 else -1
-    ring = corners[[(first + turn * k) % 4 for k in range(5)]]
-    loop = planner.smooth(np.concatenate([room.xy[None], ring, room.xy[None]]))
-    if planner.clearance_at(loop).min() < 0.5:
+    ring = planner.smooth(corners[[(first + turn * k) % 4 for k in range(5)]])
+    if planner.clearance_at(ring).min() < 0.5:
         return None
-    return loop
+    return ring
 
 
 def query_legs(planner: RoutePlanner, places: list[Place], rng: np.random.Generator) -> list[Leg]:
     """From a random open spot to the nearest exit, pausing at junctions on the way."""
-    rows, cols = np.nonzero(planner.clearance >= 0.6)
-    pick = int(rng.integers(len(rows)))
-    start = int(planner.graph.node_of_cell[rows[pick], cols[pick]])
-    path = planner.smooth(planner.path_to_exit(start))
-    path = path[: max(len(path) - int(EXIT_STOP / 0.05), 2)]  # stop in the doorway, not out in the void
+    path = _escape_path(planner, rng)
     junctions = [p.xy for p in places if p.kind == PlaceKind.JUNCTION]
     stops = _stops_along(path, junctions)
     legs: list[Leg] = [LookAround((float(rng.uniform(-60, -30)), float(rng.uniform(30, 60)), 0.0))]
@@ -189,6 +222,21 @@ def query_legs(planner: RoutePlanner, places: list[Place], rng: np.random.Genera
             if b != len(path) - 1:
                 legs.append(_look(PlaceKind.JUNCTION, rng, scale=0.6))
     return legs
+
+
+def _escape_path(planner: RoutePlanner, rng: np.random.Generator, *, tries: int = 100) -> np.ndarray:
+    """The route from a random open spot to the nearest exit, ending EXIT_STOP before it.
+
+    Spots whose route is shorter than EXIT_STOP + MIN_QUERY_WALK are drawn again.
+    """
+    rows, cols = np.nonzero(planner.clearance >= 0.6)
+    step = 0.05  # RoutePlanner.smooth resamples every 5 cm
+    for _ in range(tries):
+        pick = int(rng.integers(len(rows)))
+        path = planner.smooth(planner.path_to_exit(int(planner.graph.node_of_cell[rows[pick], cols[pick]])), step=step)
+        if (len(path) - 1) * step >= EXIT_STOP + MIN_QUERY_WALK:
+            return path[: len(path) - int(EXIT_STOP / step)]
+    raise RouteError(f"no open spot lies more than {EXIT_STOP + MIN_QUERY_WALK:.1f} m from an exit")
 
 
 def _look(kind: PlaceKind, rng: np.random.Generator, *, scale: float = 1.0) -> LookAround:
@@ -210,7 +258,7 @@ def _stops_along(path: np.ndarray, points: list[np.ndarray]) -> list[int]:
 
 
 def _tour(costs: np.ndarray, start: int, members: np.ndarray) -> list[int]:
-    """An open tour from ``start`` through ``members``: nearest neighbour, then 2-opt."""
+    """A round trip from ``start`` through ``members`` and back: nearest neighbour, then 2-opt."""
     todo = set(int(m) for m in members) - {start}
     order = [start]
     while todo:
@@ -224,10 +272,10 @@ def _tour(costs: np.ndarray, start: int, members: np.ndarray) -> list[int]:
         for i in range(1, len(order) - 1):
             for j in range(i + 1, len(order)):
                 a, b = order[i - 1], order[i]
-                c, d = order[j], order[j + 1] if j + 1 < len(order) else None
-                before = costs[a, b] + (costs[c, d] if d is not None else 0.0)
-                after = costs[a, c] + (costs[b, d] if d is not None else 0.0)
+                c, d = order[j], order[j + 1] if j + 1 < len(order) else start
+                before = costs[a, b] + costs[c, d]
+                after = costs[a, c] + costs[b, d]
                 if after < before - 1e-9:
                     order[i : j + 1] = order[i : j + 1][::-1]
                     improved = True
-    return order
+    return order + [start]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from scipy import ndimage
 
 import floorplan
 from evac.camera import Camera, read_camera
@@ -16,6 +17,7 @@ from synth.bench import gray, orb_matches, verified_matches
 from synth.device import device_trajectory
 from synth.motion import camera_poses
 from synth.route import RoutePlanner
+from synth.building import corridor_rooms
 from synth.walk import PlaceKind, find_places
 
 CAMERA = Camera.from_hfov(640, 480, 65)
@@ -59,7 +61,11 @@ def test_frames_agree_with_ground_truth(small_renderer):
     speed = np.linalg.norm(np.diff(walk.positions, axis=0), axis=1) * 10
     turn = np.array([rotation_angle_deg(p[:3, :3].T @ q[:3, :3]) for p, q in zip(walk.poses[:-1], walk.poses[1:])]) * 10
     # a 3 s stretch of steady walking (mapping walks also turn on the spot, where E is degenerate)
-    window = np.convolve((speed > 0.9) & (turn < 25), np.ones(30), mode="valid")
+    # round a room (corridor views look 20 m down to an exit and the sky beyond it)
+    building = small_renderer.building
+    label = building.room_of_cell[building.plan.world_to_cell(walk.positions[:-1, :2])]
+    in_room = (label >= 0) & ~np.isin(label, sorted(corridor_rooms(building)))
+    window = np.convolve((speed > 0.7) & (turn < 25) & in_room, np.ones(30), mode="valid")
     start = int(np.flatnonzero(window == 30)[0])
     pairs = [(start + k, start + k + 5) for k in range(0, 25, 6)]
     checked = 0
@@ -70,9 +76,16 @@ def test_frames_agree_with_ground_truth(small_renderer):
         pa, pb = subpixel(ga, pa), subpixel(gb, pb)
         R, inliers = essential_rotation(pa, pb)
         assert inliers.sum() >= 100
-        # lift a's inliers with the rendered depth, move them by the GT relative pose, project into b
+        # lift a's inliers with the rendered depth, move them by the GT relative pose, project into b;
+        # keypoints on an occlusion edge are skipped (the rounded pixel's depth may be the other surface's,
+        # or the sky's, which has none)
         ua, ub = pa[inliers], pb[inliers]
-        z = fa.depth[np.round(ua[:, 1]).astype(int), np.round(ua[:, 0]).astype(int)]
+        rows, cols = np.round(ua[:, 1]).astype(int), np.round(ua[:, 0]).astype(int)
+        near, far = ndimage.minimum_filter(fa.depth, size=3)[rows, cols], ndimage.maximum_filter(fa.depth, size=3)[rows, cols]
+        with np.errstate(invalid="ignore"):  # keypoints inside the sky stay in, and count as failures below
+            edge = np.isfinite(near) & (~np.isfinite(far) | (far - near > 0.02 * near))
+        ua, ub, rows, cols = ua[~edge], ub[~edge], rows[~edge], cols[~edge]
+        z = fa.depth[rows, cols]
         rays = np.column_stack([(ua - [CAMERA.cx, CAMERA.cy]) / [CAMERA.fx, CAMERA.fy], np.ones(len(ua))])
         world = walk.poses[a] @ np.column_stack([rays * z[:, None], np.ones(len(ua))]).T
         in_b = (np.linalg.inv(walk.poses[b]) @ world)[:3].T
