@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import asyncio
+import bisect
 import multiprocessing
 import os
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
+LAG_PROBE_S = 0.05
+"""Period of the event-loop lag probes (server and replay)."""
 LATENCY_BUCKETS_S = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.4, 0.8, 1.6, 3.2)
 RATE_WINDOW_S = 10.0
 
@@ -18,12 +23,12 @@ RATE_WINDOW_S = 10.0
 class Histogram:
     """Cumulative-bucket histogram of one labelled series."""
 
-    counts: np.ndarray = field(default_factory=lambda: np.zeros(len(LATENCY_BUCKETS_S) + 1, dtype=np.int64))
+    counts: list[int] = field(default_factory=lambda: [0] * (len(LATENCY_BUCKETS_S) + 1))
     total: float = 0.0
 
     def observe(self, value: float) -> None:
-        """Count one observation."""
-        self.counts[np.searchsorted(LATENCY_BUCKETS_S, value)] += 1
+        """Count one observation (plain Python: this runs per message)."""
+        self.counts[bisect.bisect_left(LATENCY_BUCKETS_S, value)] += 1
         self.total += value
 
     def lines(self, name: str, labels: str) -> list[str]:
@@ -42,6 +47,7 @@ class Metrics:
 
     latency: dict[str, Histogram] = field(default_factory=dict)
     localization: Histogram = field(default_factory=Histogram)
+    loop_lag: Histogram = field(default_factory=Histogram)
     replies: dict[tuple[str, int], int] = field(default_factory=dict)
     frames: int = 0
     frames_localized: int = 0
@@ -83,7 +89,9 @@ class Metrics:
         for kind, histogram in sorted(self.latency.items()):
             out += histogram.lines("evac_request_latency_seconds", f'kind="{kind}"')
         out += ["# TYPE evac_localization_seconds histogram",
-                *self.localization.lines("evac_localization_seconds", 'stage="worker"')]
+                *self.localization.lines("evac_localization_seconds", 'stage="worker"'),
+                "# TYPE evac_loop_lag_seconds histogram",
+                *self.loop_lag.lines("evac_loop_lag_seconds", 'probe="sleep"')]
         out.append("# TYPE evac_replies_total counter")
         out += [f'evac_replies_total{{kind="{k}",status="{s}"}} {n}' for (k, s), n in sorted(self.replies.items())]
         out += ["# TYPE evac_frames_total counter", f"evac_frames_total {self.frames}",
@@ -96,6 +104,15 @@ class Metrics:
         for name, value in sorted(gauges.items()):
             out += [f"# TYPE evac_{name} gauge", f"evac_{name} {value:g}"]
         return "\n".join(out) + "\n"
+
+
+async def probe_loop_lag(record: Callable[[float], None], *, period_s: float = LAG_PROBE_S) -> None:
+    """Until cancelled, every ``period_s``: ``record`` how many seconds late this event loop woke up
+    (a message that arrives meanwhile waits as long)."""
+    while True:
+        asked = time.perf_counter()
+        await asyncio.sleep(period_s)
+        record(max(0.0, time.perf_counter() - asked - period_s))
 
 
 def rss_bytes(pid: int | str = "self") -> int:

@@ -50,7 +50,9 @@ class Navigator:
         self.field_seconds = 0.0
         self.computed_at = time.monotonic()
         self.snap_cells = snap_m / plan.resolution
-        self._snap_distance, self._nearest = ndimage.distance_transform_edt(~plan.free, return_indices=True)
+        self._snap_distance, nearest = ndimage.distance_transform_edt(~plan.free, return_indices=True)
+        self._snapped_node = np.where(self._snap_distance <= self.snap_cells,
+                                      self.graph.node_of_cell[nearest[0], nearest[1]], -1)
 
     def report(self, client_id: str, xy: np.ndarray) -> None:
         """A client's current floor position (world metres)."""
@@ -76,15 +78,28 @@ class Navigator:
         self.ticks += 1
 
     def _compute(self, now: float) -> tuple[np.ndarray, RouteTable]:
-        """Density grid at ``now`` and the route table of its field (runs in a worker thread)."""
+        """Density grid at ``now`` and the route table of its field, warmed at the clients' last positions
+        (runs in a worker thread)."""
         grid = self.density.grid(now)
         crowd = people_per_m2(grid[self.graph.cell_rc[:, 0], self.graph.cell_rc[:, 1]], gamma=self.gamma)
-        return grid, self._route_table(compute_field(self.graph, grid, beta=self.beta), crowd)
+        routes = self._route_table(compute_field(self.graph, grid, beta=self.beta), crowd, previous=self.routes)
+        nodes = self.nodes_at(self.density.weights(now)[1])
+        routes.warm(nodes[routes.field.exit_index[nodes] >= 0])
+        return grid, routes
 
-    def _route_table(self, field: CostField, crowd: np.ndarray) -> RouteTable:
-        """The routes of a field under per-node crowd densities (people/m^2)."""
+    def nodes_at(self, xy: np.ndarray) -> np.ndarray:
+        """Graph nodes under (N, 2) positions after snapping, leaving out those off the map or in walls."""
+        rows, cols = self.plan.world_to_cell(np.asarray(xy, dtype=float).reshape(-1, 2))
+        inside = self.plan.in_bounds(rows, cols)
+        nodes = self._snapped_node[rows[inside], cols[inside]]
+        return nodes[nodes >= 0]
+
+    def _route_table(self, field: CostField, crowd: np.ndarray, *, previous: RouteTable | None = None) -> RouteTable:
+        """The routes of a field under per-node crowd densities (people/m^2), keeping what still holds of
+        ``previous``."""
         return RouteTable(field, step_times(self.graph, field, crowd), free=self.plan.free,
-                          node_world=self.node_world, exit_names=self.plan.exit_names())
+                          node_world=self.node_world, exit_names=self.plan.exit_names(),
+                          previous=previous)
 
     def cell_of(self, x: float, y: float) -> tuple[int, int]:
         """(row, col) of a world point, as :meth:`Floorplan.world_to_cell` but for one point in plain Python."""
@@ -96,10 +111,10 @@ class Navigator:
         row, col = self.cell_of(float(xy[0]), float(xy[1]))
         if not (0 <= row < self.plan.shape[0] and 0 <= col < self.plan.shape[1]):
             raise OutOfMap(f"position ({xy[0]:.2f}, {xy[1]:.2f}) is outside the floorplan")
-        if self._snap_distance[row, col] > self.snap_cells:
+        node = int(self._snapped_node[row, col])
+        if node < 0:
             raise OutOfMap(f"position ({xy[0]:.2f}, {xy[1]:.2f}) is inside a wall, "
                            f"{self._snap_distance[row, col] * self.plan.resolution:.1f} m from walkable floor")
-        node = int(self.graph.node_of_cell[self._nearest[0][row, col], self._nearest[1][row, col]])
         if self.field.exit_index[node] < 0:
             raise OutOfMap(f"no exit can be reached from ({xy[0]:.2f}, {xy[1]:.2f})")
         return node

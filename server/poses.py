@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -29,7 +30,7 @@ def finite_vector(values: Sequence[float], *, length: int, what: str) -> list[fl
 
 
 def quaternion_matrix(x: float, y: float, z: float, w: float) -> list[list[float]]:
-    """Rotation matrix of a unit quaternion (x, y, z, w), closed form (the hot path of every pose report)."""
+    """Rotation matrix of a unit quaternion (x, y, z, w), closed form."""
     return [
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
@@ -39,25 +40,33 @@ def quaternion_matrix(x: float, y: float, z: float, w: float) -> list[list[float
 
 @dataclass(frozen=True)
 class Pose:
-    """A camera-to-world pose with its quaternion kept, so replies need no matrix-to-quaternion step.
+    """A camera-to-world pose as position and unit quaternion; the 4x4 matrix is built only when asked for
+    (a pose report needs none: position, heading and the reply come from these numbers).
 
     Attributes:
-        matrix: 4x4 camera-to-world.
+        position: (x, y, z) world metres.
         quaternion: (x, y, z, w) of its rotation, w >= 0.
     """
 
-    matrix: np.ndarray
+    position: tuple[float, float, float]
     quaternion: tuple[float, float, float, float]
 
     @classmethod
     def from_matrix(cls, matrix: np.ndarray) -> "Pose":
         """Wrap a 4x4 pose (e.g. from the localizer)."""
-        return cls(matrix=matrix, quaternion=tuple(float(v) for v in quaternion_xyzw(matrix)))
+        return cls(position=tuple(float(v) for v in matrix[:3, 3]),
+                   quaternion=tuple(float(v) for v in quaternion_xyzw(matrix)))
+
+    @cached_property
+    def matrix(self) -> np.ndarray:
+        """4x4 camera-to-world."""
+        (r0, r1, r2), (x, y, z) = quaternion_matrix(*self.quaternion), self.position
+        return np.array([[*r0, x], [*r1, y], [*r2, z], [0.0, 0.0, 0.0, 1.0]])
 
     @property
-    def xy(self) -> np.ndarray:
+    def xy(self) -> tuple[float, float]:
         """Position on the floor."""
-        return self.matrix[:2, 3]
+        return self.position[0], self.position[1]
 
 
 def pose_from_api(position: Sequence[float], orientation: Sequence[float]) -> Pose:
@@ -73,21 +82,22 @@ def pose_from_api(position: Sequence[float], orientation: Sequence[float]) -> Po
     x, y, z, w = (v / norm for v in quaternion)
     if w < 0:
         x, y, z, w = -x, -y, -z, -w
-    (r0, r1, r2) = quaternion_matrix(x, y, z, w)
-    matrix = np.array([[*r0, xyz[0]], [*r1, xyz[1]], [*r2, xyz[2]], [0.0, 0.0, 0.0, 1.0]])
-    return Pose(matrix=matrix, quaternion=(x, y, z, w))
+    return Pose(position=(xyz[0], xyz[1], xyz[2]), quaternion=(x, y, z, w))
 
 
 def heading_deg(pose: Pose) -> float:
-    """Direction the camera looks, projected on the floor: degrees counter-clockwise from +x, in [0, 360)."""
-    forward = pose.matrix[:3, 2]
-    return math.degrees(math.atan2(forward[1], forward[0])) % 360.0
+    """Direction the camera looks, projected on the floor: degrees counter-clockwise from +x, in [0, 360).
+
+    The camera's z axis is the third column of its rotation matrix, written out from the quaternion.
+    """
+    x, y, z, w = pose.quaternion
+    return math.degrees(math.atan2(2 * (y * z - x * w), 2 * (x * z + y * w))) % 360.0
 
 
 def pose_to_api(pose: Pose) -> dict:
     """The reply's ``pose`` object: position, orientation (x, y, z, w) and heading on the floor."""
     return {
-        "position": [round(float(v), 4) for v in pose.matrix[:3, 3]],
+        "position": [round(v, 4) for v in pose.position],
         "orientation": [round(v, 6) for v in pose.quaternion],
         "heading_deg": round(heading_deg(pose), 2),
     }

@@ -25,9 +25,12 @@ from websockets.exceptions import ConnectionClosed, WebSocketException
 from evac.errors import EvacError
 from evac.trajectory import quaternion_xyzw
 from server.footage import Recording, load_recording
+from server.metrics import probe_loop_lag
 
 DRAIN_TIMEOUT_S = 10.0
 RSS_SAMPLE_S = 10.0
+CONTROL_CONNECTIONS = 8
+"""HTTP connections for registration and metrics when the headsets stream over their own WebSockets."""
 GOLDEN = 0.6180339887498949
 
 
@@ -58,6 +61,11 @@ class ReplayConfig:
     transport: str = "ws"
     seconds: float = 10.0
     name: str = "replay"
+
+    @property
+    def messages(self) -> int:
+        """Messages each headset sends."""
+        return int(self.seconds * self.rate_hz)
 
 
 @dataclass
@@ -131,17 +139,20 @@ class MessageBook:
 
 @dataclass
 class Headset:
-    """One simulated device: its walk, where in the walk it starts, its token and its statistics."""
+    """One simulated device: its walk, where in the walk it starts, its name and token (once registered),
+    its messages and its statistics."""
 
     recording: Recording
     offset_s: float
-    token: str
-    book: MessageBook
+    name: str
+    token: str = ""
+    messages: list[dict] = field(default_factory=list)
     stats: HeadsetStats = field(default_factory=HeadsetStats)
 
-    def message(self, walk_time_s: float) -> dict:
-        """The message for the moment ``walk_time_s`` into this headset's replay (read-only)."""
-        return self.book.message(self.recording, self.recording.index_at(self.offset_s + walk_time_s))
+    def prepare(self, book: MessageBook, *, count: int, rate_hz: float) -> None:
+        """Look up the fields of its ``count`` messages (one per ``1 / rate_hz`` of its walk) before streaming."""
+        self.messages = [book.message(self.recording, self.recording.index_at(self.offset_s + k / rate_hz))
+                         for k in range(count)]
 
 
 @dataclass
@@ -163,9 +174,12 @@ class StartLine:
         return self.start
 
 
-async def stream_ws(headset: Headset, config: ReplayConfig, line: StartLine, phase_s: float) -> None:
-    """Stream one headset over the WebSocket; a refused or lost connection ends it and counts as an error."""
+async def stream_ws(headset: Headset, config: ReplayConfig, line: StartLine, phase_s: float,
+                    http: httpx.AsyncClient) -> None:
+    """Register, connect at once and stream one headset over the WebSocket; a refused or lost connection
+    ends it and counts as an error."""
     url = config.server.replace("http", "ws", 1).rstrip("/") + "/v1/stream"
+    headset.token = await register(http, headset.name)
     arrived = False
     try:
         async with connect(url, additional_headers={"Authorization": f"Bearer {headset.token}"}, compression=None,
@@ -195,9 +209,9 @@ async def stream_ws_session(headset: Headset, config: ReplayConfig, websocket, s
     reader = asyncio.create_task(read_answers())
     kind = "frame" if config.mode == "frames" else "pose"
     try:
-        for k in range(int(config.seconds * config.rate_hz)):
+        for k in range(config.messages):
             await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
-            message = {"type": kind, "seq": k, **headset.message(k / config.rate_hz)}
+            message = {"type": kind, "seq": k, **headset.messages[k]}
             sent_at[k] = time.perf_counter()
             await websocket.send(msgpack.packb(message, use_bin_type=True))
             headset.stats.sent += 1
@@ -212,14 +226,15 @@ async def stream_ws_session(headset: Headset, config: ReplayConfig, websocket, s
 
 async def stream_http(headset: Headset, config: ReplayConfig, line: StartLine, phase_s: float,
                       http: httpx.AsyncClient) -> None:
-    """POST one message per slot (never two at once from one headset)."""
+    """Register, then POST one message per slot (never two at once from one headset)."""
     loop = asyncio.get_running_loop()
+    headset.token = await register(http, headset.name)
     headers = {"Authorization": f"Bearer {headset.token}"}
     start = await line.wait() + phase_s
     k = 0
-    while k < int(config.seconds * config.rate_hz):
+    while k < config.messages:
         await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
-        message = headset.message(k / config.rate_hz)
+        message = headset.messages[k]
         sent = time.perf_counter()
         headset.stats.sent += 1
         try:
@@ -251,44 +266,82 @@ async def register(http: httpx.AsyncClient, name: str) -> str:
     return response.json()["token"]
 
 
-async def server_rss_mb(http: httpx.AsyncClient) -> float | None:
-    """Resident memory of the server's processes, from ``/metrics`` (None when it cannot be read)."""
+async def server_metric(http: httpx.AsyncClient, name: str) -> float | None:
+    """One unlabelled value of the server's ``/metrics`` (None when it cannot be read)."""
     try:
         text = (await http.get("/metrics")).text
     except httpx.HTTPError:
         return None
     for line in text.splitlines():
-        if line.startswith("evac_rss_bytes "):
-            return round(float(line.split()[1]) / 2**20, 1)
+        if line.startswith(f"{name} "):
+            return float(line.split()[1])
     return None
+
+
+async def server_rss_mb(http: httpx.AsyncClient) -> float | None:
+    """Resident memory of the server's processes (None when it cannot be read)."""
+    rss = await server_metric(http, "evac_rss_bytes")
+    return None if rss is None else round(rss / 2**20, 1)
+
+
+@dataclass
+class CpuWindow:
+    """CPU seconds of the server's master process and of this replay process while the headsets stream,
+    and how late this process's event loop woke up meanwhile (a busy replay would inflate latencies)."""
+
+    server_start: float | None = None
+    client_start: float = 0.0
+    lags_s: list[float] = field(default_factory=list)
+
+    async def watch(self, http: httpx.AsyncClient, line: StartLine) -> None:
+        """From the start: note both CPU clocks, then probe this loop's lag until cancelled."""
+        await line.go.wait()
+        self.server_start = await server_metric(http, "evac_master_cpu_seconds")
+        self.client_start = time.process_time()
+        await probe_loop_lag(self.lags_s.append)
+
+    async def report(self, http: httpx.AsyncClient, *, messages: int) -> dict:
+        """CPU milliseconds per message sent (server master, replay) and the replay loop's lag."""
+        client_s = time.process_time() - self.client_start
+        server_end = await server_metric(http, "evac_master_cpu_seconds")
+        per_message = lambda seconds: round(1000.0 * seconds / messages, 4) if messages else None
+        server_s = None if server_end is None or self.server_start is None else server_end - self.server_start
+        lags = np.array(self.lags_s or [0.0]) * 1000.0
+        return {"cpu_ms_per_message": {"server_master": None if server_s is None else per_message(server_s),
+                                       "replay": per_message(client_s)},
+                "replay_loop_lag_ms": {"p99": round(float(np.percentile(lags, 99)), 2),
+                                       "max": round(float(lags.max()), 2)}}
 
 
 async def run_replay(config: ReplayConfig) -> dict:
     """Register the headsets, stream, and summarise (see :func:`summarise`)."""
     recordings = [load_recording(p, with_frames=config.mode == "frames") for p in config.footage]
-    limits = httpx.Limits(max_connections=config.clients + 4, max_keepalive_connections=config.clients + 4)
+    connections = config.clients + 4 if config.transport == "http" else CONTROL_CONNECTIONS
+    limits = httpx.Limits(max_connections=connections, max_keepalive_connections=connections)
     async with httpx.AsyncClient(base_url=config.server, limits=limits, timeout=30.0) as http:
+        headsets = [Headset(recording=recordings[i % len(recordings)], name=f"{config.name} {i}",
+                            offset_s=(i * GOLDEN % 1.0) * recordings[i % len(recordings)].duration_s)
+                    for i in range(config.clients)]
+        book = MessageBook(mode=config.mode)
+        for headset in headsets:
+            headset.prepare(book, count=config.messages, rate_hz=config.rate_hz)
         try:
-            tokens = await asyncio.gather(*(register(http, f"{config.name} {i}") for i in range(config.clients)))
+            rss = {"start": await server_rss_mb(http), "samples": []}
+            line = StartLine(expected=len(headsets))
+            phases = [(i * GOLDEN % 1.0) / config.rate_hz for i in range(len(headsets))]
+            stream = stream_ws if config.transport == "ws" else stream_http
+            cpu = CpuWindow()
+            watchers = [asyncio.create_task(sample_rss(http, rss["samples"], line)),
+                        asyncio.create_task(cpu.watch(http, line))]
+            await asyncio.gather(*(stream(h, config, line, p, http) for h, p in zip(headsets, phases)))
         except httpx.HTTPError as err:
             raise ReplayError(f"cannot reach the server at {config.server}: {err}") from None
-        book = MessageBook(mode=config.mode)
-        headsets = [Headset(recording=recordings[i % len(recordings)], token=token, book=book,
-                            offset_s=(i * GOLDEN % 1.0) * recordings[i % len(recordings)].duration_s)
-                    for i, token in enumerate(tokens)]
-        rss = {"start": await server_rss_mb(http), "samples": []}
-        line = StartLine(expected=len(headsets))
-        phases = [(i * GOLDEN % 1.0) / config.rate_hz for i in range(len(headsets))]
-        if config.transport == "ws":
-            runs = [stream_ws(h, config, line, p) for h, p in zip(headsets, phases)]
-        else:
-            runs = [stream_http(h, config, line, p, http) for h, p in zip(headsets, phases)]
-        sampler = asyncio.create_task(sample_rss(http, rss["samples"], line))
-        await asyncio.gather(*runs)
-        sampler.cancel()
+        for watcher in watchers:
+            watcher.cancel()
         elapsed = asyncio.get_running_loop().time() - line.start
+        usage = await cpu.report(http, messages=sum(h.stats.sent for h in headsets))
         rss["end"] = await server_rss_mb(http)
-    return summarise(config, [h.stats for h in headsets], elapsed_s=elapsed, rss_mb=rss)
+    return {**summarise(config, [h.stats for h in headsets], elapsed_s=elapsed, rss_mb=rss), **usage}
 
 
 async def sample_rss(http: httpx.AsyncClient, samples: list, line: StartLine) -> None:

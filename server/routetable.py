@@ -4,8 +4,10 @@ Greedy string pulling (:func:`routing.simplify.simplify_cells`) is memoryless: o
 node ``m``, the corners that follow depend only on the walk from ``m``, which is ``m``'s own walk on
 the field. A route is therefore the chain ``n -> c(n) -> c(c(n)) -> ... -> exit`` of *first corners*,
 and ``c`` is memoized per field version: routes that meet at a door share everything from there on,
-and a request costs a few table look-ups instead of a simplification of its whole walk. ETAs are one
-table too (time to the exit of every node, summed once per version).
+and a request costs a few table look-ups instead of a simplification of its whole walk. A new field
+keeps the first corners whose walks it did not change (checked in linear time), and the server warms
+the table at the clients' positions in its tick thread. ETAs are one table too (time to the exit of
+every node, summed once per version).
 """
 
 from __future__ import annotations
@@ -56,6 +58,28 @@ def corner_chain(free, cell_rc, next_node, corner, start):
         chain.append(ahead)
         node = ahead
     return np.array(chain, dtype=np.int64)
+
+
+@numba.njit(cache=True, nogil=True)
+def carry_corners(old_next, old_corner, new_next, new_corner):
+    """Copy the first corners of the previous field whose walks, up to the node after the corner (where
+    sight broke), are the same in the new field: the greedy pulling from them would find the same corner."""
+    for start in range(len(old_corner)):
+        corner = old_corner[start]
+        if corner == UNKNOWN:
+            continue
+        node = start
+        while old_next[node] == new_next[node] and node != corner and old_next[node] >= 0:
+            node = old_next[node]
+        if old_next[node] == new_next[node]:
+            new_corner[start] = corner
+
+
+@numba.njit(cache=True, nogil=True)
+def warm_corners(free, cell_rc, next_node, corner, starts):
+    """Fill the memo ``corner`` along the routes from every node of ``starts``."""
+    for start in starts:
+        corner_chain(free, cell_rc, next_node, corner, start)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -134,16 +158,19 @@ class RouteTable:
         free: the floorplan's walkable grid.
         node_world: world (x, y) of every node, rounded to mm (shared by all tables of a floor).
         exit_names: names of the floorplan's exits, by index.
+        previous: the table of the previous field: its first corners are kept where the walks did not change.
     """
 
     def __init__(self, field: CostField, move_s: np.ndarray, *, free: np.ndarray,
-                 node_world: list[list[float]], exit_names: list[str]) -> None:
+                 node_world: list[list[float]], exit_names: list[str], previous: RouteTable | None = None) -> None:
         self.field = field
         self.eta_s = times_to_exit(field.next_node, move_s)
         self._free = np.ascontiguousarray(free)
         self._cell_rc = np.ascontiguousarray(field.graph.cell_rc, dtype=np.int64)
         self._next = np.ascontiguousarray(field.next_node, dtype=np.int64)
         self._corner = np.full(len(self._next), UNKNOWN, dtype=np.int64)
+        if previous is not None:
+            carry_corners(previous._next, previous._corner, self._next, self._corner)
         self._tails: dict[int, list[list[float]]] = {}
         self._node_world = node_world
         self._exit_names = exit_names
@@ -151,6 +178,10 @@ class RouteTable:
     def chain(self, node: int) -> np.ndarray:
         """Waypoint nodes of the route from ``node``."""
         return corner_chain(self._free, self._cell_rc, self._next, self._corner, node)
+
+    def warm(self, nodes: np.ndarray) -> None:
+        """Work out the routes from ``nodes`` ahead of their requests (compiled, without the GIL)."""
+        warm_corners(self._free, self._cell_rc, self._next, self._corner, np.ascontiguousarray(nodes, dtype=np.int64))
 
     def _tail(self, corner: int) -> list[list[float]]:
         """Waypoints from a first corner to the exit (memoized: many routes pass the same corners)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import time
 from dataclasses import dataclass, field
 
@@ -15,7 +16,7 @@ from server.config import ServerConfig
 from server.errors import BadImage, InvalidInput, NoMap, NotAligned, OutOfMap, Overloaded
 from server.localization import FrameJob, LocalizationPool, check_image_bytes
 from server.messages import FrameUpload, PoseFrame, PoseReport
-from server.metrics import Metrics, server_rss_bytes
+from server.metrics import Metrics, probe_loop_lag, server_rss_bytes
 from server.navigator import Navigator
 from server.poses import Pose, heading_deg, pose_to_api
 from server.registry import Client, PoseSource, Registry
@@ -43,21 +44,28 @@ class EvacService:
         self.navigator = Navigator(self.plan, beta=self.config.beta, gamma=self.config.gamma,
                                    max_age_s=self.config.client_ttl_s)
         self.registry = Registry(workers=self.config.workers)
-        self._ticker: asyncio.Task | None = None
+        self._tasks: list[asyncio.Task] = []
 
     async def start(self) -> None:
-        """Start the workers (waiting for their maps to load) and the tick loop."""
+        """Start the workers (waiting for their maps to load), the tick loop and the loop-lag probe.
+
+        The heap built so far (modules, floorplan tables, compiled kernels) is frozen out of the garbage
+        collector: it lives as long as the server, and leaving it in would make every full collection
+        walk it (pauses of 0.1 s and more, measured, while every reply waits).
+        """
         if self.pool is not None:
             await self.pool.start()
         await self.navigator.tick()
-        self._ticker = asyncio.create_task(self._tick_forever())
+        gc.collect()
+        gc.freeze()
+        self._tasks = [asyncio.create_task(self._tick_forever()), asyncio.create_task(probe_loop_lag(self.metrics.loop_lag.observe))]
 
     async def stop(self) -> None:
-        """Stop the tick loop and the workers."""
-        if self._ticker is not None:
-            self._ticker.cancel()
+        """Stop the tick loop, the probe and the workers."""
+        for task in self._tasks:
+            task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
-                await self._ticker
+                await task
         if self.pool is not None:
             self.pool.stop()
 
@@ -169,4 +177,5 @@ class EvacService:
             "field_compute_seconds": self.navigator.field_seconds,
             "ticks_total": self.navigator.ticks,
             "rss_bytes": server_rss_bytes(),
+            "master_cpu_seconds": time.process_time(),
         })

@@ -224,7 +224,7 @@ def test_route_density_state_health_metrics_and_docs(http, walk, small_yaml):
     assert http.get("/healthz").json()["ok"] is True
     metrics = http.get("/metrics").text
     for name in ("evac_request_latency_seconds_bucket", "evac_frames_per_second", "evac_queue_depth{worker=\"0\"}",
-                 "evac_localized_fraction", "evac_frames_total"):
+                 "evac_localized_fraction", "evac_frames_total", "evac_loop_lag_seconds_count", "evac_master_cpu_seconds"):
         assert name in metrics
     paths = http.get("/openapi.json").json()["paths"]
     assert {"/v1/clients", "/v1/frames", "/v1/poses", "/v1/route", "/v1/density", "/v1/state"} <= set(paths)

@@ -14,7 +14,7 @@ from routing.eta import walk_eta_s
 from server.errors import OutOfMap
 from server.instructions import route_instructions
 from server.navigator import Navigator
-from server.routetable import step_times
+from server.routetable import UNKNOWN, first_corner, step_times
 
 
 @pytest.fixture(scope="module")
@@ -73,6 +73,25 @@ def test_a_new_field_version_gives_the_new_route(small_plan):
     waypoints, eta = fresh_route(navigator, node)
     assert after.waypoints == waypoints and after.eta_s == pytest.approx(eta, rel=1e-9)
     assert after.waypoints != before.waypoints and after.eta_s > before.eta_s
+
+
+def test_corners_kept_from_earlier_fields_are_those_of_the_new_field(small_plan):
+    navigator = Navigator(small_plan)
+    rng = np.random.default_rng(3)
+    nodes = np.flatnonzero(navigator.field.exit_index >= 0)
+    crowd = navigator.graph.node_xy(rng.choice(nodes, 60))
+    for step in range(6):  # the crowd drifts; each tick keeps the corners whose walks did not change
+        for node in rng.choice(nodes, 40):
+            navigator.routes.plan(int(node))
+        crowd += rng.normal(0.0, 0.3, crowd.shape)
+        for i, xy in enumerate(crowd):
+            navigator.report(f"p{i}", xy)
+        asyncio.run(navigator.tick())
+    table = navigator.routes
+    known = np.flatnonzero(table._corner != UNKNOWN)
+    assert len(known) > 100
+    fresh = [first_corner(table._free, table._cell_rc, table._next, int(n)) for n in known]
+    np.testing.assert_array_equal(table._corner[known], fresh)
 
 
 def test_positions_in_walls_snap_to_the_floor_or_are_refused(navigator, small_plan):

@@ -37,6 +37,9 @@ def test_pose_replay_is_answered_in_full(pose_server, walks, transport, clients)
     assert 0 < report["latency_ms"]["p50"] <= report["latency_ms"]["p95"] <= report["latency_ms"]["p99"]
     assert 0 < report["throughput_per_s"] <= clients * 5 * 1.1  # replies per second, at most the offered rate
     assert report["route_changes_per_client"]["max"] >= 0 and report["server_rss_mb"]["end"] > 0
+    cpu = report["cpu_ms_per_message"]  # this test's server runs in the replay's own process
+    assert 0 < cpu["replay"] and 0 < cpu["server_master"] < 1000.0 / 5
+    assert 0 <= report["replay_loop_lag_ms"]["p99"] <= report["replay_loop_lag_ms"]["max"]
 
 
 def test_frame_replay_localizes_every_known_frame(small_yaml, query_footage):
