@@ -49,8 +49,8 @@ class SfmConfig:
         engine: pycolmap mapper.
         essential_threshold_px: RANSAC threshold of the essential matrix.
         min_inliers: pairs with fewer essential inliers are left out.
-        outlier_steps: a keyframe farther than this many median steps from both time
-            neighbours' midpoint is dropped.
+        outlier_steps: a keyframe farther than this many median steps from the running median
+            of its time neighbours is dropped.
         seed: pycolmap's random seed.
         threads: pycolmap threads.
     """
@@ -115,12 +115,13 @@ def reconstruct_without_poses(flat, matches: np.ndarray, camera: Camera, *, conf
     return result
 
 
-def position_outliers(centres: np.ndarray, *, steps: float = 4.0) -> np.ndarray:
+def position_outliers(centres: np.ndarray, *, steps: float = 4.0, window: int = 9) -> np.ndarray:
     """Keyframes whose position jumps away from the path of their time neighbours.
 
     A keyframe is an outlier when it lies farther than ``steps`` median keyframe steps from the
-    midpoint of its neighbours and from each of them (a walker moves smoothly; pure-rotation
-    keyframes that global positioning could not place fly off).
+    running median position of the ``window`` keyframes around it (a walker moves smoothly;
+    keyframes that global positioning could not place, such as a few turning on the spot, fly
+    off, measured up to 12 m on the small floor, in groups of up to three).
 
     Returns:
         (n,) bool, True for outliers.
@@ -128,11 +129,11 @@ def position_outliers(centres: np.ndarray, *, steps: float = 4.0) -> np.ndarray:
     if len(centres) < 3:
         return np.zeros(len(centres), dtype=bool)
     step = max(float(np.median(np.linalg.norm(np.diff(centres, axis=0), axis=1))), 1e-9)
-    padded = np.concatenate([centres[1:2], centres, centres[-2:-1]])
-    before, after = padded[:-2], padded[2:]
-    off_mid = np.linalg.norm(centres - (before + after) / 2, axis=1)
-    off_each = np.minimum(np.linalg.norm(centres - before, axis=1), np.linalg.norm(centres - after, axis=1))
-    return (off_mid > steps * step) & (off_each > steps * step)
+    half = window // 2
+    padded = np.concatenate([np.repeat(centres[:1], half, axis=0), centres, np.repeat(centres[-1:], half, axis=0)])
+    windows = np.lib.stride_tricks.sliding_window_view(padded, window, axis=0)  # (n, 3, window)
+    running = np.median(windows, axis=2)
+    return np.linalg.norm(centres - running, axis=1) > steps * step
 
 
 def _run_mapper(database_path: Path, work: Path, config: SfmConfig) -> dict:
