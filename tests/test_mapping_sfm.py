@@ -1,0 +1,63 @@
+"""Structure from motion from scratch: synthetic footage without device poses -> `evac map build` -> ground truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from evac.cli import main as evac
+from evac.trajectory import pose_errors, read_tum
+from floorplan.bundled import path as bundled_path
+from mapping.bundle import load_bundle
+from mapping.sfm import position_outliers
+from synth.building import build_building
+from synth.footage import cached_walk
+
+CLIP = {"walk": "mapping", "seconds": 30.0, "fps": 5.0, "seed": 3, "width": 480, "height": 360}
+
+
+@pytest.fixture(scope="module")
+def sfm_map(tmp_path_factory):
+    """A map of the small floor built without device poses, anchors from ground truth every 3 s."""
+    clip = cached_walk(bundled_path("small"), progress=False, **CLIP)
+    work = tmp_path_factory.mktemp("sfm")
+    truth = read_tum(clip / "groundtruth.txt")
+    frames = np.arange(0, len(truth), int(3 * CLIP["fps"]))
+    rows = [f"{f},{truth.poses[f, 0, 3]:.4f},{truth.poses[f, 1, 3]:.4f}" for f in frames]
+    (work / "anchors.csv").write_text("frame,x,y\n" + "\n".join(rows) + "\n")
+    code = evac(["map", "build", "--footage", str(clip / "frames"), "--camera", str(clip / "camera.yaml"),
+                 "--floorplan", str(bundled_path("small")), "--anchors", str(work / "anchors.csv"),
+                 "--out", str(work / "map")])
+    assert code == 0
+    return work / "map", truth
+
+
+@pytest.mark.slow
+def test_sfm_registers_one_model_and_aligns(sfm_map, small_plan):
+    path, truth = sfm_map
+    bundle = load_bundle(path, floorplan=small_plan)
+    models = bundle.stats["sfm_models"]
+    assert len(models) == 1  # every keyframe in one model (measured: 45 of 45)
+    assert bundle.num_keyframes >= 0.8 * models[0]  # a few flung-off turning keyframes dropped (measured 39)
+    found, true_poses = truth.at(bundle.keyframe_timestamps)
+    assert found.all()
+    translation, rotation = pose_errors(bundle.keyframe_poses, true_poses)
+    assert np.median(translation) < 0.08 and np.median(rotation) < 3.0  # measured 4.6 cm, 1.5 deg
+    building = build_building(small_plan)
+    scene = o3d.t.geometry.RaycastingScene()
+    mesh = o3d.t.geometry.TriangleMesh()
+    mesh.vertex.positions = o3d.core.Tensor(building.vertices)
+    mesh.triangle.indices = o3d.core.Tensor(building.triangles)
+    scene.add_triangles(mesh)
+    distance = scene.compute_distance(o3d.core.Tensor(bundle.points_xyz.astype(np.float32))).numpy()
+    assert bundle.num_points > 1000 and np.median(distance) < 0.10  # measured 6.9 cm
+    assert bundle.alignment["method"].startswith("anchor-warp")
+
+
+def test_position_outliers_catch_a_flung_off_group():
+    walk = np.column_stack([np.linspace(0, 20, 40), np.sin(np.linspace(0, 3, 40)), np.full(40, 1.6)])
+    walk[12:15] += [0.0, 12.0, 0.0]  # three turning keyframes placed 12 m off
+    walk[30] += [3.0, 0.0, 0.0]
+    flagged = position_outliers(walk)
+    assert np.flatnonzero(flagged).tolist() == [12, 13, 14, 30]
