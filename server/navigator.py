@@ -26,7 +26,8 @@ class Navigator:
     """Density map, cost-to-go field and routes of one floorplan.
 
     Positions are reported as they arrive; :meth:`tick` (called at the server's tick rate)
-    recomputes density, field and move times off the event loop and swaps them in.
+    recomputes density, field and its route table (move times, ETAs, corners warmed at the clients' positions)
+    off the event loop and swaps them in.
 
     Arguments:
         plan: the floorplan.
