@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from localize.mapview import LocalizationMap
+from localize.mapview import BowQuery, LocalizationMap
 from mapping.vocabulary import BowVector
 
 
@@ -19,13 +19,18 @@ class CandidateConfig:
         covisible: covisible keyframes whose scores accumulate into a candidate's group score.
         min_group_ratio: keep groups scoring above this fraction of the best group.
         fallback: best-scoring other keyframes appended after the groups' (tried only when
-            the groups' fail; 0 = ORB-SLAM's list alone).
+            the groups' fail; 0 = ORB-SLAM's list alone), drawn from every keyframe sharing a word:
+            the 0.8 x most-words cut can drop the right keyframe when a keyframe that saw much of
+            the same texture from elsewhere shares more words.
+        min_points: keyframes observing fewer map points are never candidates (a view out of an
+            exit, say, has ORB features on the outside but no map points to match).
     """
 
     min_common_ratio: float = 0.8
     covisible: int = 10
     min_group_ratio: float = 0.75
-    fallback: int = 4
+    fallback: int = 6
+    min_points: int = 50
 
 
 def relocalization_candidates(bow: BowVector, world: LocalizationMap, *,
@@ -39,9 +44,11 @@ def relocalization_candidates(bow: BowVector, world: LocalizationMap, *,
 
     Returns:
         (c,) keyframe ids, unique: the groups' best keyframes in decreasing group score, then up to
-        ``fallback`` more of the keyframes that shared enough words, in decreasing L1 score.
+        ``fallback`` more of the keyframes sharing words, in decreasing L1 score.
     """
     found = world.bow_query(bow)
+    mapped = world.keyframe_point_counts[found.keyframes] >= config.min_points
+    found = BowQuery(found.keyframes[mapped], found.shared_words[mapped], found.scores[mapped])
     if len(found.keyframes) == 0:
         return np.zeros(0, dtype=np.int64)
     keep = found.shared_words > config.min_common_ratio * found.shared_words.max()
@@ -59,5 +66,6 @@ def relocalization_candidates(bow: BowVector, world: LocalizationMap, *,
     ranked = sorted((kf for kf, total in groups.items() if total > threshold), key=lambda kf: -groups[kf])
     if not ranked:  # every group at zero score: nothing resembles the query
         return np.zeros(0, dtype=np.int64)
-    others = sorted((kf for kf in score_of if kf not in set(ranked)), key=lambda kf: -score_of[kf])
+    chosen = set(ranked)
+    others = [int(kf) for kf in found.keyframes[np.argsort(-found.scores, kind="stable")] if int(kf) not in chosen]
     return np.array(ranked + others[:config.fallback], dtype=np.int64)

@@ -22,8 +22,8 @@ from localize.candidates import CandidateConfig, relocalization_candidates
 from localize.errors import LocalizeError
 from localize.mapview import LocalizationMap
 from localize.matching import (BowMatchConfig, Matches, ProjectionConfig, QueryFrame, match_by_bow,
-                               match_by_projection)
-from localize.pose import PnPConfig, chi2_inliers, estimate_pose, pose_uncertainty, refine_pose
+                               match_by_projection, viewing_keyframes)
+from localize.pose import PnPConfig, chi2_inliers, estimate_pose, pose_uncertainty, refine_pose, spatial_support
 from localize.timing import StageTimer
 from mapping.bundle import MapBundle, load_bundle
 from mapping.features import OrbConfig, extract
@@ -35,6 +35,8 @@ class LocalizerConfig:
 
     Attributes:
         orb: detector settings for query images; None: those the map was built with.
+        min_parallax_deg: map points triangulated from rays spanning less are not matched (on the
+            synthetic school rooms: median error 8 cm and p90 36 cm below 3 deg, 0.8 cm above 15 deg).
         candidates: candidate keyframe search.
         bow_matching: BoW-guided matching.
         bow_covisible: covisible keyframes matched along with each candidate (0: the candidate alone,
@@ -47,11 +49,17 @@ class LocalizerConfig:
         max_position_std_m: largest first-order camera-centre uncertainty accepted (a pose resting on a
             small, nearly planar patch can fit 50+ inliers and still be a metre off; see
             :func:`localize.pose.pose_uncertainty`).
+        min_spread: least spatial support of the inliers (:func:`localize.pose.spatial_support`, at most
+            5 per cell of an 8 x 6 grid): a pose resting on one sign or poster can pass the inlier count
+            and the uncertainty cap 1.5 m off.
         max_candidates: candidates verified at most per frame.
         covisible: covisible keyframes whose points are projected.
+        nearby: keyframes seeing most of the map points in view of the first pose, whose points are
+            projected too (covisibility misses the keyframes of an area seen from elsewhere).
     """
 
     orb: OrbConfig | None = None
+    min_parallax_deg: float = 3.0
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     bow_matching: BowMatchConfig = field(default_factory=BowMatchConfig)
     bow_covisible: int = 4
@@ -61,8 +69,10 @@ class LocalizerConfig:
     min_pnp_inliers: int = 10
     min_inliers: int = 50
     max_position_std_m: float = 0.05
+    min_spread: int = 30
     max_candidates: int = 8
     covisible: int = 10
+    nearby: int = 5
 
 
 @dataclass
@@ -114,12 +124,14 @@ class LocalizationResult:
 
 @dataclass
 class PoseHypothesis:
-    """A refined world-to-camera pose with its inlier correspondences (and, once assessed, its uncertainty)."""
+    """A refined world-to-camera pose with its inlier correspondences (and, once assessed, its
+    uncertainty and spatial support)."""
 
     cam_from_world: np.ndarray
     matches: Matches
     keyframe: int
     position_std_m: float = float("inf")
+    spread: int = 0
 
 
 def refine_with_matches(frame: QueryFrame, world: LocalizationMap, cam_from_world: np.ndarray, matches: Matches, *,
@@ -166,7 +178,8 @@ class Localizer:
         """
         self.map_dir = Path(map_dir)
         self.config = config
-        self.world = LocalizationMap(bundle if bundle is not None else load_bundle(self.map_dir))
+        self.world = LocalizationMap(bundle if bundle is not None else load_bundle(self.map_dir),
+                                     min_parallax_deg=config.min_parallax_deg)
         self.orb = config.orb or self.world.bundle.orb
 
     def __getstate__(self) -> dict:
@@ -240,7 +253,8 @@ class Localizer:
                                               frame.features.octave[matches.features], frame.camera, config=config.pnp))
         if len(matches) < config.min_pnp_inliers:
             return None
-        local = np.r_[keyframe, world.best_covisible(keyframe, count=config.covisible)]
+        local = np.unique(np.r_[keyframe, world.best_covisible(keyframe, count=config.covisible),
+                                viewing_keyframes(world, pose, frame.camera, count=config.nearby)])
         with timer.stage("projection"):
             pose, matches = extend_by_projection(frame, world, pose, matches, local, projection=config.projection,
                                                  pnp=config.pnp)
@@ -248,14 +262,11 @@ class Localizer:
 
     def localize_near(self, frame: QueryFrame, cam_from_world: np.ndarray, *, timer: StageTimer,
                       keyframes: int = 3) -> LocalizationResult:
-        """Verify a pose guess: project the points of the keyframes nearest to it, refine, count inliers."""
+        """Verify a pose guess: project the points of the keyframes that see its view, refine, count inliers."""
         world = self.world
-        centre = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
-        forward = cam_from_world[2, :3]
-        kf_centres = world.bundle.keyframe_poses[:, :3, 3]
-        kf_forward = world.bundle.keyframe_poses[:, :3, 2]
-        cost = np.linalg.norm(kf_centres - centre, axis=1) + (1.0 - kf_forward @ forward)
-        nearest = np.argsort(cost)[:keyframes]
+        nearest = viewing_keyframes(world, cam_from_world, frame.camera, count=keyframes)
+        if len(nearest) == 0:
+            return LocalizationResult(success=False, timings_ms=dict(timer.stages))
         local = np.unique(np.concatenate([nearest] + [world.best_covisible(k, count=self.config.covisible)
                                                       for k in nearest]))
         with timer.stage("projection"):
@@ -268,7 +279,7 @@ class Localizer:
         return self.result(hypothesis, timer=timer)
 
     def assess(self, frame: QueryFrame, hypothesis: PoseHypothesis, *, timer: StageTimer) -> PoseHypothesis:
-        """The hypothesis with its first-order camera-centre uncertainty filled in."""
+        """The hypothesis with its first-order camera-centre uncertainty and spatial support filled in."""
         matches = hypothesis.matches
         if len(matches) < 4:
             return hypothesis
@@ -277,11 +288,13 @@ class Localizer:
                                                self.world.bundle.points_xyz[matches.points],
                                                frame.features.octave[matches.features], frame.camera,
                                                scale_factor=self.world.scale_factor)
-        return replace(hypothesis, position_std_m=position_std)
+        spread = spatial_support(frame.features.xy[matches.features], frame.camera)
+        return replace(hypothesis, position_std_m=position_std, spread=spread)
 
     def acceptable(self, hypothesis: PoseHypothesis) -> bool:
-        """Enough inliers and a well-constrained camera centre (after :meth:`assess`)."""
+        """Enough inliers, spread over the image, and a well-constrained camera centre (after :meth:`assess`)."""
         return (len(hypothesis.matches) >= self.config.min_inliers
+                and hypothesis.spread >= self.config.min_spread
                 and hypothesis.position_std_m <= self.config.max_position_std_m)
 
     def result(self, hypothesis: PoseHypothesis, *, timer: StageTimer) -> LocalizationResult:

@@ -3,7 +3,8 @@
 Built once at load time from a :class:`mapping.bundle.MapBundle`: world-to-camera keyframe poses,
 the direct-index node of every keyframe feature, the keyframe database (inverted file), each
 keyframe's covisible neighbours (best first), the map points each keyframe observes and the
-keyframes observing each point.
+keyframes observing each point, and each point's triangulation angle (points seen from too
+narrow a baseline are left out of matching: their depth errors bias poses).
 """
 
 from __future__ import annotations
@@ -44,6 +45,9 @@ class LocalizationMap:
 
     Attributes:
         bundle: the map (arrays in the floorplan frame).
+        min_parallax_deg: map points whose observing rays span a smaller angle are not matched.
+        point_parallax_deg: (P,) largest angle between two rays observing each point (first 8 observations).
+        feature_mapped: (F,) keyframe features observing a point that is matched.
         keyframe_cam_from_world: (K, 4, 4) world-to-camera keyframe poses.
         feature_node: (F,) vocabulary node at :attr:`matching_level` of every keyframe feature.
         inverted_offsets: (W + 1,) CSR offsets of the inverted file (word -> keyframes).
@@ -51,11 +55,15 @@ class LocalizationMap:
         inverted_weights: the word's BoW weight in each of those keyframes.
         neighbours: per keyframe, covisible keyframes by decreasing shared points.
         keyframe_points: per keyframe, the unique map points it observes.
+        keyframe_point_counts: (K,) how many map points each keyframe observes.
         point_keyframe_offsets: (P + 1,) CSR offsets into ``point_keyframes``.
         point_keyframes: keyframes observing each point, point after point.
     """
 
     bundle: MapBundle
+    min_parallax_deg: float = 0.0
+    point_parallax_deg: np.ndarray = field(init=False, repr=False)
+    feature_mapped: np.ndarray = field(init=False, repr=False)
     keyframe_cam_from_world: np.ndarray = field(init=False, repr=False)
     feature_node: np.ndarray = field(init=False, repr=False)
     inverted_offsets: np.ndarray = field(init=False, repr=False)
@@ -63,6 +71,7 @@ class LocalizationMap:
     inverted_weights: np.ndarray = field(init=False, repr=False)
     neighbours: list[np.ndarray] = field(init=False, repr=False)
     keyframe_points: list[np.ndarray] = field(init=False, repr=False)
+    keyframe_point_counts: np.ndarray = field(init=False, repr=False)
     point_keyframe_offsets: np.ndarray = field(init=False, repr=False)
     point_keyframes: np.ndarray = field(init=False, repr=False)
 
@@ -74,13 +83,17 @@ class LocalizationMap:
                                                          self.matching_level)
         self._build_inverted_file()
         self.neighbours = self._sorted_neighbours()
-        self.keyframe_points = []
-        for keyframe in range(bundle.num_keyframes):
-            points = bundle.feature_point[bundle.keyframe_slice(keyframe)]
-            self.keyframe_points.append(np.unique(points[points >= 0]))
         obs_point, obs_keyframe, _ = bundle.observation_arrays()
         self.point_keyframes = obs_keyframe
         self.point_keyframe_offsets = np.searchsorted(obs_point, np.arange(bundle.num_points + 1))
+        self.point_parallax_deg = self._parallax()
+        usable = self.point_parallax_deg >= self.min_parallax_deg
+        self.feature_mapped = (bundle.feature_point >= 0) & usable[np.maximum(bundle.feature_point, 0)]
+        self.keyframe_points = []
+        for keyframe in range(bundle.num_keyframes):
+            span = bundle.keyframe_slice(keyframe)
+            self.keyframe_points.append(np.unique(bundle.feature_point[span][self.feature_mapped[span]]))
+        self.keyframe_point_counts = np.array([len(points) for points in self.keyframe_points], dtype=np.int64)
 
     @property
     def matching_level(self) -> int:
@@ -139,6 +152,19 @@ class LocalizationMap:
         keyframes, counts = np.unique(self.point_keyframes[concatenated_ranges(starts, lengths)], return_counts=True)
         order = np.argsort(-counts, kind="stable")
         return keyframes[order], counts[order]
+
+    def _parallax(self, *, most: int = 8) -> np.ndarray:
+        """(P,) largest angle (deg) between the viewing rays of each point's first ``most`` observations."""
+        bundle = self.bundle
+        starts, counts = self.point_keyframe_offsets[:-1], np.minimum(np.diff(self.point_keyframe_offsets), most)
+        rays = np.full((bundle.num_points, most, 3), np.nan, dtype=np.float32)
+        point = np.repeat(np.arange(bundle.num_points), counts)
+        slot = np.arange(len(point)) - np.repeat(np.cumsum(counts) - counts, counts)
+        keyframes = self.point_keyframes[concatenated_ranges(starts, counts)]
+        ray = bundle.points_xyz[point] - bundle.keyframe_poses[keyframes, :3, 3]
+        rays[point, slot] = ray / np.linalg.norm(ray, axis=1, keepdims=True)
+        cosines = np.einsum("pik,pjk->pij", rays, rays)
+        return np.degrees(np.arccos(np.clip(np.nanmin(cosines.reshape(len(rays), -1), axis=1), -1.0, 1.0)))
 
     def _build_inverted_file(self) -> None:
         bows = [self.bundle.keyframe_bow(k) for k in range(self.bundle.num_keyframes)]

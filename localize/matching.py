@@ -181,7 +181,7 @@ def match_by_bow(frame: QueryFrame, world: LocalizationMap, keyframes: np.ndarra
     bundle = world.bundle
     spans = [bundle.keyframe_slice(int(k)) for k in np.atleast_1d(keyframes)]
     owned = np.concatenate([np.arange(span.start, span.stop) for span in spans])
-    mapped = owned[bundle.feature_point[owned] >= 0]
+    mapped = owned[world.feature_mapped[owned]]
     left, right = same_node_pairs(world.feature_node[mapped], frame.nodes)
     if len(left) == 0:
         return Matches.empty()
@@ -207,7 +207,7 @@ def visible_points(world: LocalizationMap, points: np.ndarray, cam_from_world: n
     """Map points that project inside the image, within their distance range and viewing cone.
 
     Returns:
-        (kept point indices, their (m, 2) pixels, their predicted octaves).
+        (positions in ``points`` of the kept ones, their (m, 2) pixels, their predicted octaves).
     """
     uv, depth = project(cam_from_world, world.bundle.points_xyz[points], camera)
     centre = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
@@ -219,11 +219,22 @@ def visible_points(world: LocalizationMap, points: np.ndarray, cam_from_world: n
             & (distance >= 0.8 * low) & (distance <= 1.2 * high) & (cosine >= min_viewing_cos))
     ratio = np.maximum(high[keep], 1e-9) / np.maximum(distance[keep], 1e-9)
     octave = np.clip(np.ceil(np.log(np.maximum(ratio, 1.0)) / np.log(world.scale_factor)), 0, world.nlevels - 1)
-    return points[keep], uv[keep], octave.astype(np.int32)
+    return np.flatnonzero(keep), uv[keep], octave.astype(np.int32)
+
+
+def viewing_keyframes(world: LocalizationMap, cam_from_world: np.ndarray, camera: Camera, *, count: int,
+                      min_viewing_cos: float = 0.5) -> np.ndarray:
+    """The ``count`` keyframes observing most of the map points a camera at this pose would see (in the
+    image, distance range and viewing cone; occlusion is not checked), best first."""
+    usable = np.flatnonzero(world.point_parallax_deg >= world.min_parallax_deg)
+    kept, _, _ = visible_points(world, usable, cam_from_world, camera, min_viewing_cos=min_viewing_cos)
+    keyframes, _ = world.observing_keyframes(usable[kept])
+    return keyframes[:count]
 
 
 def match_by_projection(frame: QueryFrame, world: LocalizationMap, points: np.ndarray, cam_from_world: np.ndarray, *,
-                        taken: np.ndarray | None = None, config: ProjectionConfig = ProjectionConfig()) -> Matches:
+                        taken: np.ndarray | None = None, descriptors: np.ndarray | None = None,
+                        config: ProjectionConfig = ProjectionConfig()) -> Matches:
     """Project map points with a pose guess and match each to a keypoint in its search window.
 
     Arguments:
@@ -232,6 +243,9 @@ def match_by_projection(frame: QueryFrame, world: LocalizationMap, points: np.nd
         points: candidate map point indices (not yet matched).
         cam_from_world: 4x4 pose guess.
         taken: (n,) bool, query features already matched (skipped); default none.
+        descriptors: (len(points), 32) descriptors to compare instead of the map points' own (a
+            tracker passes the previous frame's, which look far more like the next frame than
+            descriptors from the mapping views do); default the map points'.
         config: window, thresholds.
 
     Returns:
@@ -239,8 +253,11 @@ def match_by_projection(frame: QueryFrame, world: LocalizationMap, points: np.nd
     """
     if len(points) == 0 or len(frame.features) == 0:
         return Matches.empty()
-    points, uv, octave = visible_points(world, np.asarray(points), cam_from_world, frame.camera,
-                                        min_viewing_cos=config.min_viewing_cos)
+    points = np.asarray(points)
+    descriptors = world.bundle.point_descriptors[points] if descriptors is None else np.asarray(descriptors)
+    kept, uv, octave = visible_points(world, points, cam_from_world, frame.camera,
+                                      min_viewing_cos=config.min_viewing_cos)
+    points, descriptors = points[kept], descriptors[kept]
     if len(points) == 0:
         return Matches.empty()
     radius = config.window_px * world.scale_factor ** octave
@@ -257,7 +274,7 @@ def match_by_projection(frame: QueryFrame, world: LocalizationMap, points: np.nd
     if len(rows) == 0:
         return Matches.empty()
     candidates = safe[rows, cols]
-    hamming = hamming_pairs(world.bundle.point_descriptors[points[rows]], frame.features.descriptors[candidates])
+    hamming = hamming_pairs(descriptors[rows], frame.features.descriptors[candidates])
     best, best_distance, second = best_two_per_group(rows, hamming)
     good = (best_distance <= config.max_distance) & (best_distance <= config.ratio * second)
     best, best_distance = best[good], best_distance[good]

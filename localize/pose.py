@@ -210,3 +210,26 @@ def pose_uncertainty(cam_from_world: np.ndarray, points2d: np.ndarray, points3d:
         return float("inf"), float("inf")
     variances = np.clip(np.diag(covariance), 0.0, None)
     return float(np.sqrt(variances[3:].sum())), float(np.degrees(np.sqrt(variances[:3].sum())))
+
+
+def spatial_support(points2d: np.ndarray, camera: Camera, *, grid: tuple[int, int] = (8, 6), cap: int = 5) -> int:
+    """How widely a pose's correspondences spread over the image: counts per grid cell, capped, summed.
+
+    Map-point errors are correlated within a small patch (a sign's repeated letters, one poster), so
+    many inliers on one patch do not constrain a pose the way the same number spread over the view
+    do; the first-order uncertainty treats them as independent and comes out too small.
+
+    Arguments:
+        points2d: (m, 2) pixels of the inlier keypoints.
+        camera: the image size.
+        grid: cells across and down.
+        cap: most correspondences counted per cell.
+
+    Returns:
+        The capped count (at most ``grid[0] * grid[1] * cap``).
+    """
+    points2d = np.asarray(points2d, dtype=float).reshape(-1, 2)
+    column = np.clip((points2d[:, 0] * grid[0] / camera.width).astype(int), 0, grid[0] - 1)
+    row = np.clip((points2d[:, 1] * grid[1] / camera.height).astype(int), 0, grid[1] - 1)
+    counts = np.bincount(row * grid[0] + column, minlength=grid[0] * grid[1])
+    return int(np.minimum(counts, cap).sum())

@@ -16,7 +16,7 @@ import numpy as np
 from evac.camera import Camera
 from localize.localizer import (LocalizationResult, Localizer, PoseHypothesis, extend_by_projection,
                                 refine_with_matches)
-from localize.matching import Matches, ProjectionConfig, QueryFrame, match_by_projection
+from localize.matching import Matches, ProjectionConfig, QueryFrame, match_by_projection, viewing_keyframes
 from localize.timing import StageTimer
 
 
@@ -39,6 +39,10 @@ class TrackerConfig:
         local_map: projection of the local map's points around the tracked pose.
         local_keyframes: keyframes seeing the tracked points that seed the local map.
         covisible: covisible keyframes added per seed keyframe.
+        nearby: keyframes seeing most of the pose's view added too (the area the camera turns towards
+            may share no points with the keyframes seen so far).
+        fallback: projection of those keyframes' points around the prediction when too few of the last
+            frame's points match.
         min_inliers: inliers needed to keep tracking.
         min_inliers_after_fix: inliers needed on the frame right after a (re)localization.
         max_step_m: largest camera displacement from the predicted pose accepted as tracking.
@@ -49,10 +53,12 @@ class TrackerConfig:
                                                                                   max_distance=50))
     motion_wide: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=30.0, ratio=0.8, max_distance=50,
                                                                                        neighbours=32))
+    fallback: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=10.0))
     min_motion_matches: int = 20
     local_map: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=4.0, neighbours=6))
     local_keyframes: int = 5
     covisible: int = 5
+    nearby: int = 5
     min_inliers: int = 30
     min_inliers_after_fix: int = 50
     max_step_m: float = 0.5
@@ -71,6 +77,7 @@ class Tracker:
         velocity: last frame-to-frame motion (``T_cw(t) @ inv(T_cw(t-1))``); None right after a
             (re)localization, when the motion is unknown and the wide window is searched.
         tracked: map points matched in the last frame.
+        tracked_descriptors: (len(tracked), 32) the last frame's descriptors of those matches.
     """
 
     localizer: Localizer
@@ -79,11 +86,16 @@ class Tracker:
     cam_from_world: np.ndarray | None = None
     velocity: np.ndarray | None = None
     tracked: Matches = field(default_factory=Matches.empty)
+    tracked_descriptors: np.ndarray = field(default_factory=lambda: np.zeros((0, 32), np.uint8))
 
     def reset(self) -> None:
         """Forget the device's motion (e.g. after a long gap)."""
-        self.state, self.cam_from_world, self.velocity, self.tracked = (
-            TrackingState.NOT_INITIALIZED, None, None, Matches.empty())
+        self.state, self.cam_from_world, self.velocity = TrackingState.NOT_INITIALIZED, None, None
+        self.forget_matches()
+
+    def forget_matches(self) -> None:
+        """Drop the last frame's matches."""
+        self.tracked, self.tracked_descriptors = Matches.empty(), np.zeros((0, 32), np.uint8)
 
     def track(self, image: np.ndarray, camera: Camera) -> LocalizationResult:
         """Localize the next frame of the stream.
@@ -101,20 +113,28 @@ class Tracker:
         tracked = result is not None
         if not tracked:
             result = self.localizer.relocalize(frame, timer=timer)
-        self.update(result, tracked=tracked)
+        self.update(result, frame, tracked=tracked)
         return result
 
     def track_frame(self, frame: QueryFrame, *, timer: StageTimer) -> LocalizationResult | None:
-        """Motion-model and local-map tracking; None when the frame is lost."""
+        """Motion-model and local-map tracking; None when the frame is lost.
+
+        The motion model's search uses the last frame's points (and descriptors); when too few of them
+        match, the points of the keyframes nearest to the predicted pose are searched instead.
+        """
         world, config, pnp = self.localizer.world, self.config, self.localizer.config.pnp
         known_motion = self.velocity is not None
         predicted = self.velocity @ self.cam_from_world if known_motion else self.cam_from_world
-        previous = self.tracked.points
+        previous, descriptors = self.tracked.points, self.tracked_descriptors
         with timer.stage("motion"):
-            matches = match_by_projection(frame, world, previous, predicted,
+            matches = match_by_projection(frame, world, previous, predicted, descriptors=descriptors,
                                           config=config.motion if known_motion else config.motion_wide)
             if known_motion and len(matches) < config.min_motion_matches:
-                matches = match_by_projection(frame, world, previous, predicted, config=config.motion_wide)
+                matches = match_by_projection(frame, world, previous, predicted, descriptors=descriptors,
+                                              config=config.motion_wide)
+            if len(matches) < config.min_motion_matches:  # the view turned away from the last points
+                matches = match_by_projection(frame, world, world.local_points(self.nearby_map(frame, predicted)),
+                                              predicted, config=config.fallback)
         if len(matches) < config.min_motion_matches:
             return None
         with timer.stage("refine"):
@@ -123,7 +143,8 @@ class Tracker:
             return None
         seeds, _ = world.observing_keyframes(matches.points)
         seeds = seeds[:config.local_keyframes]
-        local = np.unique(np.concatenate([seeds] + [world.best_covisible(k, count=config.covisible) for k in seeds]))
+        local = np.unique(np.concatenate([seeds, self.nearby_map(frame, pose)]
+                                         + [world.best_covisible(k, count=config.covisible) for k in seeds]))
         with timer.stage("local_map"):
             pose, matches = extend_by_projection(frame, world, pose, matches, local, projection=config.local_map,
                                                  pnp=pnp)
@@ -134,6 +155,12 @@ class Tracker:
                                                                  keyframe=int(seeds[0])), timer=timer)
         return self.localizer.result(hypothesis, timer=timer)
 
+    def nearby_map(self, frame: QueryFrame, cam_from_world: np.ndarray) -> np.ndarray:
+        """The keyframes that see most of a pose's view, and their best covisible keyframes."""
+        world, config = self.localizer.world, self.config
+        viewing = viewing_keyframes(world, cam_from_world, frame.camera, count=config.nearby)
+        return np.unique(np.concatenate([viewing] + [world.best_covisible(k, count=config.covisible) for k in viewing]))
+
     def plausible_step(self, predicted: np.ndarray, cam_from_world: np.ndarray) -> bool:
         """Whether a tracked pose stays within a frame's plausible motion of the prediction."""
         relative = cam_from_world @ np.linalg.inv(predicted)
@@ -141,11 +168,13 @@ class Tracker:
         step = np.linalg.norm(relative[:3, :3].T @ relative[:3, 3])
         return bool(step <= self.config.max_step_m and turn <= self.config.max_turn_deg)
 
-    def update(self, result: LocalizationResult, *, tracked: bool) -> None:
+    def update(self, result: LocalizationResult, frame: QueryFrame, *, tracked: bool) -> None:
         """Advance the motion model with a frame's result (``tracked``: found by tracking, not relocalized)."""
         if not result.success:
-            self.state, self.velocity, self.tracked = TrackingState.LOST, None, Matches.empty()
+            self.state, self.velocity = TrackingState.LOST, None
+            self.forget_matches()
             return
         cam_from_world = np.linalg.inv(result.pose)
         self.velocity = cam_from_world @ np.linalg.inv(self.cam_from_world) if tracked else None
         self.state, self.cam_from_world, self.tracked = TrackingState.OK, cam_from_world, result.matches
+        self.tracked_descriptors = frame.features.descriptors[result.matches.features]

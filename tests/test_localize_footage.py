@@ -119,3 +119,33 @@ def test_frames_from_elsewhere_are_rejected(scene):
     for image in images:
         result = localizer.localize(image, camera)
         assert not result.success and result.pose is None
+
+
+QUERY_WALK = {"walk": "query", "seconds": 10.0, "fps": 10.0, "seed": 21, "scene_seed": 0, "width": 480, "height": 360}
+"""A held-out evacuee walk (its own seed: start, pace, head motion) out of the clip's room, towards the exit.
+
+Its last 2 s, the approach to the exit, are left out: the 40 s clip sees the exit end only while turning
+on the spot at its start (no parallax, so no map points); the whole mapping walk sidesteps there at its end.
+"""
+
+
+def localize_walk(localizer: Localizer, footage, *, mode) -> dict:
+    from localize.run import localize_footage
+    from mapping.frames import open_footage
+
+    run = localize_footage(localizer, open_footage(footage / "frames"), read_camera(footage / "camera.yaml"),
+                           mode=mode, progress=False)
+    return evaluate(run.trajectory, read_tum(footage / "groundtruth.txt"), frames=run.frames,
+                    ms_per_frame=run.ms_per_frame).to_json()
+
+
+def test_held_out_query_walk_meets_the_accuracy_targets(scene):
+    from localize.run import LocalizeMode
+    from synth import cached_walk
+
+    localizer = scene[0]
+    footage = cached_walk(bundled_path("small"), progress=False, **QUERY_WALK)
+    track = localize_walk(localizer, footage, mode=LocalizeMode.TRACK)
+    assert track["within_0.25m_2deg"] >= 0.99 and track["false_positive_rate"] == 0.0, track
+    single = localize_walk(localizer, footage, mode=LocalizeMode.RELOCALIZE)
+    assert single["within_0.25m_2deg"] >= 0.95 and single["false_positive_rate"] == 0.0, single

@@ -11,7 +11,7 @@ from evac.trajectory import Trajectory, pose_errors
 from localize.alignment import AlignmentConfig, DeviceFrameAlignment, Similarity, fit_alignment, umeyama
 from localize.errors import AlignmentError, LocalizeError
 from localize.evaluate import evaluate
-from localize.pose import PnPConfig, estimate_pose, pose_uncertainty, project, refine_pose
+from localize.pose import PnPConfig, estimate_pose, pose_uncertainty, project, refine_pose, spatial_support
 
 CAMERA = Camera.from_hfov(640, 480, 70.0)
 
@@ -178,3 +178,13 @@ def test_pose_uncertainty_flags_a_small_planar_patch():
     patch = np.linalg.norm(points2d - centre, axis=1) < 40  # the same points, seen only in a 80 px disc
     narrow, _ = pose_uncertainty(truth, points2d[patch], points3d[patch], octaves[patch], CAMERA)
     assert spread < 0.02 and narrow > 5 * spread
+
+
+def test_spatial_support_counts_spread_not_clusters():
+    camera = Camera.from_hfov(640, 480, 65.0)
+    rng = np.random.default_rng(0)
+    spread = rng.uniform([0, 0], [640, 480], size=(1000, 2))
+    patch = rng.uniform([40, 60], [110, 90], size=(200, 2))  # one sign's worth of keypoints
+    assert spatial_support(spread, camera) >= 200  # 48 cells of 80 x 80 px, nearly all holding 5 or more
+    assert spatial_support(patch, camera) <= 20  # four cells at most
+    assert spatial_support(np.zeros((0, 2)), camera) == 0

@@ -222,3 +222,16 @@ def test_vectorised_inverted_file_agrees_with_keyframe_database(hall, localizer)
     keyframes, shared = database.words_shared(bow)
     assert np.array_equal(found.keyframes, keyframes) and np.array_equal(found.shared_words, shared)
     assert np.allclose(found.scores, database.scores(bow, keyframes))
+
+
+def test_point_parallax_is_the_widest_angle_between_observing_rays(hall, localizer):
+    world = localizer.world
+    bundle = world.bundle
+    for point in (0, bundle.num_points // 2, bundle.num_points - 1):
+        keyframes = world.point_keyframes[world.point_keyframe_offsets[point]:world.point_keyframe_offsets[point + 1]][:8]
+        rays = bundle.points_xyz[point] - bundle.keyframe_poses[keyframes, :3, 3]
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        widest = np.degrees(np.arccos(np.clip((rays @ rays.T).min(), -1.0, 1.0)))
+        assert world.point_parallax_deg[point] == pytest.approx(widest, abs=0.01)
+    narrow = world.point_parallax_deg < localizer.config.min_parallax_deg
+    assert not world.feature_mapped[np.isin(bundle.feature_point, np.flatnonzero(narrow))].any()
