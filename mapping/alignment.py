@@ -40,6 +40,7 @@ class AlignmentConfig:
     floor_distance_m: float = 0.03
     floor_near_m: float = 3.5
     floor_wall_clearance_m: float = 0.3
+    height_window_s: float = 10.0
     max_floor_tilt_deg: float = 10.0
     wall_band: tuple[float, float] = (0.3, 2.0)
     icp_distances_m: tuple[float, ...] = (0.5, 0.15, 0.05)
@@ -260,6 +261,28 @@ def warp_by_anchors(poses: np.ndarray, times: np.ndarray, anchor_times: np.ndarr
             weights = np.exp(-(((anchor_times - stamp) / width) ** 2)) + 1e-9
         local = similarity_2d(anchor_source[:, :2], anchor_xy, weights=weights)
         out[index] = local.apply_poses(poses[index:index + 1])[0]
+    return out
+
+
+def level_camera_heights(poses: np.ndarray, times: np.ndarray, *, window_s: float = 10.0) -> np.ndarray:
+    """Remove slow vertical drift: shift each pose so the running median camera height is constant.
+
+    Structure from motion drifts in height as it does in plan (measured up to 30 cm over the 2-min
+    school walk), and 2D anchors cannot see it; a person walking one floor holds the device at a
+    steady height, so the height's slow part (median over ``window_s``) is drift. Gait bob and
+    short head movements (shorter than the window) are kept.
+
+    Arguments:
+        poses: (n, 4, 4) z-up camera-to-world poses.
+        times: (n,) their timestamps (s).
+        window_s: running-median window.
+    Returns:
+        (n, 4, 4) poses with levelled heights (orientations unchanged).
+    """
+    heights = poses[:, 2, 3]
+    running = np.array([np.median(heights[np.abs(times - stamp) <= window_s / 2]) for stamp in times])
+    out = poses.copy()
+    out[:, 2, 3] = heights - (running - np.median(heights))
     return out
 
 

@@ -149,7 +149,8 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
         anchor_source = np.stack([np.interp(anchor_stamps, timestamps[registered], raw[:, axis, 3])
                                   for axis in range(3)], axis=1)
     poses, anchor_positions, warped = _placed_poses(raw, timestamps[registered], anchor_rows, anchor_stamps,
-                                                    anchor_source, metric=device_poses is not None)
+                                                    anchor_source, metric=device_poses is not None,
+                                                    height_window_s=config.alignment.height_window_s)
     cloud, poses, reprojection = _points_from_poses(flat, matches, registered, poses, cam, config)
     laps.lap("reconstruction")
     if len(cloud.xyz) < 50:
@@ -216,8 +217,8 @@ def _registered_anchors(anchor_stamps: np.ndarray, registered_stamps: np.ndarray
 
 
 def _placed_poses(raw: np.ndarray, timestamps: np.ndarray, anchor_rows: np.ndarray | None,
-                  anchor_stamps: np.ndarray | None, anchor_source: np.ndarray | None, *, metric: bool
-                  ) -> tuple[np.ndarray, np.ndarray | None, bool]:
+                  anchor_stamps: np.ndarray | None, anchor_source: np.ndarray | None, *, metric: bool,
+                  height_window_s: float = 10.0) -> tuple[np.ndarray, np.ndarray | None, bool]:
     """Keyframe poses levelled, and bent onto the anchors when there are >= 3.
 
     Arguments:
@@ -226,7 +227,9 @@ def _placed_poses(raw: np.ndarray, timestamps: np.ndarray, anchor_rows: np.ndarr
         anchor_rows, anchor_stamps: anchors ``frame, x, y`` and their times (or None).
         anchor_source: (n, 3) positions of the raw trajectory at the anchors.
         metric: the raw poses are in metres (device); SfM poses with 2 anchors are first scaled
-            and placed by the anchors' similarity, so triangulation thresholds in metres hold.
+            and placed by the anchors' similarity, so triangulation thresholds in metres hold, and
+            SfM poses get their slow height drift removed (:func:`align.level_camera_heights`,
+            ``height_window_s``).
     Returns:
         (poses (K, 4, 4), anchor positions in the poses' frame or None, whether the poses were warped
         onto the floorplan).
@@ -236,11 +239,16 @@ def _placed_poses(raw: np.ndarray, timestamps: np.ndarray, anchor_rows: np.ndarr
     up = align.camera_up(raw)
     poses, positions = up.apply_poses(raw), up.apply_points(anchor_source)
     if len(anchor_rows) >= 3:
-        return align.warp_by_anchors(poses, timestamps, anchor_stamps, positions, anchor_rows[:, 1:3]), None, True
-    if metric:
+        poses = align.warp_by_anchors(poses, timestamps, anchor_stamps, positions, anchor_rows[:, 1:3])
+        positions, warped = None, True
+    elif metric:
         return poses, positions, False
-    placed = align.from_anchors(anchor_rows, positions)
-    return placed.apply_poses(poses), placed.apply_points(positions), False
+    else:
+        placed = align.from_anchors(anchor_rows, positions)
+        poses, positions, warped = placed.apply_poses(poses), placed.apply_points(positions), False
+    if not metric:
+        poses = align.level_camera_heights(poses, timestamps, window_s=height_window_s)
+    return poses, positions, warped
 
 
 def _points_from_poses(flat: FlatFeatures, matches: np.ndarray, registered: np.ndarray, poses: np.ndarray,
