@@ -35,6 +35,10 @@ class LocalizerConfig:
 
     Attributes:
         orb: detector settings for query images; None: those the map was built with.
+        retry_fast_threshold: a frame that fails is relocalized once more with features detected at this
+            lower FAST threshold (blur and sensor noise leave few corners above the map's; on the
+            synthetic query walks with camera effects, 7 instead of 12 placed 0.75 instead of 0.65 of
+            the frames, but 3 % fewer of clean ones, hence only as a retry); None: no retry.
         min_parallax_deg: map points triangulated from rays spanning less are not matched (on the
             synthetic school rooms: median error 8 cm and p90 36 cm below 3 deg, 0.8 cm above 15 deg).
         candidates: candidate keyframe search.
@@ -46,6 +50,10 @@ class LocalizerConfig:
         min_bow_matches: a candidate needs this many BoW matches to try PnP.
         min_pnp_inliers: and this many inliers after the first refinement.
         min_inliers: inliers needed to accept a pose.
+        decisive_inliers: an acceptable pose with this many inliers ends the candidate search (ORB-SLAM
+            stops at the first reaching ``min_inliers``); weaker ones are compared with the remaining
+            candidates' and the one with most inliers wins (several keyframes that saw one sign from
+            the corridor agreed on a pose 1.2 m off with 58 inliers; the right keyframe gave 73).
         max_position_std_m: largest first-order camera-centre uncertainty accepted (a pose resting on a
             small, nearly planar patch can fit 50+ inliers and still be a metre off; see
             :func:`localize.pose.pose_uncertainty`).
@@ -59,6 +67,7 @@ class LocalizerConfig:
     """
 
     orb: OrbConfig | None = None
+    retry_fast_threshold: int | None = 7
     min_parallax_deg: float = 3.0
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     bow_matching: BowMatchConfig = field(default_factory=BowMatchConfig)
@@ -68,6 +77,7 @@ class LocalizerConfig:
     min_bow_matches: int = 15
     min_pnp_inliers: int = 10
     min_inliers: int = 50
+    decisive_inliers: int = 100
     max_position_std_m: float = 0.05
     min_spread: int = 30
     max_candidates: int = 8
@@ -181,6 +191,8 @@ class Localizer:
         self.world = LocalizationMap(bundle if bundle is not None else load_bundle(self.map_dir),
                                      min_parallax_deg=config.min_parallax_deg)
         self.orb = config.orb or self.world.bundle.orb
+        self.retry_orb = (None if config.retry_fast_threshold is None
+                          else replace(self.orb, fast_threshold=config.retry_fast_threshold))
 
     def __getstate__(self) -> dict:
         return {"map_dir": str(self.map_dir), "config": self.config}
@@ -188,14 +200,16 @@ class Localizer:
     def __setstate__(self, state: dict) -> None:
         self.__init__(state["map_dir"], config=state["config"])
 
-    def query_frame(self, image: np.ndarray, camera: Camera, *, timer: StageTimer) -> QueryFrame:
-        """ORB features of an image (undistorted with ``camera``) quantised with the map's vocabulary."""
+    def query_frame(self, image: np.ndarray, camera: Camera, *, timer: StageTimer,
+                    orb: OrbConfig | None = None) -> QueryFrame:
+        """ORB features of an image (undistorted with ``camera``, detected with ``orb``, default the
+        localizer's) quantised with the map's vocabulary."""
         image = np.asarray(image)
         if image.ndim < 2 or image.shape[:2] != (camera.height, camera.width):
             raise LocalizeError(f"image of shape {image.shape[:2]} does not match the camera's "
                                 f"{camera.height}x{camera.width}")
         with timer.stage("extract"):
-            features = extract(image, self.orb, camera=camera)
+            features = extract(image, orb or self.orb, camera=camera)
         with timer.stage("bow"):
             return QueryFrame.from_features(features, camera, self.world)
 
@@ -217,20 +231,38 @@ class Localizer:
             result = self.localize_near(frame, np.linalg.inv(np.asarray(prior, dtype=float)), timer=timer)
             if result.success:
                 return result
-        return self.relocalize(frame, timer=timer)
+        return self.relocalize_image(image, frame, timer=timer)[0]
+
+    def relocalize_image(self, image: np.ndarray, frame: QueryFrame, *, timer: StageTimer
+                         ) -> tuple[LocalizationResult, QueryFrame]:
+        """Relocalize an image's frame; if that fails, once more from features at ``retry_fast_threshold``.
+
+        Returns:
+            The result and the frame it came from (the retry's when there was one).
+        """
+        result = self.relocalize(frame, timer=timer)
+        if result.success or self.retry_orb is None:
+            return result, frame
+        retry = self.query_frame(image, frame.camera, timer=timer, orb=self.retry_orb)
+        return self.relocalize(retry, timer=timer), retry
 
     def relocalize(self, frame: QueryFrame, *, timer: StageTimer) -> LocalizationResult:
         """Place a query frame from scratch (no pose guess), or report failure."""
         config = self.config
         with timer.stage("candidates"):
             candidates = relocalization_candidates(frame.bow, self.world, config=config.candidates)
+        best: PoseHypothesis | None = None
         for keyframe in candidates[:config.max_candidates].tolist():
             hypothesis = self.verify_candidate(frame, keyframe, timer=timer)
             if hypothesis is None or len(hypothesis.matches) < config.min_inliers:
                 continue
             hypothesis = self.assess(frame, hypothesis, timer=timer)
-            if self.acceptable(hypothesis):
-                return self.result(hypothesis, timer=timer)
+            if self.acceptable(hypothesis) and (best is None or len(hypothesis.matches) > len(best.matches)):
+                best = hypothesis
+            if best is not None and len(best.matches) >= config.decisive_inliers:
+                break
+        if best is not None:
+            return self.result(best, timer=timer)
         return LocalizationResult(success=False, keyframe=int(candidates[0]) if len(candidates) else None,
                                   timings_ms=dict(timer.stages))
 

@@ -112,7 +112,7 @@ class Tracker:
         result = self.track_frame(frame, timer=timer) if self.state is TrackingState.OK else None
         tracked = result is not None
         if not tracked:
-            result = self.localizer.relocalize(frame, timer=timer)
+            result, frame = self.localizer.relocalize_image(image, frame, timer=timer)
         self.update(result, frame, tracked=tracked)
         return result
 
