@@ -210,8 +210,7 @@ class Localizer:
                                 f"{camera.height}x{camera.width}")
         with timer.stage("extract"):
             features = extract(image, orb or self.orb, camera=camera)
-        with timer.stage("bow"):
-            return QueryFrame.from_features(features, camera, self.world)
+        return QueryFrame.from_features(features, camera, self.world)
 
     def localize(self, image: np.ndarray, camera: Camera, *, prior: np.ndarray | None = None) -> LocalizationResult:
         """Localize one image.
@@ -249,8 +248,10 @@ class Localizer:
     def relocalize(self, frame: QueryFrame, *, timer: StageTimer) -> LocalizationResult:
         """Place a query frame from scratch (no pose guess), or report failure."""
         config = self.config
+        with timer.stage("bow"):
+            bow = frame.bow
         with timer.stage("candidates"):
-            candidates = relocalization_candidates(frame.bow, self.world, config=config.candidates)
+            candidates = relocalization_candidates(bow, self.world, config=config.candidates)
         best: PoseHypothesis | None = None
         for keyframe in candidates[:config.max_candidates].tolist():
             hypothesis = self.verify_candidate(frame, keyframe, timer=timer)

@@ -25,28 +25,51 @@ NO_MATCH_DISTANCE = 257  # above any Hamming distance of 256-bit descriptors
 
 @dataclass
 class QueryFrame:
-    """One image's ORB features with their BoW vector and direct-index nodes.
+    """One image's ORB features; their BoW vector and direct-index nodes are computed on first use
+    (a frame that tracking places needs neither).
 
     Attributes:
         features: ORB features (undistorted pixels).
         camera: the query's intrinsics.
-        bow: L1-normalised BoW vector.
-        nodes: (n,) vocabulary node (at the map's matching level) of each feature.
+        world: the map whose vocabulary quantises the features.
     """
 
     features: Features
     camera: Camera
-    bow: BowVector
-    nodes: np.ndarray
+    world: LocalizationMap = field(repr=False)
     _tree: cKDTree | None = field(default=None, repr=False)
+    _words: np.ndarray | None = field(default=None, repr=False)
+    _bow: BowVector | None = field(default=None, repr=False)
+    _nodes: np.ndarray | None = field(default=None, repr=False)
 
     @classmethod
     def from_features(cls, features: Features, camera: Camera, world: LocalizationMap) -> "QueryFrame":
-        """Quantise the features with the map's vocabulary."""
-        vocabulary = world.bundle.vocabulary
-        words = vocabulary.words(features.descriptors) if len(features) else np.zeros(0, dtype=np.int32)
-        nodes = vocabulary.ancestor_at_level(vocabulary.word_nodes(words), world.matching_level)
-        return cls(features=features, camera=camera, bow=vocabulary.bow_from_words(words), nodes=nodes)
+        """A frame of these features, to be quantised with the map's vocabulary."""
+        return cls(features=features, camera=camera, world=world)
+
+    @property
+    def words(self) -> np.ndarray:
+        """(n,) vocabulary word of each feature."""
+        if self._words is None:
+            vocabulary = self.world.bundle.vocabulary
+            self._words = (vocabulary.words(self.features.descriptors) if len(self.features)
+                           else np.zeros(0, dtype=np.int32))
+        return self._words
+
+    @property
+    def bow(self) -> BowVector:
+        """L1-normalised BoW vector."""
+        if self._bow is None:
+            self._bow = self.world.bundle.vocabulary.bow_from_words(self.words)
+        return self._bow
+
+    @property
+    def nodes(self) -> np.ndarray:
+        """(n,) vocabulary node (at the map's matching level) of each feature."""
+        if self._nodes is None:
+            vocabulary = self.world.bundle.vocabulary
+            self._nodes = vocabulary.ancestor_at_level(vocabulary.word_nodes(self.words), self.world.matching_level)
+        return self._nodes
 
     @property
     def tree(self) -> cKDTree:
