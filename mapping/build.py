@@ -2,7 +2,8 @@
 
 ``main(...)`` takes paths (hloc style) and runs the steps of the sibling modules:
 :mod:`mapping.keyframes` (selection), :mod:`mapping.tracks` (pairs, matches, tracks),
-:mod:`mapping.triangulation` (known poses) or :mod:`mapping.sfm` (no poses),
+:mod:`mapping.triangulation` (known poses) or :mod:`mapping.sfm` (no poses; then
+:mod:`mapping.priors`),
 :mod:`mapping.alignment` (floorplan frame), :mod:`mapping.points` (per-point statistics,
 covisibility), :mod:`mapping.bundle` (on disk), :mod:`mapping.plot` (overview PNG).
 """
@@ -26,8 +27,9 @@ from mapping.features import OrbConfig
 from mapping.frames import open_footage
 from mapping.keyframes import Keyframe, KeyframePolicy, select_keyframes
 from mapping.points import covisibility_edges, representative_descriptors, viewing_geometry
+from mapping.priors import PriorConfig, adjust_with_position_priors
 from mapping.sfm import SfmConfig, reconstruct_without_poses
-from mapping.tracks import PairConfig, build_tracks, candidate_pairs, match_pairs
+from mapping.tracks import PairConfig, Tracks, build_tracks, candidate_pairs, match_pairs
 from mapping.triangulation import PointCloud, TriangulationConfig, bundle_adjust, triangulate_tracks
 from mapping.vocabulary import KeyframeDatabase, Vocabulary
 
@@ -45,6 +47,7 @@ class BuildConfig:
     pairs: PairConfig = PairConfig()
     triangulation: TriangulationConfig = TriangulationConfig()
     sfm: SfmConfig = SfmConfig()
+    priors: PriorConfig = PriorConfig()
     alignment: align.AlignmentConfig = align.AlignmentConfig()
     vocabulary_k: int = 10
     fps: float = 30.0
@@ -151,7 +154,8 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
     poses, anchor_positions, warped = _placed_poses(raw, timestamps[registered], anchor_rows, anchor_stamps,
                                                     anchor_source, metric=device_poses is not None,
                                                     height_window_s=config.alignment.height_window_s)
-    cloud, poses, reprojection = _points_from_poses(flat, matches, registered, poses, cam, config)
+    cloud, poses, reprojection = _points_from_poses(flat, matches, registered, poses, cam, config,
+                                                    refine_poses=device_poses is None)
     laps.lap("reconstruction")
     if len(cloud.xyz) < 50:
         raise MapBuildError(f"only {len(cloud.xyz)} map points could be triangulated")
@@ -252,21 +256,37 @@ def _placed_poses(raw: np.ndarray, timestamps: np.ndarray, anchor_rows: np.ndarr
 
 
 def _points_from_poses(flat: FlatFeatures, matches: np.ndarray, registered: np.ndarray, poses: np.ndarray,
-                       camera: Camera, config: BuildConfig) -> tuple[PointCloud, np.ndarray, float]:
+                       camera: Camera, config: BuildConfig, *, refine_poses: bool = False
+                       ) -> tuple[PointCloud, np.ndarray, float]:
     """Triangulate the tracks among the registered keyframes with their poses, then bundle-adjust.
+
+    With ``refine_poses`` (SfM poses placed by the anchors) the poses are then freed in a
+    bundle adjustment with position priors (:mod:`mapping.priors`) and the points triangulated
+    afresh with the refined poses.
 
     Returns:
         (point cloud, poses (R, 4, 4) of the registered keyframes, mean reprojection error px).
     """
     count = len(flat.offsets) - 1
-    between = np.isin(flat.keyframe[matches], registered).all(axis=1)
+    tracks = build_tracks(matches[np.isin(flat.keyframe[matches], registered).all(axis=1)], flat.keyframe)
     full = np.repeat(np.eye(4)[None], count, axis=0)
     full[registered] = poses
-    cloud = triangulate_tracks(build_tracks(matches[between], flat.keyframe), flat.xy, flat.keyframe, full, camera,
-                               config.triangulation)
-    cloud, full, reprojection = bundle_adjust(cloud, flat.xy, flat.keyframe, flat.offsets, full, camera,
-                                              config.triangulation)
+    cloud, reprojection = _triangulate_and_adjust(tracks, flat, full, camera, config)
+    if refine_poses:
+        full[registered] = adjust_with_position_priors(cloud, flat.xy, flat.keyframe, flat.offsets, full, registered,
+                                                       camera, config=config.priors,
+                                                       triangulation=config.triangulation)
+        cloud, reprojection = _triangulate_and_adjust(tracks, flat, full, camera, config)
     return cloud, full[registered], reprojection
+
+
+def _triangulate_and_adjust(tracks: Tracks, flat: FlatFeatures, poses: np.ndarray, camera: Camera, config: BuildConfig
+                            ) -> tuple[PointCloud, float]:
+    """Points of the tracks with the poses (K, 4, 4) held fixed, and the mean reprojection error px."""
+    cloud = triangulate_tracks(tracks, flat.xy, flat.keyframe, poses, camera, config.triangulation)
+    cloud, _, reprojection = bundle_adjust(cloud, flat.xy, flat.keyframe, flat.offsets, poses, camera,
+                                           config.triangulation)
+    return cloud, reprojection
 
 
 def _align(poses: np.ndarray, points: np.ndarray, plan: floorplan.Floorplan, config: align.AlignmentConfig, *,

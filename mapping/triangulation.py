@@ -119,14 +119,8 @@ def bundle_adjust(cloud: PointCloud, feature_xy: np.ndarray, feature_keyframe: n
         (refined cloud with observations above ``max_error_px`` dropped, refined poses (K, 4, 4),
         mean reprojection error in pixels over the kept observations).
     """
-    reconstruction = _reconstruction(cloud, feature_xy, feature_keyframe, keyframe_offsets, poses, camera)
-    options = pycolmap.BundleAdjustmentOptions()
-    options.refine_focal_length = options.refine_principal_point = options.refine_extra_params = False
-    options.print_summary = False
-    options.ceres.loss_function_type = pycolmap.LossFunctionType.HUBER
-    options.ceres.loss_function_scale = config.loss_scale_px
-    options.ceres.solver_options.max_num_iterations = config.ba_iterations
-    options.ceres.solver_options.num_threads = 1
+    reconstruction = to_reconstruction(cloud, feature_xy, feature_keyframe, keyframe_offsets, poses, camera)
+    options = adjustment_options(config)
     options.refine_rig_from_world = False  # freeing the poses (all but every 10th) was measured worse
     pycolmap.bundle_adjustment(reconstruction, options)
     refined_poses = poses
@@ -140,8 +134,21 @@ def bundle_adjust(cloud: PointCloud, feature_xy: np.ndarray, feature_keyframe: n
     return kept, refined_poses, float(error[good].mean()) if good.any() else float("nan")
 
 
-def _reconstruction(cloud: PointCloud, feature_xy: np.ndarray, feature_keyframe: np.ndarray,
-                    keyframe_offsets: np.ndarray, poses: np.ndarray, camera: Camera) -> pycolmap.Reconstruction:
+def adjustment_options(config: TriangulationConfig = TriangulationConfig()) -> pycolmap.BundleAdjustmentOptions:
+    """pycolmap bundle adjustment options: fixed intrinsics, Huber loss, one thread, quiet."""
+    options = pycolmap.BundleAdjustmentOptions()
+    options.refine_focal_length = options.refine_principal_point = options.refine_extra_params = False
+    options.print_summary = False
+    options.ceres.loss_function_type = pycolmap.LossFunctionType.HUBER
+    options.ceres.loss_function_scale = config.loss_scale_px
+    options.ceres.solver_options.max_num_iterations = config.ba_iterations
+    options.ceres.solver_options.num_threads = 1
+    return options
+
+
+def to_reconstruction(cloud: PointCloud, feature_xy: np.ndarray, feature_keyframe: np.ndarray,
+                      keyframe_offsets: np.ndarray, poses: np.ndarray, camera: Camera) -> pycolmap.Reconstruction:
+    """A pycolmap reconstruction of the keyframes (image id = keyframe + 1, camera id 1) and the points."""
     reconstruction = pycolmap.Reconstruction()
     reconstruction.add_camera_with_trivial_rig(pycolmap.Camera(
         model="PINHOLE", width=camera.width, height=camera.height,

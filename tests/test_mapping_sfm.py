@@ -43,7 +43,7 @@ def test_sfm_registers_one_model_and_aligns(sfm_map, small_plan):
     found, true_poses = truth.at(bundle.keyframe_timestamps)
     assert found.all()
     translation, rotation = pose_errors(bundle.keyframe_poses, true_poses)
-    assert np.median(translation) < 0.08 and np.median(rotation) < 3.0  # measured 6.5 cm, 1.5 deg
+    assert np.median(translation) < 0.08 and np.median(rotation) < 3.0  # measured 6.0 cm, 1.5 deg
     building = build_building(small_plan)
     scene = o3d.t.geometry.RaycastingScene()
     mesh = o3d.t.geometry.TriangleMesh()
@@ -51,7 +51,7 @@ def test_sfm_registers_one_model_and_aligns(sfm_map, small_plan):
     mesh.triangle.indices = o3d.core.Tensor(building.triangles)
     scene.add_triangles(mesh)
     distance = scene.compute_distance(o3d.core.Tensor(bundle.points_xyz.astype(np.float32))).numpy()
-    assert bundle.num_points > 1000 and np.median(distance) < 0.10  # measured 7.5 cm
+    assert bundle.num_points > 1000 and np.median(distance) < 0.10  # measured 6.2 cm
     assert bundle.alignment["method"].startswith("anchor-warp")
 
 
