@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage, sparse
-from scipy.sparse.csgraph import maximum_flow
+from scipy.sparse.csgraph import dijkstra, maximum_flow
 from skimage.feature import peak_local_max
 from skimage.segmentation import watershed
 
@@ -255,6 +255,16 @@ def ccrp(net: FloorNetwork, supply: np.ndarray) -> list[Flow]:
     return flows
 
 
+def free_flow_s(net: FloorNetwork) -> np.ndarray:
+    """(K,) quickest walk from each region's centre out of the building when nothing queues."""
+    sink = net.regions
+    rows = np.concatenate([net.dst, np.full(len(net.exit_region), sink)])  # links reversed, towards the sink
+    cols = np.concatenate([net.src, net.exit_region])
+    steps = np.concatenate([net.steps, net.exit_steps]).astype(float) * STEP_S
+    graph = sparse.coo_matrix((steps, (rows, cols)), shape=(sink + 1, sink + 1)).tocsr()
+    return dijkstra(graph, directed=True, indices=sink, min_only=True)[:sink]
+
+
 def _quotas(people: int, shares: dict[int, float]) -> dict[int, int]:
     """Whole numbers of people per exit proportional to ``shares`` (largest remainder)."""
     exits = list(shares)
@@ -272,7 +282,8 @@ def ccrp_exits(net: FloorNetwork, xy: np.ndarray, exit_cost: np.ndarray, *,
 
     Each region's people are split over exits as CCRP's groups are; within a
     region, people already heading to an exit with room in its quota keep it,
-    and the rest go to the exits cheapest for them.
+    and the rest go to the exits cheapest for them; nobody is sent on a walk
+    longer than the plan's predicted egress time (:func:`_within_predicted_egress`).
 
     Arguments:
         net: the floor network.
@@ -284,7 +295,8 @@ def ccrp_exits(net: FloorNetwork, xy: np.ndarray, exit_cost: np.ndarray, *,
     """
     region = net.region_of(xy)
     shares: dict[int, dict[int, float]] = {}
-    for flow in ccrp(net, net.supply(xy)):
+    flows = ccrp(net, net.supply(xy))
+    for flow in flows:
         shares.setdefault(flow.source, {}).setdefault(flow.exit, 0.0)
         shares[flow.source][flow.exit] += flow.people
     exits = np.full(len(xy), -1)
@@ -300,7 +312,20 @@ def ccrp_exits(net: FloorNetwork, xy: np.ndarray, exit_cost: np.ndarray, *,
             free = members[exits[members] < 0]
             chosen = free[np.argsort(exit_cost[exit_index, free])[: quota[exit_index]]]
             exits[chosen] = exit_index
-    return exits
+    return _within_predicted_egress(net, flows, exit_cost, exits)
+
+
+def _within_predicted_egress(net: FloorNetwork, flows: list[Flow], exit_cost: np.ndarray,
+                             exits: np.ndarray) -> np.ndarray:
+    """``exits``, except that whoever would walk longer than the plan's predicted egress time goes
+    to their nearest exit. That time is the farthest person's walk to their nearest exit plus the
+    queueing the plan predicts (its last arrival minus the latest free-flow time of any group), so
+    when nothing queues nobody is sent on a detour longer than the walk that ends the evacuation."""
+    free_flow = free_flow_s(net)
+    queueing_s = max(f.arrival_s for f in flows) - max(free_flow[f.source] for f in flows)
+    longest_m = exit_cost.min(axis=0).max() + max(queueing_s, 0.0) * WALK_SPEED
+    too_far = exit_cost[exits, np.arange(len(exits))] > longest_m + 1e-9
+    return np.where(too_far, exit_cost.argmin(axis=0), exits)
 
 
 def _time_expanded_max_flow(net: FloorNetwork, supply: np.ndarray, horizon: int, scale: float) -> int:

@@ -10,7 +10,10 @@
   network (CCRP, Lu, George & Shekhar 2005): people are routed one group at a
   time, each group reserving the door and corridor capacity it will use when it
   gets there, so later groups see the queues earlier advice creates. Re-planned
-  from live positions; people keep their exit unless the new plan needs the change.
+  from live positions; people keep their exit unless the new plan needs the change,
+  and nobody is sent on a walk longer than the plan's predicted egress time (the
+  farthest person's walk to their nearest exit plus the queueing CCRP predicts), so
+  with nothing queueing there are no detours beyond the walk that ends the evacuation.
 - ``best``: the strategy the project recommends: ``reserve``, the fastest in our
   measurements (see README, "Crowd simulation").
 """
