@@ -173,6 +173,7 @@ def _floor_height(points: np.ndarray, centres: np.ndarray, config: AlignmentConf
     if len(slab) < 30:
         return None
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(slab))
+    o3d.utility.random.seed(0)  # the same map gets the same floor (two builds of one map differed by 0.4 cm in keyframe error)
     plane, inliers = cloud.segment_plane(distance_threshold=config.floor_distance_m, ransac_n=3,
                                          num_iterations=1000, probability=0.9999)
     normal = np.asarray(plane[:3]) / np.linalg.norm(plane[:3])

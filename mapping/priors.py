@@ -21,7 +21,8 @@ import numpy as np
 import pycolmap
 
 from evac.camera import Camera
-from mapping.triangulation import PointCloud, TriangulationConfig, adjustment_options, to_reconstruction
+from mapping.triangulation import (PointCloud, TriangulationConfig, adjustment_options, quiet_pycolmap,
+                                   to_reconstruction)
 
 
 @dataclass(frozen=True)
@@ -59,8 +60,9 @@ def adjust_with_position_priors(cloud: PointCloud, feature_xy: np.ndarray, featu
         problem.add_image(int(k) + 1)
     prior_options = pycolmap.PosePriorBundleAdjustmentOptions()
     prior_options.ceres.prior_position_loss_function_type = pycolmap.LossFunctionType.CAUCHY
-    pycolmap.create_pose_prior_bundle_adjuster(adjustment_options(triangulation), prior_options, problem, priors,
-                                               reconstruction).solve()
+    with quiet_pycolmap():
+        pycolmap.create_pose_prior_bundle_adjuster(adjustment_options(triangulation), prior_options, problem, priors,
+                                                   reconstruction).solve()
     return np.stack([np.linalg.inv(np.vstack([reconstruction.images[int(k) + 1].cam_from_world().matrix(),
                                               [0, 0, 0, 1]])) for k in registered])
 

@@ -28,6 +28,7 @@ import pycolmap
 
 from evac.camera import Camera
 from evac.errors import EvacError
+from mapping.triangulation import quiet_pycolmap
 
 
 class ReconstructionError(EvacError):
@@ -99,11 +100,8 @@ def reconstruct_without_poses(flat, matches: np.ndarray, camera: Camera, *, conf
     with tempfile.TemporaryDirectory(prefix="evac-sfm-") as work:
         database_path = Path(work) / "database.db"
         _write_database(database_path, flat, matches, camera, count, config)
-        quiet, pycolmap.logging.minloglevel = pycolmap.logging.minloglevel, 2  # errors only: no per-image logs
-        try:
+        with quiet_pycolmap():
             models = _run_mapper(database_path, Path(work), config)
-        finally:
-            pycolmap.logging.minloglevel = quiet
     if not models:
         raise ReconstructionError("structure from motion registered no images; record slower or give "
                                   "--device-poses")

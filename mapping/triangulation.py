@@ -8,6 +8,8 @@ of at least ``min_angle_deg`` between its two most different rays.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -122,7 +124,8 @@ def bundle_adjust(cloud: PointCloud, feature_xy: np.ndarray, feature_keyframe: n
     reconstruction = to_reconstruction(cloud, feature_xy, feature_keyframe, keyframe_offsets, poses, camera)
     options = adjustment_options(config)
     options.refine_rig_from_world = False  # freeing the poses (all but every 10th) was measured worse
-    pycolmap.bundle_adjustment(reconstruction, options)
+    with quiet_pycolmap():
+        pycolmap.bundle_adjustment(reconstruction, options)
     refined_poses = poses
     xyz = np.array([reconstruction.points3D[i + 1].xyz for i in range(len(cloud.xyz))]).reshape(-1, 3)
     extrinsics = world_to_camera(refined_poses)[feature_keyframe[cloud.obs_feature]]
@@ -132,6 +135,16 @@ def bundle_adjust(cloud: PointCloud, feature_xy: np.ndarray, feature_keyframe: n
     kept = _renumber(PointCloud(xyz=xyz, obs_point=cloud.obs_point[good], obs_feature=cloud.obs_feature[good]),
                      min_views=config.min_views)
     return kept, refined_poses, float(error[good].mean()) if good.any() else float("nan")
+
+
+@contextmanager
+def quiet_pycolmap() -> Iterator[None]:
+    """pycolmap logs errors only inside the block (no per-image or timer lines on stderr)."""
+    level, pycolmap.logging.minloglevel = pycolmap.logging.minloglevel, 2
+    try:
+        yield
+    finally:
+        pycolmap.logging.minloglevel = level
 
 
 def adjustment_options(config: TriangulationConfig = TriangulationConfig()) -> pycolmap.BundleAdjustmentOptions:
