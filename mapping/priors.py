@@ -9,8 +9,8 @@ points pull the poses back into agreement while the priors keep the anchored pla
 
 Measured on the school walk (13 anchors, 10 s apart): map points 6.4 -> 4.9 cm from the true
 surfaces (median), wall residual 8.1 -> 6.0 cm, keyframes 4.7 -> 4.7 cm, rotation 0.47 -> 0.34 deg.
-Strong priors on the anchor keyframes alone (3 cm) instead moved the keyframes' median in plan
-from 3.9 to 5.1 cm, so every keyframe gets the same prior.
+3 cm priors on the anchor keyframes with weak (0.3 m) ones elsewhere instead moved the keyframes'
+median in plan from 3.9 to 5.1 cm, so every keyframe gets the same prior.
 """
 
 from __future__ import annotations
