@@ -170,8 +170,8 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
                     "anchors": 0 if anchor_rows is None else len(anchor_rows),
                     "config": dataclasses.asdict(config)}
     bundle.stats = {"mean_reprojection_px": reprojection, "alignment_residual_m": transform.residual_m,
-                    "build_seconds": seconds, "stage_seconds": laps.seconds, "keyframe_pairs": len(pairs),
-                    "matches": len(matches), "sfm_models": sfm_models,
+                    "build_seconds": seconds, "stage_seconds": laps.seconds, "keyframes_selected": len(keyframes),
+                    "keyframe_pairs": len(pairs), "matches": len(matches), "sfm_models": sfm_models,
                     "sfm_reprojection_px": sfm_reprojection}
     written = save_bundle(bundle, out)
     report = BuildReport(out=written, keyframes=bundle.num_keyframes, map_points=bundle.num_points,

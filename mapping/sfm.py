@@ -84,7 +84,7 @@ class SfmResult:
 
 def reconstruct_without_poses(flat, matches: np.ndarray, camera: Camera, *, config: SfmConfig = SfmConfig()
                               ) -> SfmResult:
-    """Poses and points of the keyframes from matches alone.
+    """Poses of the keyframes from matches alone.
 
     Arguments:
         flat: :class:`mapping.build.FlatFeatures` of the keyframes.

@@ -38,7 +38,7 @@ def test_sfm_registers_one_model_and_aligns(sfm_map, small_plan):
     path, truth = sfm_map
     bundle = load_bundle(path, floorplan=small_plan)
     models = bundle.stats["sfm_models"]
-    assert len(models) == 1  # every keyframe in one model (measured: 45 of 45)
+    assert models == [bundle.stats["keyframes_selected"]]  # every keyframe in one model (measured: 45 of 45)
     assert bundle.num_keyframes >= 0.8 * models[0]  # a few flung-off turning keyframes dropped (measured 39)
     found, true_poses = truth.at(bundle.keyframe_timestamps)
     assert found.all()
