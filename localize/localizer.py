@@ -23,7 +23,8 @@ from localize.errors import LocalizeError
 from localize.mapview import LocalizationMap
 from localize.matching import (BowMatchConfig, Matches, ProjectionConfig, QueryFrame, match_by_bow,
                                match_by_projection, viewing_keyframes)
-from localize.pose import PnPConfig, chi2_inliers, estimate_pose, pose_uncertainty, refine_pose, spatial_support
+from localize.pose import (CHI2_2DOF_95, PnPConfig, chi2_inliers, estimate_pose, pose_uncertainty, refine_pose,
+                           spatial_support)
 from localize.timing import StageTimer
 from mapping.bundle import MapBundle, load_bundle
 from mapping.features import OrbConfig, extract
@@ -35,10 +36,14 @@ class LocalizerConfig:
 
     Attributes:
         orb: detector settings for query images; None: those the map was built with.
-        retry_fast_threshold: a frame that fails is relocalized once more with features detected at this
-            lower FAST threshold (blur and sensor noise leave few corners above the map's; on the
-            synthetic query walks with camera effects, 7 instead of 12 placed 0.75 instead of 0.65 of
-            the frames, but 3 % fewer of clean ones, hence only as a retry); None: no retry.
+        dense_fast_threshold: FAST threshold of the dense features (None: never used): motion blur and
+            sensor noise leave few corners above the map's threshold (with the synthetic camera effects, 27-43 % of
+            the query frames gave < 1,000 of the 1,500 features at FAST 12, 0-5 % of clean ones; with the
+            ground-truth pose as prior, the map's points verified none of five such frames from the
+            FAST 12 features, two from FAST 7 and four from FAST 5 with 3,000 features).
+        dense_nfeatures: feature count of the dense features.
+        sparse_features: a frame with fewer features than this is described by the dense features
+            instead; a frame that fails with the normal ones is retried with them.
         min_parallax_deg: map points triangulated from rays spanning less are not matched (on the
             synthetic school rooms: median error 8 cm and p90 36 cm below 3 deg, 0.8 cm above 15 deg).
         candidates: candidate keyframe search.
@@ -46,6 +51,10 @@ class LocalizerConfig:
         bow_covisible: covisible keyframes matched along with each candidate (0: the candidate alone,
             as ORB-SLAM; more finds more correspondences in sparse maps).
         pnp: PnP RANSAC and refinement.
+        dense_pnp: the same for frames described by the dense features: a smeared corner's keypoint
+            lands a few pixels off, so RANSAC accepts 8 px and the chi-square test assumes twice the
+            octave's sigma (on five blurred frames whose right candidate gave 22-33 BoW matches and
+            no pose, this verified four 5-11 cm off with 105-112 inliers; 8 px alone two, 4 x chi2 alone none).
         projection: search by projection of the covisible keyframes' points after the first pose.
         min_bow_matches: a candidate needs this many BoW matches to try PnP.
         min_pnp_inliers: and this many inliers after the first refinement.
@@ -60,6 +69,9 @@ class LocalizerConfig:
         min_spread: least spatial support of the inliers (:func:`localize.pose.spatial_support`, at most
             5 per cell of an 8 x 6 grid): a pose resting on one sign or poster can pass the inlier count
             and the uncertainty cap 1.5 m off.
+        dense_min_spread: the least spatial support on dense frames (twice the features, and the
+            looser test: the four poses 0.7-1.6 m off that relocalization found on the blurred walks
+            had a support of 34-38, the other 87 (0.41 m off at worst) at least 43).
         max_candidates: candidates verified at most per frame.
         covisible: covisible keyframes whose points are projected.
         nearby: keyframes seeing most of the map points in view of the first pose, whose points are
@@ -67,12 +79,16 @@ class LocalizerConfig:
     """
 
     orb: OrbConfig | None = None
-    retry_fast_threshold: int | None = 7
+    dense_fast_threshold: int | None = 5
+    dense_nfeatures: int = 3000
+    sparse_features: int = 1000
     min_parallax_deg: float = 3.0
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     bow_matching: BowMatchConfig = field(default_factory=BowMatchConfig)
     bow_covisible: int = 4
     pnp: PnPConfig = field(default_factory=PnPConfig)
+    dense_pnp: PnPConfig = field(default_factory=lambda: PnPConfig(ransac_max_error_px=8.0,
+                                                                   chi2_threshold=4.0 * CHI2_2DOF_95))
     projection: ProjectionConfig = field(default_factory=ProjectionConfig)
     min_bow_matches: int = 15
     min_pnp_inliers: int = 10
@@ -80,6 +96,7 @@ class LocalizerConfig:
     decisive_inliers: int = 100
     max_position_std_m: float = 0.05
     min_spread: int = 30
+    dense_min_spread: int = 40
     max_candidates: int = 8
     covisible: int = 10
     nearby: int = 5
@@ -191,8 +208,9 @@ class Localizer:
         self.world = LocalizationMap(bundle if bundle is not None else load_bundle(self.map_dir),
                                      min_parallax_deg=config.min_parallax_deg)
         self.orb = config.orb or self.world.bundle.orb
-        self.retry_orb = (None if config.retry_fast_threshold is None
-                          else replace(self.orb, fast_threshold=config.retry_fast_threshold))
+        self.dense_orb = (None if config.dense_fast_threshold is None
+                          else replace(self.orb, fast_threshold=config.dense_fast_threshold,
+                                       nfeatures=config.dense_nfeatures))
 
     def __getstate__(self) -> dict:
         return {"map_dir": str(self.map_dir), "config": self.config}
@@ -200,17 +218,29 @@ class Localizer:
     def __setstate__(self, state: dict) -> None:
         self.__init__(state["map_dir"], config=state["config"])
 
-    def query_frame(self, image: np.ndarray, camera: Camera, *, timer: StageTimer,
-                    orb: OrbConfig | None = None) -> QueryFrame:
-        """ORB features of an image (undistorted with ``camera``, detected with ``orb``, default the
-        localizer's) quantised with the map's vocabulary."""
+    def query_frame(self, image: np.ndarray, camera: Camera, *, timer: StageTimer, dense: bool = False) -> QueryFrame:
+        """ORB features of an image (undistorted with ``camera``) quantised with the map's vocabulary.
+
+        Arguments:
+            dense: detect with ``dense_orb`` at once; otherwise only when the map's settings find fewer
+                than ``sparse_features`` (blur, noise).
+        """
         image = np.asarray(image)
         if image.ndim < 2 or image.shape[:2] != (camera.height, camera.width):
             raise LocalizeError(f"image of shape {image.shape[:2]} does not match the camera's "
                                 f"{camera.height}x{camera.width}")
         with timer.stage("extract"):
-            features = extract(image, orb or self.orb, camera=camera)
-        return QueryFrame.from_features(features, camera, self.world)
+            features = None if dense and self.dense_orb is not None else extract(image, self.orb, camera=camera)
+            sparse = features is None or len(features) < self.config.sparse_features
+            if sparse and self.dense_orb is not None:
+                features = extract(image, self.dense_orb, camera=camera)
+        return QueryFrame.from_features(features, camera, self.world, dense=sparse and self.dense_orb is not None)
+
+    def denser_frame(self, image: np.ndarray, frame: QueryFrame, *, timer: StageTimer) -> QueryFrame | None:
+        """The image's frame with the dense features, or None when ``frame`` has them already (or there are none)."""
+        if frame.dense or self.dense_orb is None:
+            return None
+        return self.query_frame(image, frame.camera, timer=timer, dense=True)
 
     def localize(self, image: np.ndarray, camera: Camera, *, prior: np.ndarray | None = None) -> LocalizationResult:
         """Localize one image.
@@ -232,17 +262,26 @@ class Localizer:
                 return result
         return self.relocalize_image(image, frame, timer=timer)[0]
 
-    def relocalize_image(self, image: np.ndarray, frame: QueryFrame, *, timer: StageTimer
-                         ) -> tuple[LocalizationResult, QueryFrame]:
-        """Relocalize an image's frame; if that fails, once more from features at ``retry_fast_threshold``.
+    def pnp_config(self, frame: QueryFrame) -> PnPConfig:
+        """The PnP and refinement settings for a frame (looser for dense, i.e. blurred, ones)."""
+        return self.config.dense_pnp if frame.dense else self.config.pnp
+
+    def relocalize_image(self, image: np.ndarray, frame: QueryFrame, *, timer: StageTimer,
+                         dense: QueryFrame | None = None) -> tuple[LocalizationResult, QueryFrame]:
+        """Relocalize an image's frame; if that fails, once more from its dense features.
+
+        Arguments:
+            dense: the image's dense frame when already extracted.
 
         Returns:
             The result and the frame it came from (the retry's when there was one).
         """
         result = self.relocalize(frame, timer=timer)
-        if result.success or self.retry_orb is None:
+        if result.success:
             return result, frame
-        retry = self.query_frame(image, frame.camera, timer=timer, orb=self.retry_orb)
+        retry = dense or self.denser_frame(image, frame, timer=timer)
+        if retry is None:
+            return result, frame
         return self.relocalize(retry, timer=timer), retry
 
     def relocalize(self, frame: QueryFrame, *, timer: StageTimer) -> LocalizationResult:
@@ -258,7 +297,7 @@ class Localizer:
             if hypothesis is None or len(hypothesis.matches) < config.min_inliers:
                 continue
             hypothesis = self.assess(frame, hypothesis, timer=timer)
-            if self.acceptable(hypothesis) and (best is None or len(hypothesis.matches) > len(best.matches)):
+            if self.acceptable(hypothesis, frame) and (best is None or len(hypothesis.matches) > len(best.matches)):
                 best = hypothesis
             if best is not None and len(best.matches) >= config.decisive_inliers:
                 break
@@ -269,7 +308,7 @@ class Localizer:
 
     def verify_candidate(self, frame: QueryFrame, keyframe: int, *, timer: StageTimer) -> PoseHypothesis | None:
         """BoW matching (candidate + covisible group), PnP RANSAC + refinement, projection of the covisible keyframes' points, refinement."""
-        config, world = self.config, self.world
+        config, world, pnp = self.config, self.world, self.pnp_config(frame)
         group = np.r_[keyframe, world.best_covisible(keyframe, count=config.bow_covisible)]
         with timer.stage("bow_matching"):
             matches = match_by_bow(frame, world, group, config=config.bow_matching)
@@ -277,20 +316,20 @@ class Localizer:
             return None
         with timer.stage("pnp"):
             estimate = estimate_pose(frame.features.xy[matches.features], world.bundle.points_xyz[matches.points],
-                                     frame.camera, config=config.pnp)
+                                     frame.camera, config=pnp)
         if estimate is None or estimate.num_inliers < config.min_pnp_inliers:
             return None
         pose = estimate.cam_from_world  # already refined on the RANSAC inliers: classify by chi-square
         matches = matches.subset(chi2_inliers(pose, frame.features.xy[matches.features],
                                               world.bundle.points_xyz[matches.points],
-                                              frame.features.octave[matches.features], frame.camera, config=config.pnp))
+                                              frame.features.octave[matches.features], frame.camera, config=pnp))
         if len(matches) < config.min_pnp_inliers:
             return None
         local = np.unique(np.r_[keyframe, world.best_covisible(keyframe, count=config.covisible),
                                 viewing_keyframes(world, pose, frame.camera, count=config.nearby)])
         with timer.stage("projection"):
             pose, matches = extend_by_projection(frame, world, pose, matches, local, projection=config.projection,
-                                                 pnp=config.pnp)
+                                                 pnp=pnp)
         return PoseHypothesis(cam_from_world=pose, matches=matches, keyframe=keyframe)
 
     def localize_near(self, frame: QueryFrame, cam_from_world: np.ndarray, *, timer: StageTimer,
@@ -304,10 +343,10 @@ class Localizer:
                                                       for k in nearest]))
         with timer.stage("projection"):
             pose, matches = extend_by_projection(frame, world, cam_from_world, Matches.empty(), local,
-                                                 projection=self.config.projection, pnp=self.config.pnp)
+                                                 projection=self.config.projection, pnp=self.pnp_config(frame))
         hypothesis = self.assess(frame, PoseHypothesis(cam_from_world=pose, matches=matches, keyframe=int(nearest[0])),
                                  timer=timer)
-        if not self.acceptable(hypothesis):
+        if not self.acceptable(hypothesis, frame):
             return LocalizationResult(success=False, keyframe=int(nearest[0]), timings_ms=dict(timer.stages))
         return self.result(hypothesis, timer=timer)
 
@@ -324,10 +363,11 @@ class Localizer:
         spread = spatial_support(frame.features.xy[matches.features], frame.camera)
         return replace(hypothesis, position_std_m=position_std, spread=spread)
 
-    def acceptable(self, hypothesis: PoseHypothesis) -> bool:
+    def acceptable(self, hypothesis: PoseHypothesis, frame: QueryFrame) -> bool:
         """Enough inliers, spread over the image, and a well-constrained camera centre (after :meth:`assess`)."""
+        min_spread = self.config.dense_min_spread if frame.dense else self.config.min_spread
         return (len(hypothesis.matches) >= self.config.min_inliers
-                and hypothesis.spread >= self.config.min_spread
+                and hypothesis.spread >= min_spread
                 and hypothesis.position_std_m <= self.config.max_position_std_m)
 
     def result(self, hypothesis: PoseHypothesis, *, timer: StageTimer) -> LocalizationResult:

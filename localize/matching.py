@@ -32,20 +32,23 @@ class QueryFrame:
         features: ORB features (undistorted pixels).
         camera: the query's intrinsics.
         world: the map whose vocabulary quantises the features.
+        dense: the features were detected with the localizer's dense settings.
     """
 
     features: Features
     camera: Camera
     world: LocalizationMap = field(repr=False)
+    dense: bool = False
     _tree: cKDTree | None = field(default=None, repr=False)
     _words: np.ndarray | None = field(default=None, repr=False)
     _bow: BowVector | None = field(default=None, repr=False)
     _nodes: np.ndarray | None = field(default=None, repr=False)
 
     @classmethod
-    def from_features(cls, features: Features, camera: Camera, world: LocalizationMap) -> "QueryFrame":
+    def from_features(cls, features: Features, camera: Camera, world: LocalizationMap, *,
+                      dense: bool = False) -> "QueryFrame":
         """A frame of these features, to be quantised with the map's vocabulary."""
-        return cls(features=features, camera=camera, world=world)
+        return cls(features=features, camera=camera, world=world, dense=dense)
 
     @property
     def words(self) -> np.ndarray:

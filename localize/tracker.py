@@ -17,6 +17,7 @@ from evac.camera import Camera
 from localize.localizer import (LocalizationResult, Localizer, PoseHypothesis, extend_by_projection,
                                 refine_with_matches)
 from localize.matching import Matches, ProjectionConfig, QueryFrame, match_by_projection, viewing_keyframes
+from localize.pose import PnPConfig
 from localize.timing import StageTimer
 
 
@@ -45,6 +46,9 @@ class TrackerConfig:
             frame's points match.
         min_inliers: inliers needed to keep tracking.
         min_inliers_after_fix: inliers needed on the frame right after a (re)localization.
+        min_tight_inliers_dense: a dense (blurred) frame tracked with fewer inliers under the tight
+            chi-square test is tracked again with the dense frames' looser one (few tight inliers on a
+            smeared frame drift: 0.25-0.45 m, 2-6 deg over a 31-46 px head turn).
         max_step_m: largest camera displacement from the predicted pose accepted as tracking.
         max_turn_deg: largest rotation away from the predicted pose accepted as tracking.
     """
@@ -61,6 +65,7 @@ class TrackerConfig:
     nearby: int = 5
     min_inliers: int = 30
     min_inliers_after_fix: int = 50
+    min_tight_inliers_dense: int = 60
     max_step_m: float = 0.5
     max_turn_deg: float = 20.0
 
@@ -109,20 +114,48 @@ class Tracker:
         """
         timer = StageTimer()
         frame = self.localizer.query_frame(image, camera, timer=timer)
-        result = self.track_frame(frame, timer=timer) if self.state is TrackingState.OK else None
+        result, dense = None, None
+        if self.state is TrackingState.OK:
+            result, dense = self.track_blurred(image, frame, timer=timer)
         tracked = result is not None
-        if not tracked:
-            result, frame = self.localizer.relocalize_image(image, frame, timer=timer)
+        if tracked:
+            frame = dense or frame
+        else:
+            result, frame = self.localizer.relocalize_image(image, frame, timer=timer, dense=dense)
         self.update(result, frame, tracked=tracked)
         return result
 
-    def track_frame(self, frame: QueryFrame, *, timer: StageTimer) -> LocalizationResult | None:
+    def track_blurred(self, image: np.ndarray, frame: QueryFrame, *, timer: StageTimer
+                      ) -> tuple[LocalizationResult | None, QueryFrame | None]:
+        """Track a frame; when that fails (motion blur), again from its dense features, then with the
+        dense frames' looser refinement (tried last: its inliers bias the rotation of frames the tight
+        test tracks).
+
+        Returns:
+            The result (None when lost) and the dense frame when one was extracted.
+        """
+        localizer = self.localizer
+        result = self.track_frame(frame, pnp=localizer.config.pnp, timer=timer)
+        if result is not None and (not frame.dense or result.inliers >= self.config.min_tight_inliers_dense):
+            return result, None
+        dense = localizer.denser_frame(image, frame, timer=timer)
+        blurred = dense or frame
+        if dense is not None:
+            result = self.track_frame(dense, pnp=localizer.config.pnp, timer=timer)
+        if blurred.dense and (result is None or result.inliers < self.config.min_tight_inliers_dense):
+            result = self.track_frame(blurred, pnp=localizer.config.dense_pnp, timer=timer) or result
+        return result, dense
+
+    def track_frame(self, frame: QueryFrame, *, pnp: PnPConfig, timer: StageTimer) -> LocalizationResult | None:
         """Motion-model and local-map tracking; None when the frame is lost.
 
         The motion model's search uses the last frame's points (and descriptors); when too few of them
         match, the points of the keyframes nearest to the predicted pose are searched instead.
+
+        Arguments:
+            pnp: refinement settings.
         """
-        world, config, pnp = self.localizer.world, self.config, self.localizer.config.pnp
+        world, config = self.localizer.world, self.config
         known_motion = self.velocity is not None
         predicted = self.velocity @ self.cam_from_world if known_motion else self.cam_from_world
         previous, descriptors = self.tracked.points, self.tracked_descriptors

@@ -14,10 +14,11 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from evac.cache import cache_dir
 from evac.camera import read_camera
-from evac.trajectory import Trajectory, read_tum
+from evac.trajectory import Trajectory, pose_errors, read_tum
 from floorplan.bundled import path as bundled_path
 from localize.evaluate import evaluate
 from localize.localizer import Localizer
+from localize.timing import StageTimer
 from localize.tracker import Tracker
 
 pytestmark = pytest.mark.slow
@@ -104,6 +105,34 @@ def test_tracker_follows_the_mapping_clip_views(scene):
             localized += 1
             tracked += "motion" in result.timings_ms and "candidates" not in result.timings_ms
     assert localized >= len(poses) - 2 and tracked >= len(poses) - 3
+
+
+def smeared_view(renderer, pose: np.ndarray, *, turn_deg: float, samples: int = 12) -> np.ndarray:
+    """A head-turn motion-blurred, noisy view: renders over ``turn_deg`` of yaw about ``pose`` averaged."""
+    from synth.effects import sensor_noise
+    from synth.renderer import to_bgr8
+
+    views = []
+    for angle in np.linspace(-turn_deg / 2, turn_deg / 2, samples):
+        turned = pose.copy()
+        turned[:3, :3] = pose[:3, :3] @ Rotation.from_euler("y", angle, degrees=True).as_matrix()
+        views.append(renderer.render(turned).linear)
+    return to_bgr8(sensor_noise(np.mean(views, axis=0), seed=0, frame=0))
+
+
+def test_tracker_keeps_a_motion_blurred_frame_with_its_prior(scene):
+    localizer, renderer, truth, camera = scene
+    poses = stream_poses(truth, start=truth.timestamps[61], seconds=0.6, fps=10.0)
+    tracker = Tracker(localizer)
+    for pose in poses[:-1]:
+        assert tracker.track(renderer.render(pose).image, camera).success
+    blurred = smeared_view(renderer, poses[-1], turn_deg=4.0)  # a 26 px smear at this focal length
+    sparse = localizer.query_frame(blurred, camera, timer=StageTimer())
+    assert sparse.dense  # the map's FAST threshold finds too few corners: the dense features describe it
+    result = tracker.track(blurred, camera)
+    assert result.success and "motion" in result.timings_ms
+    translation, rotation = pose_errors(result.pose[None], poses[-1][None])
+    assert translation[0] < 0.25 and rotation[0] < 2.0
 
 
 def test_frames_from_elsewhere_are_rejected(scene):

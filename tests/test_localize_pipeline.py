@@ -195,11 +195,11 @@ def test_tracker_follows_a_walk_and_relocalizes_after_a_jump(hall, localizer, mo
     walk = [camera_pose(3 + 0.15 * i, 3.5 + 0.05 * i, 10 + 2 * i) for i in range(12)]
     walk += [camera_pose(22 + 0.15 * i, 5.0, 170 - 2 * i) for i in range(6)]  # the device jumps away
     tracker = Tracker(localizer)
-    frames = iter([observe(pose, points, descriptors, angles, rng)[0] for pose in walk])
-    monkeypatch.setattr(localizer, "query_frame", lambda image, camera, timer: query(localizer, next(frames)))
+    frames = [observe(pose, points, descriptors, angles, rng)[0] for pose in walk]
+    monkeypatch.setattr(localizer, "query_frame", lambda features, camera, timer, dense=False: query(localizer, features))
     stages = []
-    for truth in walk:
-        result = tracker.track(None, CAMERA)
+    for truth, features in zip(walk, frames):
+        result = tracker.track(features, CAMERA)
         assert result.success and tracker.state is TrackingState.OK
         translation, rotation = errors(result.pose, truth)
         assert translation < 0.1 and rotation < 0.5
