@@ -287,6 +287,50 @@ def level_camera_heights(poses: np.ndarray, times: np.ndarray, *, window_s: floa
     return out
 
 
+def consistent_anchors(anchor_times: np.ndarray, anchor_source: np.ndarray, anchor_xy: np.ndarray, *,
+                       max_error_m: float = 0.5) -> np.ndarray:
+    """Which anchors agree with the others: (m,) bool.
+
+    Each anchor's trajectory position is warped by the other anchors alone
+    (:func:`warp_by_anchors`); while some land more than ``max_error_m`` (or three times the median
+    miss, if larger) from their own floorplan positions, one of them is left out at a time, so one
+    bad anchor does not condemn its neighbours. Such an anchor sits on a
+    stretch the trajectory got wrong (SfM on the school walk: up to 3 m) and would bend its
+    neighbourhood onto that error. At least 3 anchors are kept.
+    """
+    agree = np.ones(len(anchor_times), dtype=bool)
+    while agree.sum() > 3:
+        kept = np.flatnonzero(agree)
+        miss = _misses(anchor_times[kept], anchor_source[kept], anchor_xy[kept])
+        flagged = np.flatnonzero(miss > max(max_error_m, 3 * float(np.median(miss))))
+        if len(flagged) == 0:
+            break
+        # a bad anchor also spoils its neighbours' predictions: drop the flagged one whose removal
+        # leaves the other flagged anchors missing least
+        left = [_misses(anchor_times[np.delete(kept, f)], anchor_source[np.delete(kept, f)],
+                        anchor_xy[np.delete(kept, f)])[np.delete(flagged, i) - (np.delete(flagged, i) > f)].sum()
+                for i, f in enumerate(flagged)]
+        agree[kept[flagged[int(np.argmin(left))]]] = False
+    return agree
+
+
+def _misses(times: np.ndarray, source: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Each anchor's leave-one-out miss (m,)."""
+    return np.array([_leave_one_out_miss(times, source, xy, index) for index in range(len(times))])
+
+
+def _leave_one_out_miss(times: np.ndarray, source: np.ndarray, xy: np.ndarray, index: int) -> float:
+    """Plan distance between anchor ``index`` and where the other anchors' warp puts it (0 if they cannot)."""
+    others = np.arange(len(times)) != index
+    probe = np.eye(4)[None].copy()
+    probe[0, :3, 3] = source[index]
+    try:
+        moved = warp_by_anchors(probe, times[index:index + 1], times[others], source[others], xy[others])
+    except AlignmentError:
+        return 0.0
+    return float(np.linalg.norm(moved[0, :2, 3] - xy[index]))
+
+
 def _spread(xy: np.ndarray, weights: np.ndarray) -> float:
     w = weights / weights.sum()
     centre = w @ xy

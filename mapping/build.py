@@ -243,7 +243,10 @@ def _placed_poses(raw: np.ndarray, timestamps: np.ndarray, anchor_rows: np.ndarr
     up = align.camera_up(raw)
     poses, positions = up.apply_poses(raw), up.apply_points(anchor_source)
     if len(anchor_rows) >= 3:
-        poses = align.warp_by_anchors(poses, timestamps, anchor_stamps, positions, anchor_rows[:, 1:3])
+        agree = np.ones(len(anchor_rows), dtype=bool) if metric else \
+            align.consistent_anchors(anchor_stamps, positions, anchor_rows[:, 1:3])
+        poses = align.warp_by_anchors(poses, timestamps, anchor_stamps[agree], positions[agree],
+                                      anchor_rows[agree, 1:3])
         positions, warped = None, True
     elif metric:
         return poses, positions, False

@@ -10,6 +10,7 @@ from evac.cli import main as evac
 from evac.trajectory import pose_errors, read_tum
 from floorplan.bundled import path as bundled_path
 from mapping.bundle import load_bundle
+from mapping.alignment import consistent_anchors
 from mapping.sfm import position_outliers
 from synth.building import build_building
 from synth.footage import cached_walk
@@ -61,3 +62,12 @@ def test_position_outliers_catch_a_flung_off_group():
     walk[30] += [3.0, 0.0, 0.0]
     flagged = position_outliers(walk)
     assert np.flatnonzero(flagged).tolist() == [12, 13, 14, 30]
+
+
+def test_consistent_anchors_leave_out_one_on_a_broken_stretch():
+    times = np.linspace(0, 60, 13)
+    truth = np.column_stack([np.cos(times / 10) * 20, np.sin(times / 7) * 10])
+    source = np.column_stack([0.4 * truth + [3.0, -1.0], np.full(len(times), 0.6)])  # SfM: scaled and shifted
+    source[6, :2] += [1.2, 0.0]  # this anchor's trajectory position is 3 m off (in plan units)
+    agree = consistent_anchors(times, source, truth)
+    assert np.flatnonzero(~agree).tolist() == [6]
