@@ -2,8 +2,9 @@
 
 Each frame: constant-velocity prediction -> the previous frame's map points projected into a search
 window -> refinement -> local-map tracking (points of the keyframes that see the tracked points and of
-their covisible keyframes) -> refinement. When that fails, or before the first fix, the frame is
-relocalized from scratch by the :class:`Localizer`.
+their covisible keyframes) -> refinement. A lost (or, if blurred, weakly tracked) frame is tracked again
+from its dense features and with the looser test of dense frames. When that fails, or before the first
+fix, the frame is relocalized from scratch by the :class:`Localizer`.
 """
 
 from __future__ import annotations
