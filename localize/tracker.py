@@ -3,7 +3,7 @@
 Each frame: constant-velocity prediction -> the previous frame's map points projected into a search
 window -> refinement -> local-map tracking (points of the keyframes that see the tracked points and of
 their covisible keyframes) -> refinement. A lost (or, if blurred, weakly tracked) frame is tracked again
-from its dense features and with the looser test of dense frames. When that fails, or before the first
+from its dense features and with a looser chi-square test. When that fails, or before the first
 fix, the frame is relocalized from scratch by the :class:`Localizer`.
 """
 
@@ -18,7 +18,7 @@ from evac.camera import Camera
 from localize.localizer import (LocalizationResult, Localizer, PoseHypothesis, extend_by_projection,
                                 refine_with_matches)
 from localize.matching import Matches, ProjectionConfig, QueryFrame, match_by_projection, viewing_keyframes
-from localize.pose import PnPConfig
+from localize.pose import CHI2_2DOF_95, PnPConfig
 from localize.timing import StageTimer
 
 
@@ -48,8 +48,11 @@ class TrackerConfig:
         min_inliers: inliers needed to keep tracking.
         min_inliers_after_fix: inliers needed on the frame right after a (re)localization.
         min_tight_inliers_dense: a dense (blurred) frame tracked with fewer inliers under the tight
-            chi-square test is tracked again with the dense frames' looser one (few tight inliers on a
+            chi-square test is tracked again with ``blurred_refinement`` (few tight inliers on a
             smeared frame drift: 0.25-0.45 m, 2-6 deg over a 31-46 px head turn).
+        blurred_refinement: that looser refinement: twice the chi-square threshold (sigma x 1.4; on
+            the blurred walks 1.000 / 1.000 of the frames within 0.25 m / 2 deg, 0.993 / 1.000 with
+            the relocalizer's 4 x).
         max_step_m: largest camera displacement from the predicted pose accepted as tracking.
         max_turn_deg: largest rotation away from the predicted pose accepted as tracking.
     """
@@ -67,6 +70,7 @@ class TrackerConfig:
     min_inliers: int = 30
     min_inliers_after_fix: int = 50
     min_tight_inliers_dense: int = 60
+    blurred_refinement: PnPConfig = field(default_factory=lambda: PnPConfig(chi2_threshold=2.0 * CHI2_2DOF_95))
     max_step_m: float = 0.5
     max_turn_deg: float = 20.0
 
@@ -129,7 +133,7 @@ class Tracker:
     def track_blurred(self, image: np.ndarray, frame: QueryFrame, *, timer: StageTimer
                       ) -> tuple[LocalizationResult | None, QueryFrame | None]:
         """Track a frame; when that fails (motion blur), again from its dense features, then with the
-        dense frames' looser refinement (tried last: its inliers bias the rotation of frames the tight
+        looser ``blurred_refinement`` (tried last: its inliers bias the rotation of frames the tight
         test tracks).
 
         Returns:
@@ -144,7 +148,7 @@ class Tracker:
         if dense is not None:
             result = self.track_frame(dense, pnp=localizer.config.pnp, timer=timer)
         if blurred.dense and (result is None or result.inliers < self.config.min_tight_inliers_dense):
-            result = self.track_frame(blurred, pnp=localizer.config.dense_pnp, timer=timer) or result
+            result = self.track_frame(blurred, pnp=self.config.blurred_refinement, timer=timer) or result
         return result, dense
 
     def track_frame(self, frame: QueryFrame, *, pnp: PnPConfig, timer: StageTimer) -> LocalizationResult | None:
