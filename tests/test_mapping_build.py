@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import open3d as o3d
 import pytest
 
 from evac.cli import main as evac
@@ -14,8 +13,9 @@ from floorplan.bundled import path as bundled_path
 from mapping.alignment import AlignmentError, read_anchors, similarity_2d, warp_by_anchors
 from mapping.bundle import load_bundle
 from mapping.frames import FootageError, open_footage
-from synth.building import build_building
 from synth.footage import cached_walk
+
+from mapping_truth import surface_distance, write_anchors
 
 CLIP = {"walk": "mapping", "seconds": 40.0, "fps": 2.5, "seed": 3, "width": 480, "height": 360}
 
@@ -30,9 +30,7 @@ def built(clip, tmp_path_factory):
     """A map built from the drifting device poses and anchors taken from ground truth every 4 s."""
     work = tmp_path_factory.mktemp("map")
     truth = read_tum(clip / "groundtruth.txt")
-    frames = np.arange(0, len(truth), int(4 * CLIP["fps"]))
-    rows = [f"{f},{truth.poses[f, 0, 3]:.4f},{truth.poses[f, 1, 3]:.4f}" for f in frames]
-    (work / "anchors.csv").write_text("frame,x,y\n" + "\n".join(rows) + "\n")
+    write_anchors(truth, int(4 * CLIP["fps"]), work / "anchors.csv")
     code = evac(["map", "build", "--footage", str(clip / "frames"), "--camera", str(clip / "camera.yaml"),
                  "--floorplan", str(bundled_path("small")), "--device-poses", str(clip / "device_poses.txt"),
                  "--anchors", str(work / "anchors.csv"), "--out", str(work / "map")])
@@ -48,13 +46,7 @@ def test_keyframes_and_points_match_ground_truth(built, small_plan):
     assert found.all() and bundle.num_keyframes >= 8
     translation, rotation = pose_errors(bundle.keyframe_poses, true_poses)
     assert np.median(translation) < 0.05 and np.median(rotation) < 1.0
-    building = build_building(small_plan)
-    scene = o3d.t.geometry.RaycastingScene()
-    mesh = o3d.t.geometry.TriangleMesh()
-    mesh.vertex.positions = o3d.core.Tensor(building.vertices)
-    mesh.triangle.indices = o3d.core.Tensor(building.triangles)
-    scene.add_triangles(mesh)
-    distance = scene.compute_distance(o3d.core.Tensor(bundle.points_xyz.astype(np.float32))).numpy()
+    distance = surface_distance(small_plan, bundle.points_xyz)
     assert bundle.num_points > 1000 and np.median(distance) < 0.05
     assert bundle.stats["mean_reprojection_px"] < 1.5 and len(bundle.covisibility) > 0
     assert (work / "map" / "overview.png").stat().st_size > 10_000

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import open3d as o3d
 import pytest
 
 from evac.cli import main as evac
@@ -12,8 +11,9 @@ from floorplan.bundled import path as bundled_path
 from mapping.bundle import load_bundle
 from mapping.alignment import consistent_anchors
 from mapping.sfm import position_outliers
-from synth.building import build_building
 from synth.footage import cached_walk
+
+from mapping_truth import surface_distance, write_anchors
 
 CLIP = {"walk": "mapping", "seconds": 30.0, "fps": 5.0, "seed": 3, "width": 480, "height": 360}
 
@@ -24,9 +24,7 @@ def sfm_map(tmp_path_factory):
     clip = cached_walk(bundled_path("small"), progress=False, **CLIP)
     work = tmp_path_factory.mktemp("sfm")
     truth = read_tum(clip / "groundtruth.txt")
-    frames = np.arange(0, len(truth), int(3 * CLIP["fps"]))
-    rows = [f"{f},{truth.poses[f, 0, 3]:.4f},{truth.poses[f, 1, 3]:.4f}" for f in frames]
-    (work / "anchors.csv").write_text("frame,x,y\n" + "\n".join(rows) + "\n")
+    write_anchors(truth, int(3 * CLIP["fps"]), work / "anchors.csv")
     code = evac(["map", "build", "--footage", str(clip / "frames"), "--camera", str(clip / "camera.yaml"),
                  "--floorplan", str(bundled_path("small")), "--anchors", str(work / "anchors.csv"),
                  "--out", str(work / "map")])
@@ -45,13 +43,7 @@ def test_sfm_registers_one_model_and_aligns(sfm_map, small_plan):
     assert found.all()
     translation, rotation = pose_errors(bundle.keyframe_poses, true_poses)
     assert np.median(translation) < 0.08 and np.median(rotation) < 3.0  # measured 6.0 cm, 1.5 deg
-    building = build_building(small_plan)
-    scene = o3d.t.geometry.RaycastingScene()
-    mesh = o3d.t.geometry.TriangleMesh()
-    mesh.vertex.positions = o3d.core.Tensor(building.vertices)
-    mesh.triangle.indices = o3d.core.Tensor(building.triangles)
-    scene.add_triangles(mesh)
-    distance = scene.compute_distance(o3d.core.Tensor(bundle.points_xyz.astype(np.float32))).numpy()
+    distance = surface_distance(small_plan, bundle.points_xyz)
     assert bundle.num_points > 1000 and np.median(distance) < 0.10  # measured 6.2 cm
     assert bundle.alignment["method"].startswith("anchor-warp")
 
