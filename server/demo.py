@@ -42,7 +42,9 @@ class ServerDemoConfig:
         frame_rate_hz: frames per second per headset.
         pose_rate_hz: poses per second per crowd member.
         workers: localization workers.
-        map_seconds: length of the mapping walk the sample map is built from.
+        map_seconds: length of the mapping walk the sample map is built from (None: the whole tour,
+            which the localizer needs: a shorter walk leaves corridors mapped one way only).
+        map_fps: frame rate of that walk.
     """
 
     floor: str = "small"
@@ -53,7 +55,8 @@ class ServerDemoConfig:
     frame_rate_hz: float = 5.0
     pose_rate_hz: float = 5.0
     workers: int = 2
-    map_seconds: float | None = 60.0
+    map_seconds: float | None = None
+    map_fps: float = 2.5
 
 
 @dataclass
@@ -71,7 +74,7 @@ def frame_sources(floorplan_yaml: Path, config: ServerDemoConfig) -> FrameSource
         from server.samplemap import sample_map
         from synth.footage import cached_walk
 
-        map_dir = sample_map(floorplan_yaml, seconds=config.map_seconds)
+        map_dir = sample_map(floorplan_yaml, seconds=config.map_seconds, fps=config.map_fps)
         footage = [cached_walk(floorplan_yaml, walk="query", seconds=config.seconds + 5.0, fps=QUERY_FPS,
                                seed=100 + i) for i in range(config.headsets)]
     except (EvacError, ImportError) as err:
