@@ -69,3 +69,50 @@ def relocalization_candidates(bow: BowVector, world: LocalizationMap, *,
     chosen = set(ranked)
     others = [int(kf) for kf in found.keyframes[np.argsort(-found.scores, kind="stable")] if int(kf) not in chosen]
     return np.array(ranked + others[:config.fallback], dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class VoteConfig:
+    """The second candidate search, by descriptor votes (when no BoW candidate verifies).
+
+    Attributes:
+        candidates: keyframes returned at most.
+        max_distance: Hamming distance of a query descriptor's nearest map point to count as a vote.
+        ratio: nearest / second-nearest distance cap (an ambiguous descriptor votes for nothing).
+        probes: inverted lists of the descriptor index searched per query descriptor.
+        min_points: as :attr:`CandidateConfig.min_points`.
+    """
+
+    candidates: int = 2
+    max_distance: int = 50
+    ratio: float = 0.8
+    probes: int = 4
+    min_points: int = 50
+
+
+def descriptor_vote_candidates(descriptors: np.ndarray, world: LocalizationMap, *, exclude: np.ndarray,
+                               config: VoteConfig = VoteConfig()) -> np.ndarray:
+    """Keyframes observing most of the map points nearest to the query's descriptors.
+
+    One approximate Hamming search of every query descriptor over all matched map points; each
+    distinct, close enough and unambiguous nearest point votes for every keyframe observing it. Finds
+    the right keyframe where quantisation breaks the BoW vote (blur and noise move descriptors across
+    word boundaries, so the keyframe that saw the view shares few words with it).
+
+    Arguments:
+        descriptors: (n, 32) uint8 query descriptors.
+        exclude: keyframes already tried.
+
+    Returns:
+        (c,) keyframe ids by decreasing votes, at most ``config.candidates``.
+    """
+    if len(descriptors) == 0 or world.keyframe_point_counts.max(initial=0) == 0:
+        return np.zeros(0, dtype=np.int64)
+    index, indexed_points = world.descriptor_index()
+    index.nprobe = config.probes
+    distances, rows = index.search(np.ascontiguousarray(descriptors, dtype=np.uint8), 2)
+    nearest, second = distances[:, 0], np.where(rows[:, 1] >= 0, distances[:, 1], np.iinfo(np.int32).max)
+    voting = (rows[:, 0] >= 0) & (nearest <= config.max_distance) & (nearest < config.ratio * second)
+    keyframes, _ = world.observing_keyframes(np.unique(indexed_points[rows[voting, 0]]))
+    keep = (world.keyframe_point_counts[keyframes] >= config.min_points) & ~np.isin(keyframes, exclude)
+    return keyframes[keep][:config.candidates]

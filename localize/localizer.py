@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from evac.camera import Camera
-from localize.candidates import CandidateConfig, relocalization_candidates
+from localize.candidates import CandidateConfig, VoteConfig, descriptor_vote_candidates, relocalization_candidates
 from localize.errors import LocalizeError
 from localize.mapview import LocalizationMap
 from localize.matching import (BowMatchConfig, Matches, ProjectionConfig, QueryFrame, match_by_bow,
@@ -47,6 +47,7 @@ class LocalizerConfig:
         min_parallax_deg: map points triangulated from rays spanning less are not matched (on the
             synthetic school rooms: median error 8 cm and p90 36 cm below 3 deg, 0.8 cm above 15 deg).
         candidates: candidate keyframe search.
+        vote: the second candidate search when none of the first's verifies (None: none).
         bow_matching: BoW-guided matching.
         bow_covisible: covisible keyframes matched along with each candidate (0: the candidate alone,
             as ORB-SLAM; more finds more correspondences in sparse maps).
@@ -72,6 +73,9 @@ class LocalizerConfig:
         dense_min_spread: the least spatial support on dense frames (twice the features, and the
             looser test: the four poses 0.7-1.6 m off that relocalization found on the blurred walks
             had a support of 34-38, the other 87 (0.41 m off at worst) at least 43).
+        vote_min_spread: the least spatial support of poses from the vote's candidates (weaker retrieval
+            evidence than the BoW groups': on the seven small-floor walks the two vote-found poses 1.1-1.3 m
+            off that passed the other tests had a support of 33 and 40, those the vote added 45-81).
         max_candidates: candidates verified at most per frame.
         covisible: covisible keyframes whose points are projected.
         nearby: keyframes seeing most of the map points in view of the first pose, whose points are
@@ -84,6 +88,7 @@ class LocalizerConfig:
     sparse_features: int = 1000
     min_parallax_deg: float = 3.0
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
+    vote: VoteConfig | None = field(default_factory=VoteConfig)
     bow_matching: BowMatchConfig = field(default_factory=BowMatchConfig)
     bow_covisible: int = 4
     pnp: PnPConfig = field(default_factory=PnPConfig)
@@ -97,6 +102,7 @@ class LocalizerConfig:
     max_position_std_m: float = 0.05
     min_spread: int = 30
     dense_min_spread: int = 40
+    vote_min_spread: int = 45
     max_candidates: int = 8
     covisible: int = 10
     nearby: int = 5
@@ -211,6 +217,8 @@ class Localizer:
         self.dense_orb = (None if config.dense_fast_threshold is None
                           else replace(self.orb, fast_threshold=config.dense_fast_threshold,
                                        nfeatures=config.dense_nfeatures))
+        if config.vote is not None and self.world.keyframe_point_counts.any():
+            self.world.descriptor_index()  # built at load, not on the first frame that needs it
 
     def __getstate__(self) -> dict:
         return {"map_dir": str(self.map_dir), "config": self.config}
@@ -268,7 +276,8 @@ class Localizer:
 
     def relocalize_image(self, image: np.ndarray, frame: QueryFrame, *, timer: StageTimer,
                          dense: QueryFrame | None = None) -> tuple[LocalizationResult, QueryFrame]:
-        """Relocalize an image's frame; if that fails, once more from its dense features.
+        """Relocalize an image's frame; if that fails, once more from its dense features. The descriptor
+        vote runs on the last attempt only (once per image: on the failed frames measured, +14-38 ms median, 42 ms at most).
 
         Arguments:
             dense: the image's dense frame when already extracted.
@@ -276,7 +285,7 @@ class Localizer:
         Returns:
             The result and the frame it came from (the retry's when there was one).
         """
-        result = self.relocalize(frame, timer=timer)
+        result = self.relocalize(frame, timer=timer, vote=frame.dense or self.dense_orb is None)
         if result.success:
             return result, frame
         retry = dense or self.denser_frame(image, frame, timer=timer)
@@ -284,27 +293,47 @@ class Localizer:
             return result, frame
         return self.relocalize(retry, timer=timer), retry
 
-    def relocalize(self, frame: QueryFrame, *, timer: StageTimer) -> LocalizationResult:
-        """Place a query frame from scratch (no pose guess), or report failure."""
+    def relocalize(self, frame: QueryFrame, *, timer: StageTimer, vote: bool = True) -> LocalizationResult:
+        """Place a query frame from scratch (no pose guess), or report failure.
+
+        BoW candidates first; when none verifies and ``vote``, those of the descriptor vote (``config.vote``).
+        """
         config = self.config
         with timer.stage("bow"):
             bow = frame.bow
         with timer.stage("candidates"):
-            candidates = relocalization_candidates(bow, self.world, config=config.candidates)
-        best: PoseHypothesis | None = None
-        for keyframe in candidates[:config.max_candidates].tolist():
-            hypothesis = self.verify_candidate(frame, keyframe, timer=timer)
-            if hypothesis is None or len(hypothesis.matches) < config.min_inliers:
-                continue
-            hypothesis = self.assess(frame, hypothesis, timer=timer)
-            if self.acceptable(hypothesis, frame) and (best is None or len(hypothesis.matches) > len(best.matches)):
-                best = hypothesis
-            if best is not None and len(best.matches) >= config.decisive_inliers:
-                break
+            candidates = relocalization_candidates(bow, self.world, config=config.candidates)[:config.max_candidates]
+        best = self.best_hypothesis(frame, candidates, timer=timer)
+        if best is None and vote and config.vote is not None:
+            with timer.stage("vote"):
+                voted = descriptor_vote_candidates(frame.features.descriptors, self.world, exclude=candidates,
+                                                   config=config.vote)
+            best = self.best_hypothesis(frame, voted, timer=timer, voted=True)
         if best is not None:
             return self.result(best, timer=timer)
         return LocalizationResult(success=False, keyframe=int(candidates[0]) if len(candidates) else None,
                                   timings_ms=dict(timer.stages))
+
+    def best_hypothesis(self, frame: QueryFrame, candidates: np.ndarray, *, timer: StageTimer,
+                        voted: bool = False) -> PoseHypothesis | None:
+        """The acceptable pose with most inliers over the candidates, tried in order until a decisive one.
+
+        Arguments:
+            voted: the candidates came from the descriptor vote (``vote_min_spread`` applies).
+        """
+        config = self.config
+        best: PoseHypothesis | None = None
+        for keyframe in candidates.tolist():
+            hypothesis = self.verify_candidate(frame, keyframe, timer=timer)
+            if hypothesis is None or len(hypothesis.matches) < config.min_inliers:
+                continue
+            hypothesis = self.assess(frame, hypothesis, timer=timer)
+            better = best is None or len(hypothesis.matches) > len(best.matches)
+            if better and self.acceptable(hypothesis, frame, voted=voted):
+                best = hypothesis
+            if best is not None and len(best.matches) >= config.decisive_inliers:
+                break
+        return best
 
     def verify_candidate(self, frame: QueryFrame, keyframe: int, *, timer: StageTimer) -> PoseHypothesis | None:
         """BoW matching (candidate + covisible group), PnP RANSAC + refinement, projection of the covisible keyframes' points, refinement."""
@@ -363,9 +392,15 @@ class Localizer:
         spread = spatial_support(frame.features.xy[matches.features], frame.camera)
         return replace(hypothesis, position_std_m=position_std, spread=spread)
 
-    def acceptable(self, hypothesis: PoseHypothesis, frame: QueryFrame) -> bool:
-        """Enough inliers, spread over the image, and a well-constrained camera centre (after :meth:`assess`)."""
+    def acceptable(self, hypothesis: PoseHypothesis, frame: QueryFrame, *, voted: bool = False) -> bool:
+        """Enough inliers, spread over the image, and a well-constrained camera centre (after :meth:`assess`).
+
+        Arguments:
+            voted: the hypothesis came from a descriptor-vote candidate (``vote_min_spread`` at least).
+        """
         min_spread = self.config.dense_min_spread if frame.dense else self.config.min_spread
+        if voted:
+            min_spread = max(min_spread, self.config.vote_min_spread)
         return (len(hypothesis.matches) >= self.config.min_inliers
                 and hypothesis.spread >= min_spread
                 and hypothesis.position_std_m <= self.config.max_position_std_m)

@@ -11,9 +11,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import faiss
 import numpy as np
 
 from mapping.bundle import MapBundle
+from mapping.features import DESCRIPTOR_BYTES
 from mapping.vocabulary import BowVector
 
 
@@ -58,6 +60,7 @@ class LocalizationMap:
         keyframe_point_counts: (K,) how many map points each keyframe observes.
         point_keyframe_offsets: (P + 1,) CSR offsets into ``point_keyframes``.
         point_keyframes: keyframes observing each point, point after point.
+        descriptor_index_lists: inverted lists of :meth:`descriptor_index` (k-means cells).
     """
 
     bundle: MapBundle
@@ -74,6 +77,9 @@ class LocalizationMap:
     keyframe_point_counts: np.ndarray = field(init=False, repr=False)
     point_keyframe_offsets: np.ndarray = field(init=False, repr=False)
     point_keyframes: np.ndarray = field(init=False, repr=False)
+    descriptor_index_lists: int = 128
+    _descriptor_index: faiss.IndexBinaryIVF | None = field(default=None, init=False, repr=False)
+    _indexed_points: np.ndarray | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         bundle = self.bundle
@@ -127,6 +133,23 @@ class LocalizationMap:
         scores = np.bincount(keyframes, weights=common, minlength=count)
         present = np.flatnonzero(shared)
         return BowQuery(keyframes=present, shared_words=shared[present], scores=scores[present])
+
+    def descriptor_index(self) -> tuple[faiss.IndexBinaryIVF, np.ndarray]:
+        """Approximate Hamming index (faiss ``IndexBinaryIVF``) over the matched map points' descriptors,
+        built on first use (~0.6 s for 52,000 points).
+
+        Returns:
+            (index, point id of each indexed row).
+        """
+        if self._descriptor_index is None:
+            points = np.flatnonzero(self.point_parallax_deg >= self.min_parallax_deg)
+            descriptors = np.ascontiguousarray(self.bundle.point_descriptors[points], dtype=np.uint8)
+            lists = max(1, min(self.descriptor_index_lists, len(points) // 39))  # faiss wants 39 points per list
+            index = faiss.IndexBinaryIVF(faiss.IndexBinaryFlat(8 * DESCRIPTOR_BYTES), 8 * DESCRIPTOR_BYTES, lists)
+            index.train(descriptors)
+            index.add(descriptors)
+            self._descriptor_index, self._indexed_points = index, points
+        return self._descriptor_index, self._indexed_points
 
     def best_covisible(self, keyframe: int, *, count: int = 10) -> np.ndarray:
         """The ``count`` keyframes sharing most map points with ``keyframe`` (best first)."""

@@ -9,13 +9,17 @@ So the poses and every correct correspondence are known exactly.
 from __future__ import annotations
 
 import pickle
+from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from evac.camera import Camera
 from evac.trajectory import pose_errors
+import localize.localizer as localizer_module
+from localize.candidates import VoteConfig, descriptor_vote_candidates
 from localize.localizer import Localizer
 from localize.matching import QueryFrame, match_by_bow
 from localize.timing import StageTimer
@@ -235,3 +239,31 @@ def test_point_parallax_is_the_widest_angle_between_observing_rays(hall, localiz
         assert world.point_parallax_deg[point] == pytest.approx(widest, abs=0.01)
     narrow = world.point_parallax_deg < localizer.config.min_parallax_deg
     assert not world.feature_mapped[np.isin(bundle.feature_point, np.flatnonzero(narrow))].any()
+
+
+def test_descriptor_vote_ranks_the_keyframe_that_saw_the_view_first(hall, localizer):
+    bundle, points, descriptors, angles = hall
+    truth = camera_pose(*QUERY_POSES[3])
+    features, true_point = observe(truth, points, descriptors, angles, np.random.default_rng(4))
+    map_point_of = np.full(len(points), -1)
+    map_point_of[cKDTree(points).query(bundle.points_xyz)[1]] = np.arange(bundle.num_points)
+    seen = map_point_of[true_point[true_point >= 0]]
+    seen = seen[seen >= 0]
+    nearest, _ = localizer.world.observing_keyframes(seen)  # the keyframes sharing most of the view
+    voted = descriptor_vote_candidates(features.descriptors, localizer.world, exclude=np.zeros(0, dtype=np.int64))
+    assert 0 < len(voted) <= VoteConfig().candidates and int(voted[0]) in nearest[:3].tolist()
+    assert int(voted[0]) not in descriptor_vote_candidates(features.descriptors, localizer.world,
+                                                           exclude=voted[:1]).tolist()
+
+
+def test_descriptor_vote_relocalizes_when_the_bow_candidates_miss(hall, localizer, monkeypatch):
+    _, points, descriptors, angles = hall
+    truth = camera_pose(*QUERY_POSES[4])
+    features, _ = observe(truth, points, descriptors, angles, np.random.default_rng(5))
+    monkeypatch.setattr(localizer_module, "relocalization_candidates", lambda *args, **kwargs: np.zeros(0, np.int64))
+    result = localizer.relocalize(query(localizer, features), timer=StageTimer())
+    assert result.success and "vote" in result.timings_ms
+    translation, rotation = errors(result.pose, truth)
+    assert translation < 0.05 and rotation < 0.3
+    without = Localizer(localizer.map_dir, config=replace(localizer.config, vote=None), bundle=localizer.world.bundle)
+    assert not without.relocalize(query(without, features), timer=StageTimer()).success
