@@ -277,7 +277,8 @@ class Localizer:
     def relocalize_image(self, image: np.ndarray, frame: QueryFrame, *, timer: StageTimer,
                          dense: QueryFrame | None = None) -> tuple[LocalizationResult, QueryFrame]:
         """Relocalize an image's frame; if that fails, once more from its dense features. The descriptor
-        vote runs on the last attempt only (once per image: on the failed frames measured, +14-38 ms median, 42 ms at most).
+        vote runs on the last attempt only (once per image: on the failed frames measured, +14-38 ms
+        median, 42 ms at most).
 
         Arguments:
             dense: the image's dense frame when already extracted.
