@@ -14,18 +14,18 @@ import importlib
 import os
 import sys
 
-from evac.errors import EvacError
+from evac.core.errors import EvacError
 
 COMMANDS: dict[str, tuple[str, ...]] = {
-    "demo": ("evac.demo",),
-    "route": ("routing.commands",),
-    "bench": ("routing.commands", "synth.commands"),
-    "map": ("mapping.commands",),
-    "localize": ("localize.commands",),
-    "simulate": ("sim.commands",),
-    "serve": ("server.commands",),
-    "replay": ("server.commands",),
-    "synth": ("synth.commands",),
+    "demo": ("evac.harness.commands",),
+    "route": ("evac.routing.commands",),
+    "bench": ("evac.routing.commands", "evac.synth.commands"),
+    "map": ("evac.mapping.commands",),
+    "localize": ("evac.localize.commands",),
+    "simulate": ("evac.sim.commands",),
+    "serve": ("evac.server.commands",),
+    "replay": ("evac.harness.commands",),
+    "synth": ("evac.synth.commands",),
 }
 """Each subcommand and the modules that register it (and its children, for ``bench``)."""
 
@@ -39,20 +39,6 @@ def command_modules(argv: list[str]) -> list[str]:
     named = next((arg for arg in argv if not arg.startswith("-")), None)
     wanted = COMMANDS.get(named or "") or tuple(m for modules in COMMANDS.values() for m in modules)
     return list(dict.fromkeys(wanted))
-
-
-def subcommand_group(subparsers: argparse._SubParsersAction, name: str, *,
-                     help: str) -> argparse._SubParsersAction:
-    """The subparsers of a parent command such as ``bench``, created on first use.
-
-    Lets several packages add e.g. ``evac bench routing`` and ``evac bench localize``.
-    """
-    if name not in subparsers.choices:
-        group = subparsers.add_parser(name, help=help, description=help)
-        children = group.add_subparsers(dest=f"{name}_command", metavar="TARGET")
-        children.required = True
-        group.set_defaults(_children=children)
-    return subparsers.choices[name].get_default("_children")
 
 
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:

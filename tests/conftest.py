@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-import floorplan
-from floorplan.bundled import path as bundled_path
+from evac import floorplan
+from evac.floorplan.bundled import path as bundled_path
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 PAPER_MAP = SHARED / "floorplans" / "paper_school" / "map.yaml"

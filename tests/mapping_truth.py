@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 
-from evac.trajectory import Trajectory
-from floorplan import Floorplan
-from synth.building import build_building
+from evac.core.trajectory import Trajectory
+from evac.floorplan import Floorplan
+from evac.synth.building import build_building
 
 
 def write_anchors(truth: Trajectory, every: int, path: Path) -> Path:

@@ -19,8 +19,8 @@ def test_commands_table_matches_what_the_modules_register():
 
 
 def test_only_the_named_commands_modules_are_imported():
-    assert cli.command_modules(["route", "x.yaml"]) == ["routing.commands"]
-    assert cli.command_modules(["bench", "routing"]) == ["routing.commands", "synth.commands"]
+    assert cli.command_modules(["route", "x.yaml"]) == ["evac.routing.commands"]
+    assert cli.command_modules(["bench", "routing"]) == ["evac.routing.commands", "evac.synth.commands"]
     assert set(cli.command_modules(["--help"])) == {m for ms in cli.COMMANDS.values() for m in ms}
 
 

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from density import DensityMap, density_grid, people_per_m2
-from density.splat import splat_counts
-from floorplan.model import Floorplan, Region
+from evac.density import DensityMap, density_grid, people_per_m2
+from evac.density.splat import splat_counts
+from evac.floorplan.model import Floorplan, Region
 
 
 def open_room(*, size_m: float = 20.0, resolution: float = 1.0) -> Floorplan:

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import yaml
 
-import floorplan
-from floorplan.bundled import DESIGNS, DATA_DIR, write_all
-from floorplan.model import FloorplanError
+from evac import floorplan
+from evac.floorplan.bundled import DESIGNS, DATA_DIR, write_all
+from evac.floorplan.model import FloorplanError
 
 
 def test_paper_map_exits_match_the_authors_goal_cells(paper_plan):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from evac.camera import Camera, write_camera
+from evac.core.camera import Camera, write_camera
 from evac.cli import main
 
 

@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from evac.cache import cache_dir
-from evac.camera import read_camera
-from evac.trajectory import Trajectory, pose_errors, read_tum
-from floorplan.bundled import path as bundled_path
-from localize.evaluate import evaluate
-from localize.localizer import Localizer
-from localize.timing import StageTimer
-from localize.tracker import Tracker
+from evac.core.cache import cache_dir
+from evac.core.camera import read_camera
+from evac.core.trajectory import Trajectory, pose_errors, read_tum
+from evac.floorplan.bundled import path as bundled_path
+from evac.localize.evaluate import evaluate
+from evac.localize.localizer import Localizer
+from evac.localize.timing import StageTimer
+from evac.localize.tracker import Tracker
 
 pytestmark = pytest.mark.slow
 
@@ -28,10 +28,9 @@ MAPPING_CLIP = {"walk": "mapping", "seconds": 40.0, "fps": 2.5, "seed": 3, "scen
 
 def make_scene():
     """(localizer, renderer, mapping ground truth, camera); the map is cached between runs."""
-    from mapping.build import BuildConfig, main as build_map
-    from synth import Renderer, build_building, cached_walk
-    import floorplan
-
+    from evac.mapping.build import BuildConfig, main as build_map
+    from evac.synth import Renderer, build_building, cached_walk
+    from evac import floorplan
     footage = cached_walk(bundled_path("small"), progress=False, **MAPPING_CLIP)
     map_dir = cache_dir("test-maps") / f"{footage.name}-known-poses"
     if not (map_dir / "manifest.json").is_file():
@@ -109,8 +108,8 @@ def test_tracker_follows_the_mapping_clip_views(scene):
 
 def smeared_view(renderer, pose: np.ndarray, *, turn_deg: float, samples: int = 12) -> np.ndarray:
     """A head-turn motion-blurred, noisy view: renders over ``turn_deg`` of yaw about ``pose`` averaged."""
-    from synth.effects import sensor_noise
-    from synth.renderer import to_bgr8
+    from evac.synth.effects import sensor_noise
+    from evac.synth.renderer import to_bgr8
 
     views = []
     for angle in np.linspace(-turn_deg / 2, turn_deg / 2, samples):
@@ -137,9 +136,8 @@ def test_tracker_keeps_a_motion_blurred_frame_with_its_prior(scene):
 
 def test_frames_from_elsewhere_are_rejected(scene):
     localizer, _, truth, camera = scene
-    from synth import Renderer, build_building
-    import floorplan
-
+    from evac.synth import Renderer, build_building
+    from evac import floorplan
     rng = np.random.default_rng(0)
     other = Renderer(build_building(floorplan.load(bundled_path("small")), seed=17), camera, seed=17)
     repainted = other.render(truth.poses[len(truth) // 2]).image  # same walls, another building's surfaces
@@ -159,8 +157,8 @@ on the spot at its start (no parallax, so no map points); the whole mapping walk
 
 
 def localize_walk(localizer: Localizer, footage, *, mode) -> dict:
-    from localize.run import localize_footage
-    from mapping.frames import open_footage
+    from evac.localize.run import localize_footage
+    from evac.mapping.frames import open_footage
 
     run = localize_footage(localizer, open_footage(footage / "frames"), read_camera(footage / "camera.yaml"),
                            mode=mode, progress=False)
@@ -169,8 +167,8 @@ def localize_walk(localizer: Localizer, footage, *, mode) -> dict:
 
 
 def test_held_out_query_walk_meets_the_accuracy_targets(scene):
-    from localize.run import LocalizeMode
-    from synth import cached_walk
+    from evac.localize.run import LocalizeMode
+    from evac.synth import cached_walk
 
     localizer = scene[0]
     footage = cached_walk(bundled_path("small"), progress=False, **QUERY_WALK)

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from evac.camera import Camera
-from evac.trajectory import Trajectory, pose_errors
-from localize.alignment import AlignmentConfig, DeviceFrameAlignment, Similarity, fit_alignment, umeyama
-from localize.errors import AlignmentError, LocalizeError
-from localize.evaluate import evaluate
-from localize.pose import PnPConfig, estimate_pose, pose_uncertainty, project, refine_pose, spatial_support
+from evac.core.camera import Camera
+from evac.core.trajectory import Trajectory, pose_errors
+from evac.localize.alignment import AlignmentConfig, DeviceFrameAlignment, Similarity, fit_alignment, umeyama
+from evac.localize.errors import AlignmentError, LocalizeError
+from evac.localize.evaluate import evaluate
+from evac.localize.pose import PnPConfig, estimate_pose, pose_uncertainty, project, refine_pose, spatial_support
 
 CAMERA = Camera.from_hfov(640, 480, 70.0)
 

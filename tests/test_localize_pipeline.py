@@ -16,18 +16,18 @@ import pytest
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from evac.camera import Camera
-from evac.trajectory import pose_errors
-import localize.localizer as localizer_module
-from localize.candidates import VoteConfig, descriptor_vote_candidates
-from localize.localizer import Localizer
-from localize.matching import QueryFrame, match_by_bow
-from localize.timing import StageTimer
-from localize.tracker import Tracker, TrackingState
-from mapping.bundle import MapBundle, save_bundle
-from mapping.features import Features, OrbConfig
-from mapping.points import covisibility_edges, representative_descriptors, viewing_geometry
-from mapping.vocabulary import Vocabulary
+from evac.core.camera import Camera
+from evac.core.trajectory import pose_errors
+import evac.localize.localizer as localizer_module
+from evac.localize.candidates import VoteConfig, descriptor_vote_candidates
+from evac.localize.localizer import Localizer
+from evac.localize.matching import QueryFrame, match_by_bow
+from evac.localize.timing import StageTimer
+from evac.localize.tracker import Tracker, TrackingState
+from evac.mapping.bundle import MapBundle, save_bundle
+from evac.mapping.features import Features, OrbConfig
+from evac.mapping.points import covisibility_edges, representative_descriptors, viewing_geometry
+from evac.mapping.vocabulary import Vocabulary
 
 CAMERA = Camera.from_hfov(640, 480, 70.0)
 ORB = OrbConfig()

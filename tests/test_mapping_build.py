@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from evac.cli import main as evac
-from evac.trajectory import pose_errors, read_tum
-from floorplan.bundled import path as bundled_path
-from mapping.alignment import AlignmentError, read_anchors, similarity_2d, warp_by_anchors
-from mapping.bundle import load_bundle
-from mapping.frames import FootageError, open_footage
-from synth.footage import cached_walk
+from evac.core.trajectory import pose_errors, read_tum
+from evac.floorplan.bundled import path as bundled_path
+from evac.mapping.alignment import AlignmentError, read_anchors, similarity_2d, warp_by_anchors
+from evac.mapping.bundle import load_bundle
+from evac.mapping.frames import FootageError, open_footage
+from evac.synth.footage import cached_walk
 
 from mapping_truth import surface_distance, write_anchors
 

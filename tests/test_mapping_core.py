@@ -8,11 +8,11 @@ import cv2
 import numpy as np
 import pytest
 
-from evac.camera import Camera
-from mapping.bundle import MapBundle, MapBundleError, load_bundle, read_manifest, save_bundle
-from mapping.features import FeatureError, MatchConfig, OrbConfig, extract, hamming, hamming_pairs, match
-from mapping.points import covisibility_edges, representative_descriptors, viewing_geometry
-from mapping.vocabulary import KeyframeDatabase, Vocabulary
+from evac.core.camera import Camera
+from evac.mapping.bundle import MapBundle, MapBundleError, load_bundle, read_manifest, save_bundle
+from evac.mapping.features import FeatureError, MatchConfig, OrbConfig, extract, hamming, hamming_pairs, match
+from evac.mapping.points import covisibility_edges, representative_descriptors, viewing_geometry
+from evac.mapping.vocabulary import KeyframeDatabase, Vocabulary
 
 
 def _texture(shape=(480, 640), seed=0) -> np.ndarray:

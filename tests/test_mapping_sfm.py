@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from evac.cli import main as evac
-from evac.trajectory import pose_errors, read_tum
-from floorplan.bundled import path as bundled_path
-from mapping.bundle import load_bundle
-from mapping.alignment import consistent_anchors
-from mapping.sfm import position_outliers
-from synth.footage import cached_walk
+from evac.core.trajectory import pose_errors, read_tum
+from evac.floorplan.bundled import path as bundled_path
+from evac.mapping.bundle import load_bundle
+from evac.mapping.alignment import consistent_anchors
+from evac.mapping.sfm import position_outliers
+from evac.synth.footage import cached_walk
 
 from mapping_truth import surface_distance, write_anchors
 

@@ -8,14 +8,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.sparse import csgraph
 
-from density import density_grid, people_per_m2
-from density.sightline import line_is_clear
-from floorplan.model import Floorplan, Region
-from routing import (Algorithm, ExitHysteresis, Planner, build_graph, compute_field, exit_fields,
+from evac.density import density_grid, people_per_m2
+from evac.density.sightline import line_is_clear
+from evac.floorplan.model import Floorplan, Region
+from evac.routing import (Algorithm, ExitHysteresis, Planner, build_graph, compute_field, exit_fields,
                      route_of, sticky_plans)
-from routing.eta import WalkingModel, walk_eta_s
-from routing.planners import octile_m
-from routing.route import route_crowd
+from evac.routing.eta import WalkingModel, walk_eta_s
+from evac.routing.planners import octile_m
+from evac.routing.route import route_crowd
 
 
 def cell_region(plan_shape: tuple[int, int], resolution: float, row: int, col: int, name: str) -> Region:

@@ -8,11 +8,12 @@ import json
 import numpy as np
 import pytest
 
-from evac.cli import main, subcommand_group
-from floorplan.bundled import path as bundled_path
-from routing import build_graph
-from routing.planners import Algorithm
-from routing.workers import Mode, WorkerPool
+from evac.cli import main
+from evac.core.arguments import subcommand_group
+from evac.floorplan.bundled import path as bundled_path
+from evac.routing import build_graph
+from evac.routing.planners import Algorithm
+from evac.routing.workers import Mode, WorkerPool
 
 SMALL = str(bundled_path("small"))
 

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from websockets.asyncio.client import connect
 
-from evac.camera import read_camera
-from evac.trajectory import quaternion_xyzw, read_tum
-from floorplan.io import load
-from server.config import ServerConfig
-from server.launch import BackgroundServer, build_service
+from evac.core.camera import read_camera
+from evac.core.trajectory import quaternion_xyzw, read_tum
+from evac.floorplan.io import load
+from evac.server.config import ServerConfig
+from evac.server.launch import BackgroundServer, build_service
 from test_server_support import oracle_server, query_footage, register, small_yaml  # noqa: F401 (fixtures)
 
 DELAY_S = 0.15

@@ -6,13 +6,13 @@ import threading
 
 import pytest
 
-from evac.cache import cache_dir
-from floorplan.bundled import path as bundled_path
-from server.config import ServerConfig
-from server.crowd import pose_walks
-from server.launch import BackgroundServer, build_service
-from server.replay import ReplayConfig, replay
-from server.screenshot import BrowserError, chromium_path, dashboard_screenshot
+from evac.core.cache import cache_dir
+from evac.floorplan.bundled import path as bundled_path
+from evac.server.config import ServerConfig
+from evac.harness.crowd import pose_walks
+from evac.server.launch import BackgroundServer, build_service
+from evac.harness.replay import ReplayConfig, replay
+from evac.harness.screenshot import BrowserError, chromium_path, dashboard_screenshot
 
 CLIENTS = 12
 

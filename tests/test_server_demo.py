@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-import server.samplemap
-from evac.errors import EvacError
-from server.demo import ServerDemoConfig, run_server_demo
+from evac.harness import samplemap
+from evac.core.errors import EvacError
+from evac.harness.live import ServerDemoConfig, run_server_demo
 
 
 @pytest.mark.slow
@@ -14,7 +14,7 @@ def test_demo_without_a_map_runs_the_pose_only_part_and_says_why(tmp_path, monke
     def no_map(*args, **kwargs):
         raise EvacError("mapping is not available here")
 
-    monkeypatch.setattr(server.samplemap, "sample_map", no_map)
+    monkeypatch.setattr(samplemap, "sample_map", no_map)
     results = run_server_demo(ServerDemoConfig(out=tmp_path, crowd=20, seconds=4.0, headsets=2))
     printed = capsys.readouterr().out
     assert "frames skipped: no sample map (EvacError: mapping is not available here)" in printed

@@ -7,14 +7,14 @@ import asyncio
 import numpy as np
 import pytest
 
-from density import people_per_m2
-from density.sightline import line_is_clear
-from routing.simplify import simplify_cells
-from routing.eta import walk_eta_s
-from server.errors import OutOfMap
-from server.instructions import route_instructions
-from server.navigator import Navigator
-from server.routetable import UNKNOWN, first_corner, step_times
+from evac.density import people_per_m2
+from evac.density.sightline import line_is_clear
+from evac.routing.simplify import simplify_cells
+from evac.routing.eta import walk_eta_s
+from evac.server.errors import OutOfMap
+from evac.server.instructions import route_instructions
+from evac.server.navigator import Navigator
+from evac.server.routetable import UNKNOWN, first_corner, step_times
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from server.errors import InvalidInput
-from server.poses import Pose, heading_deg, pose_from_api, pose_to_api
+from evac.server.errors import InvalidInput
+from evac.server.poses import Pose, heading_deg, pose_from_api, pose_to_api
 
 
 @pytest.mark.parametrize("seed", range(20))

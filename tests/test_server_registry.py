@@ -6,8 +6,8 @@ import time
 
 import pytest
 
-from server.errors import Unauthorized
-from server.registry import Registry
+from evac.server.errors import Unauthorized
+from evac.server.registry import Registry
 
 
 def test_frame_clients_spread_over_the_workers_whatever_the_pose_clients():

@@ -7,10 +7,10 @@ import json
 import pytest
 
 from evac.cli import main
-from server.config import ServerConfig
-from server.crowd import pose_walks
-from server.launch import BackgroundServer, build_service, free_port
-from server.replay import ReplayConfig, replay
+from evac.server.config import ServerConfig
+from evac.harness.crowd import pose_walks
+from evac.server.launch import BackgroundServer, build_service, free_port
+from evac.harness.replay import ReplayConfig, replay
 from test_server_support import oracle_server, query_footage, small_yaml  # noqa: F401 (fixtures)
 
 
@@ -83,8 +83,8 @@ def test_serve_cli_refuses_a_map_that_is_not_a_bundle(small_yaml, tmp_path, caps
 
 
 def test_crowd_walks_stay_on_the_walkable_floor(walks, small_yaml):
-    from evac.trajectory import read_tum
-    from floorplan.io import load
+    from evac.core.trajectory import read_tum
+    from evac.floorplan.io import load
 
     plan = load(small_yaml)
     for folder in walks:

@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from evac.camera import Camera
-from evac.trajectory import read_tum
-from floorplan.bundled import path as bundled_path
-from server.config import ServerConfig
-from server.launch import BackgroundServer, build_service
-from server.localization import Localized
+from evac.core.camera import Camera
+from evac.core.trajectory import read_tum
+from evac.floorplan.bundled import path as bundled_path
+from evac.server.config import ServerConfig
+from evac.server.launch import BackgroundServer, build_service
+from evac.server.localization import Localized
 
 FOOTAGE_SECONDS = 3.0
 FOOTAGE_FPS = 5.0
@@ -75,7 +75,7 @@ def small_yaml() -> Path:
 @pytest.fixture(scope="session")
 def query_footage(small_yaml) -> Path:
     """A short rendered query walk of the small floor (cached by synth)."""
-    from synth.footage import cached_walk
+    from evac.synth.footage import cached_walk
 
     return cached_walk(small_yaml, walk="query", seconds=FOOTAGE_SECONDS, fps=FOOTAGE_FPS, seed=11, progress=False)
 

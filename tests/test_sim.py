@@ -9,16 +9,16 @@ import pytest
 from scipy.spatial import cKDTree
 
 from evac.cli import main
-from floorplan.bundled import path as bundled_path
-from floorplan.model import Floorplan, Region
-from routing.grid import build_graph
-from sim.crowd import CrowdConfig, CrowdSim
-from sim.experiment import free_walk_s, mean_ci, remaining_curve
-from sim.gait import SlipGait, Weidmann
-from sim.network import build_network, quickest_egress_s
-from sim.spawn import SpawnError, candidate_positions, sample_starts
-from sim.strategies import StrategyError, make_strategy
-from sim.walls import WallMap
+from evac.floorplan.bundled import path as bundled_path
+from evac.floorplan.model import Floorplan, Region
+from evac.routing.grid import build_graph
+from evac.sim.crowd import CrowdConfig, CrowdSim
+from evac.sim.experiment import free_walk_s, mean_ci, remaining_curve
+from evac.sim.gait import SlipGait, Weidmann
+from evac.sim.network import build_network, quickest_egress_s
+from evac.sim.spawn import SpawnError, candidate_positions, sample_starts
+from evac.sim.strategies import StrategyError, make_strategy
+from evac.sim.walls import WallMap
 
 SUMMARY_KEYS = {"floorplan", "strategy", "engine", "agents", "trials", "egress_s", "mean_egress_s", "ci98_s",
                 "wall_seconds"}
@@ -198,7 +198,7 @@ def test_missing_floorplan_exits_2(tmp_path, capsys):
 
 def test_tiny_jupedsim_run(small_plan):
     pytest.importorskip("jupedsim")
-    from sim.jps import run_jupedsim
+    from evac.sim.jps import run_jupedsim
 
     graph = build_graph(small_plan)
     starts = sample_starts(small_plan, 12, np.random.default_rng(2))

@@ -7,18 +7,18 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-import floorplan
-from evac.camera import Camera, read_camera
+from evac import floorplan
+from evac.core.camera import Camera, read_camera
 from evac.cli import main
-from evac.trajectory import pose_errors, read_tum
-from floorplan.bundled import path as bundled_path
-from synth import Renderer, WalkKind, build_building, cached_walk, make_walk, read_depth, render_walk
-from synth.bench import gray, orb_matches, verified_matches
-from synth.device import device_trajectory
-from synth.motion import camera_poses
-from synth.route import RoutePlanner
-from synth.building import corridor_rooms
-from synth.walk import PlaceKind, find_places
+from evac.core.trajectory import pose_errors, read_tum
+from evac.floorplan.bundled import path as bundled_path
+from evac.synth import Renderer, WalkKind, build_building, cached_walk, make_walk, read_depth, render_walk
+from evac.synth.bench import gray, orb_matches, verified_matches
+from evac.synth.device import device_trajectory
+from evac.synth.motion import camera_poses
+from evac.synth.route import RoutePlanner
+from evac.synth.building import corridor_rooms
+from evac.synth.walk import PlaceKind, find_places
 
 CAMERA = Camera.from_hfov(640, 480, 65)
 

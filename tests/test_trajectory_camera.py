@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from evac.camera import Camera, CameraError, read_camera, write_camera
-from evac.trajectory import Trajectory, TrajectoryError, pose_errors, read_tum, write_tum
+from evac.core.camera import Camera, CameraError, read_camera, write_camera
+from evac.core.trajectory import Trajectory, TrajectoryError, pose_errors, read_tum, write_tum
 
 
 def _random_poses(n: int, seed: int = 0) -> np.ndarray:

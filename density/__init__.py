@@ -1,8 +1,0 @@
-"""Population density maps: the paper's Gaussian patch kernel, wall-aware, from positions in metres."""
-
-from density.grid import density_grid, kernel_for, node_density, people_per_m2
-from density.kernel import DensityKernel, build_kernel
-from density.live import DensityMap, Report
-
-__all__ = ["DensityKernel", "DensityMap", "Report", "build_kernel", "density_grid", "kernel_for",
-           "node_density", "people_per_m2"]

@@ -1,0 +1,18 @@
+"""Online localizer: frame (+ intrinsics) -> pose on the floorplan; per-device trackers; device-frame alignment.
+
+    from evac.localize import Localizer, Tracker, DeviceFrameAlignment
+    localizer = Localizer("MAPDIR")                  # loads the map bundle once (picklable: reloads by path)
+    result = localizer.localize(image, camera)       # LocalizationResult: success, pose, x, y, heading, ...
+    tracker = Tracker(localizer); tracker.track(image, camera)   # one per device stream
+    alignment = DeviceFrameAlignment(); alignment.add(device_pose, result.pose); alignment.to_floor(device_pose)
+"""
+
+from evac.localize.alignment import AlignmentConfig, DeviceFrameAlignment, Similarity, fit_alignment, umeyama
+from evac.localize.errors import AlignmentError, LocalizeError
+from evac.localize.evaluate import LocalizationReport, evaluate
+from evac.localize.localizer import LocalizationResult, Localizer, LocalizerConfig
+from evac.localize.tracker import Tracker, TrackerConfig, TrackingState
+
+__all__ = ["AlignmentConfig", "AlignmentError", "DeviceFrameAlignment", "LocalizationReport", "LocalizationResult",
+           "LocalizeError", "Localizer", "LocalizerConfig", "Similarity", "Tracker", "TrackerConfig", "TrackingState",
+           "evaluate", "fit_alignment", "umeyama"]

@@ -1,0 +1,416 @@
+"""Single-image localization against a map bundle (ORB-SLAM2 ``Tracking::Relocalization``).
+
+    localizer = Localizer("MAPDIR")
+    result = localizer.localize(image, camera)          # or prior=camera_to_world 4x4
+    if result.success: result.pose, result.x, result.y, result.heading
+
+Pipeline: ORB features -> BoW vector -> relocalization candidates (inverted index, covisibility
+groups) -> per candidate: BoW-guided matching -> PnP RANSAC -> motion-only refinement -> more matches
+by projecting the map points of the candidate and its covisible keyframes -> refinement -> accepted
+at >= ``min_inliers`` inliers; otherwise ``success`` is False and there is no pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from evac.core.camera import Camera
+from evac.localize.candidates import CandidateConfig, VoteConfig, descriptor_vote_candidates, relocalization_candidates
+from evac.localize.errors import LocalizeError
+from evac.localize.mapview import LocalizationMap
+from evac.localize.matching import (BowMatchConfig, Matches, ProjectionConfig, QueryFrame, match_by_bow,
+                               match_by_projection, viewing_keyframes)
+from evac.localize.pose import (CHI2_2DOF_95, PnPConfig, chi2_inliers, estimate_pose, pose_uncertainty, refine_pose,
+                           spatial_support)
+from evac.localize.timing import StageTimer
+from evac.mapping.bundle import MapBundle, load_bundle
+from evac.mapping.features import OrbConfig, extract
+
+
+@dataclass(frozen=True)
+class LocalizerConfig:
+    """Thresholds of single-image localization (ORB-SLAM2's where it has them).
+
+    Attributes:
+        orb: detector settings for query images; None: those the map was built with.
+        dense_fast_threshold: FAST threshold of the dense features (None: never used): motion blur and
+            sensor noise leave few corners above the map's threshold (with the synthetic camera effects, 27-43 % of
+            the query frames gave < 1,000 of the 1,500 features at FAST 12, 0-5 % of clean ones; with the
+            ground-truth pose as prior, the map's points verified none of five such frames from the
+            FAST 12 features, two from FAST 7 and four from FAST 5 with 3,000 features).
+        dense_nfeatures: feature count of the dense features.
+        sparse_features: a frame with fewer features than this is described by the dense features
+            instead; a frame that fails with the normal ones is retried with them.
+        min_parallax_deg: map points triangulated from rays spanning less are not matched (on the
+            synthetic school rooms: median error 8 cm and p90 36 cm below 3 deg, 0.8 cm above 15 deg).
+        candidates: candidate keyframe search.
+        vote: the second candidate search when none of the first's verifies (None: none).
+        bow_matching: BoW-guided matching.
+        bow_covisible: covisible keyframes matched along with each candidate (0: the candidate alone,
+            as ORB-SLAM; more finds more correspondences in sparse maps).
+        pnp: PnP RANSAC and refinement.
+        dense_pnp: the same for frames described by the dense features: a smeared corner's keypoint
+            lands a few pixels off, so RANSAC accepts 8 px and the chi-square test assumes twice the
+            octave's sigma (on five blurred frames whose right candidate gave 22-33 BoW matches and
+            no pose, this verified four 5-11 cm off with 105-112 inliers; 8 px alone two, 4 x chi2 alone none).
+        projection: search by projection of the covisible keyframes' points after the first pose.
+        min_bow_matches: a candidate needs this many BoW matches to try PnP.
+        min_pnp_inliers: and this many inliers after the first refinement.
+        min_inliers: inliers needed to accept a pose.
+        decisive_inliers: an acceptable pose with this many inliers ends the candidate search (ORB-SLAM
+            stops at the first reaching ``min_inliers``); weaker ones are compared with the remaining
+            candidates' and the one with most inliers wins (several keyframes that saw one sign from
+            the corridor agreed on a pose 1.2 m off with 58 inliers; the right keyframe gave 73).
+        max_position_std_m: largest first-order camera-centre uncertainty accepted (a pose resting on a
+            small, nearly planar patch can fit 50+ inliers and still be a metre off; see
+            :func:`localize.pose.pose_uncertainty`).
+        min_spread: least spatial support of the inliers (:func:`localize.pose.spatial_support`, at most
+            5 per cell of an 8 x 6 grid): a pose resting on one sign or poster can pass the inlier count
+            and the uncertainty cap 1.5 m off.
+        dense_min_spread: the least spatial support on dense frames (twice the features, and the
+            looser test: the four poses 0.7-1.6 m off that relocalization found on the blurred walks
+            had a support of 34-38, the other 87 (0.41 m off at worst) at least 43).
+        vote_min_spread: the least spatial support of poses from the vote's candidates (weaker retrieval
+            evidence than the BoW groups': on the seven small-floor walks the two vote-found poses 1.1-1.3 m
+            off that passed the other tests had a support of 33 and 40, those the vote added 45-81).
+        max_candidates: candidates verified at most per frame.
+        covisible: covisible keyframes whose points are projected.
+        nearby: keyframes seeing most of the map points in view of the first pose, whose points are
+            projected too (covisibility misses the keyframes of an area seen from elsewhere).
+    """
+
+    orb: OrbConfig | None = None
+    dense_fast_threshold: int | None = 5
+    dense_nfeatures: int = 3000
+    sparse_features: int = 1000
+    min_parallax_deg: float = 3.0
+    candidates: CandidateConfig = field(default_factory=CandidateConfig)
+    vote: VoteConfig | None = field(default_factory=VoteConfig)
+    bow_matching: BowMatchConfig = field(default_factory=BowMatchConfig)
+    bow_covisible: int = 4
+    pnp: PnPConfig = field(default_factory=PnPConfig)
+    dense_pnp: PnPConfig = field(default_factory=lambda: PnPConfig(ransac_max_error_px=8.0,
+                                                                   chi2_threshold=4.0 * CHI2_2DOF_95))
+    projection: ProjectionConfig = field(default_factory=ProjectionConfig)
+    min_bow_matches: int = 15
+    min_pnp_inliers: int = 10
+    min_inliers: int = 50
+    decisive_inliers: int = 100
+    max_position_std_m: float = 0.05
+    min_spread: int = 30
+    dense_min_spread: int = 40
+    vote_min_spread: int = 45
+    max_candidates: int = 8
+    covisible: int = 10
+    nearby: int = 5
+
+
+@dataclass
+class LocalizationResult:
+    """The outcome for one image.
+
+    Attributes:
+        success: a pose was found and verified.
+        pose: 4x4 camera-to-world in the floorplan frame (None on failure).
+        inliers: supporting 2D-3D correspondences.
+        keyframe: the matched keyframe (None when none was).
+        confidence: in [0, 1]: the inlier count over 2 x ``min_inliers``, capped at 1 (0 on failure).
+        position_std_m: first-order standard deviation of the camera centre (m; inf on failure).
+        timings_ms: milliseconds per stage.
+        matches: the inlier correspondences (query feature, map point); for trackers.
+    """
+
+    success: bool
+    pose: np.ndarray | None = None
+    inliers: int = 0
+    keyframe: int | None = None
+    confidence: float = 0.0
+    position_std_m: float = float("inf")
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    matches: Matches = field(default_factory=Matches.empty, repr=False)
+
+    @property
+    def x(self) -> float | None:
+        """Floor position x (m)."""
+        return None if self.pose is None else float(self.pose[0, 3])
+
+    @property
+    def y(self) -> float | None:
+        """Floor position y (m)."""
+        return None if self.pose is None else float(self.pose[1, 3])
+
+    @property
+    def heading(self) -> float | None:
+        """Direction of the optical axis on the floor, radians counter-clockwise from +x."""
+        return None if self.pose is None else float(np.arctan2(self.pose[1, 2], self.pose[0, 2]))
+
+    def to_json(self) -> dict:
+        """JSON-ready summary (no arrays other than the pose as nested lists)."""
+        return {"success": self.success, "pose": None if self.pose is None else self.pose.tolist(),
+                "x": self.x, "y": self.y, "heading": self.heading, "inliers": self.inliers,
+                "keyframe": self.keyframe, "confidence": self.confidence,
+                "position_std_m": self.position_std_m if self.success else None, "timings_ms": dict(self.timings_ms)}
+
+
+@dataclass
+class PoseHypothesis:
+    """A refined world-to-camera pose with its inlier correspondences (and, once assessed, its
+    uncertainty and spatial support)."""
+
+    cam_from_world: np.ndarray
+    matches: Matches
+    keyframe: int
+    position_std_m: float = float("inf")
+    spread: int = 0
+
+
+def refine_with_matches(frame: QueryFrame, world: LocalizationMap, cam_from_world: np.ndarray, matches: Matches, *,
+                        config: PnPConfig) -> tuple[np.ndarray, Matches]:
+    """Motion-only refinement on a set of matches; returns the pose and the inlier matches."""
+    features = frame.features
+    refined = refine_pose(cam_from_world, features.xy[matches.features], world.bundle.points_xyz[matches.points],
+                          features.octave[matches.features], frame.camera, config=config)
+    return refined.cam_from_world, matches.subset(refined.inliers)
+
+
+def taken_mask(frame: QueryFrame, matches: Matches) -> np.ndarray:
+    """(n,) bool: query features already matched."""
+    taken = np.zeros(len(frame.features), dtype=bool)
+    taken[matches.features] = True
+    return taken
+
+
+def extend_by_projection(frame: QueryFrame, world: LocalizationMap, cam_from_world: np.ndarray, matches: Matches,
+                         keyframes: np.ndarray, *, projection: ProjectionConfig, pnp: PnPConfig
+                         ) -> tuple[np.ndarray, Matches]:
+    """Add matches by projecting the keyframes' unmatched map points, then refine again."""
+    candidates = np.setdiff1d(world.local_points(keyframes), matches.points, assume_unique=True)
+    extra = match_by_projection(frame, world, candidates, cam_from_world, taken=taken_mask(frame, matches),
+                                config=projection)
+    if len(extra) == 0:
+        return cam_from_world, matches
+    return refine_with_matches(frame, world, cam_from_world, matches.merged(extra), config=pnp)
+
+
+class Localizer:
+    """Localizes single images against one map bundle (loaded once).
+
+    Picklable: only the map directory and the configuration travel; the bundle is reloaded
+    where it is unpickled (e.g. in a worker process).
+    """
+
+    def __init__(self, map_dir: str | Path, *, config: LocalizerConfig = LocalizerConfig(),
+                 bundle: MapBundle | None = None):
+        """Arguments:
+            map_dir: the map bundle folder.
+            config: thresholds.
+            bundle: an already loaded bundle of ``map_dir`` (skips reading it again).
+        """
+        self.map_dir = Path(map_dir)
+        self.config = config
+        self.world = LocalizationMap(bundle if bundle is not None else load_bundle(self.map_dir),
+                                     min_parallax_deg=config.min_parallax_deg)
+        self.orb = config.orb or self.world.bundle.orb
+        self.dense_orb = (None if config.dense_fast_threshold is None
+                          else replace(self.orb, fast_threshold=config.dense_fast_threshold,
+                                       nfeatures=config.dense_nfeatures))
+        if config.vote is not None and self.world.keyframe_point_counts.any():
+            self.world.descriptor_index()  # built at load, not on the first frame that needs it
+
+    def __getstate__(self) -> dict:
+        return {"map_dir": str(self.map_dir), "config": self.config}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["map_dir"], config=state["config"])
+
+    def query_frame(self, image: np.ndarray, camera: Camera, *, timer: StageTimer, dense: bool = False) -> QueryFrame:
+        """ORB features of an image (undistorted with ``camera``) quantised with the map's vocabulary.
+
+        Arguments:
+            dense: detect with ``dense_orb`` at once; otherwise only when the map's settings find fewer
+                than ``sparse_features`` (blur, noise).
+        """
+        image = np.asarray(image)
+        if image.ndim < 2 or image.shape[:2] != (camera.height, camera.width):
+            raise LocalizeError(f"image of shape {image.shape[:2]} does not match the camera's "
+                                f"{camera.height}x{camera.width}")
+        with timer.stage("extract"):
+            features = None if dense and self.dense_orb is not None else extract(image, self.orb, camera=camera)
+            sparse = features is None or len(features) < self.config.sparse_features
+            if sparse and self.dense_orb is not None:
+                features = extract(image, self.dense_orb, camera=camera)
+        return QueryFrame.from_features(features, camera, self.world, dense=sparse and self.dense_orb is not None)
+
+    def denser_frame(self, image: np.ndarray, frame: QueryFrame, *, timer: StageTimer) -> QueryFrame | None:
+        """The image's frame with the dense features, or None when ``frame`` has them already (or there are none)."""
+        if frame.dense or self.dense_orb is None:
+            return None
+        return self.query_frame(image, frame.camera, timer=timer, dense=True)
+
+    def localize(self, image: np.ndarray, camera: Camera, *, prior: np.ndarray | None = None) -> LocalizationResult:
+        """Localize one image.
+
+        Arguments:
+            image: (h, w) grey or (h, w, 3) BGR uint8 image, of the camera's size.
+            camera: the image's intrinsics (distortion is removed from the keypoints).
+            prior: optional 4x4 camera-to-world guess; tried first by projecting the map points of the
+                keyframes near it, relocalization follows if that does not verify.
+
+        Returns:
+            The result; ``success`` False (and no pose) when no pose reaches ``min_inliers``.
+        """
+        timer = StageTimer()
+        frame = self.query_frame(image, camera, timer=timer)
+        if prior is not None:
+            result = self.localize_near(frame, np.linalg.inv(np.asarray(prior, dtype=float)), timer=timer)
+            if result.success:
+                return result
+        return self.relocalize_image(image, frame, timer=timer)[0]
+
+    def pnp_config(self, frame: QueryFrame) -> PnPConfig:
+        """The PnP and refinement settings for a frame (looser for dense, i.e. blurred, ones)."""
+        return self.config.dense_pnp if frame.dense else self.config.pnp
+
+    def relocalize_image(self, image: np.ndarray, frame: QueryFrame, *, timer: StageTimer,
+                         dense: QueryFrame | None = None) -> tuple[LocalizationResult, QueryFrame]:
+        """Relocalize an image's frame; if that fails, once more from its dense features. The descriptor
+        vote runs on the last attempt only (once per image: on the failed frames measured, +14-38 ms
+        median, 42 ms at most).
+
+        Arguments:
+            dense: the image's dense frame when already extracted.
+
+        Returns:
+            The result and the frame it came from (the retry's when there was one).
+        """
+        result = self.relocalize(frame, timer=timer, vote=frame.dense or self.dense_orb is None)
+        if result.success:
+            return result, frame
+        retry = dense or self.denser_frame(image, frame, timer=timer)
+        if retry is None:
+            return result, frame
+        return self.relocalize(retry, timer=timer), retry
+
+    def relocalize(self, frame: QueryFrame, *, timer: StageTimer, vote: bool = True) -> LocalizationResult:
+        """Place a query frame from scratch (no pose guess), or report failure.
+
+        BoW candidates first; when none verifies and ``vote``, those of the descriptor vote (``config.vote``).
+        """
+        config = self.config
+        with timer.stage("bow"):
+            bow = frame.bow
+        with timer.stage("candidates"):
+            candidates = relocalization_candidates(bow, self.world, config=config.candidates)[:config.max_candidates]
+        best = self.best_hypothesis(frame, candidates, timer=timer)
+        if best is None and vote and config.vote is not None:
+            with timer.stage("vote"):
+                voted = descriptor_vote_candidates(frame.features.descriptors, self.world, exclude=candidates,
+                                                   config=config.vote)
+            best = self.best_hypothesis(frame, voted, timer=timer, voted=True)
+        if best is not None:
+            return self.result(best, timer=timer)
+        return LocalizationResult(success=False, keyframe=int(candidates[0]) if len(candidates) else None,
+                                  timings_ms=dict(timer.stages))
+
+    def best_hypothesis(self, frame: QueryFrame, candidates: np.ndarray, *, timer: StageTimer,
+                        voted: bool = False) -> PoseHypothesis | None:
+        """The acceptable pose with most inliers over the candidates, tried in order until a decisive one.
+
+        Arguments:
+            voted: the candidates came from the descriptor vote (``vote_min_spread`` applies).
+        """
+        config = self.config
+        best: PoseHypothesis | None = None
+        for keyframe in candidates.tolist():
+            hypothesis = self.verify_candidate(frame, keyframe, timer=timer)
+            if hypothesis is None or len(hypothesis.matches) < config.min_inliers:
+                continue
+            hypothesis = self.assess(frame, hypothesis, timer=timer)
+            better = best is None or len(hypothesis.matches) > len(best.matches)
+            if better and self.acceptable(hypothesis, frame, voted=voted):
+                best = hypothesis
+            if best is not None and len(best.matches) >= config.decisive_inliers:
+                break
+        return best
+
+    def verify_candidate(self, frame: QueryFrame, keyframe: int, *, timer: StageTimer) -> PoseHypothesis | None:
+        """BoW matching (candidate + covisible group), PnP RANSAC + refinement, projection of the covisible keyframes' points, refinement."""
+        config, world, pnp = self.config, self.world, self.pnp_config(frame)
+        group = np.r_[keyframe, world.best_covisible(keyframe, count=config.bow_covisible)]
+        with timer.stage("bow_matching"):
+            matches = match_by_bow(frame, world, group, config=config.bow_matching)
+        if len(matches) < config.min_bow_matches:
+            return None
+        with timer.stage("pnp"):
+            estimate = estimate_pose(frame.features.xy[matches.features], world.bundle.points_xyz[matches.points],
+                                     frame.camera, config=pnp)
+        if estimate is None or estimate.num_inliers < config.min_pnp_inliers:
+            return None
+        pose = estimate.cam_from_world  # already refined on the RANSAC inliers: classify by chi-square
+        matches = matches.subset(chi2_inliers(pose, frame.features.xy[matches.features],
+                                              world.bundle.points_xyz[matches.points],
+                                              frame.features.octave[matches.features], frame.camera, config=pnp))
+        if len(matches) < config.min_pnp_inliers:
+            return None
+        local = np.unique(np.r_[keyframe, world.best_covisible(keyframe, count=config.covisible),
+                                viewing_keyframes(world, pose, frame.camera, count=config.nearby)])
+        with timer.stage("projection"):
+            pose, matches = extend_by_projection(frame, world, pose, matches, local, projection=config.projection,
+                                                 pnp=pnp)
+        return PoseHypothesis(cam_from_world=pose, matches=matches, keyframe=keyframe)
+
+    def localize_near(self, frame: QueryFrame, cam_from_world: np.ndarray, *, timer: StageTimer,
+                      keyframes: int = 3) -> LocalizationResult:
+        """Verify a pose guess: project the points of the keyframes that see its view, refine, count inliers."""
+        world = self.world
+        nearest = viewing_keyframes(world, cam_from_world, frame.camera, count=keyframes)
+        if len(nearest) == 0:
+            return LocalizationResult(success=False, timings_ms=dict(timer.stages))
+        local = np.unique(np.concatenate([nearest] + [world.best_covisible(k, count=self.config.covisible)
+                                                      for k in nearest]))
+        with timer.stage("projection"):
+            pose, matches = extend_by_projection(frame, world, cam_from_world, Matches.empty(), local,
+                                                 projection=self.config.projection, pnp=self.pnp_config(frame))
+        hypothesis = self.assess(frame, PoseHypothesis(cam_from_world=pose, matches=matches, keyframe=int(nearest[0])),
+                                 timer=timer)
+        if not self.acceptable(hypothesis, frame):
+            return LocalizationResult(success=False, keyframe=int(nearest[0]), timings_ms=dict(timer.stages))
+        return self.result(hypothesis, timer=timer)
+
+    def assess(self, frame: QueryFrame, hypothesis: PoseHypothesis, *, timer: StageTimer) -> PoseHypothesis:
+        """The hypothesis with its first-order camera-centre uncertainty and spatial support filled in."""
+        matches = hypothesis.matches
+        if len(matches) < 4:
+            return hypothesis
+        with timer.stage("uncertainty"):
+            position_std, _ = pose_uncertainty(hypothesis.cam_from_world, frame.features.xy[matches.features],
+                                               self.world.bundle.points_xyz[matches.points],
+                                               frame.features.octave[matches.features], frame.camera,
+                                               scale_factor=self.world.scale_factor)
+        spread = spatial_support(frame.features.xy[matches.features], frame.camera)
+        return replace(hypothesis, position_std_m=position_std, spread=spread)
+
+    def acceptable(self, hypothesis: PoseHypothesis, frame: QueryFrame, *, voted: bool = False) -> bool:
+        """Enough inliers, spread over the image, and a well-constrained camera centre (after :meth:`assess`).
+
+        Arguments:
+            voted: the hypothesis came from a descriptor-vote candidate (``vote_min_spread`` at least).
+        """
+        min_spread = self.config.dense_min_spread if frame.dense else self.config.min_spread
+        if voted:
+            min_spread = max(min_spread, self.config.vote_min_spread)
+        return (len(hypothesis.matches) >= self.config.min_inliers
+                and hypothesis.spread >= min_spread
+                and hypothesis.position_std_m <= self.config.max_position_std_m)
+
+    def result(self, hypothesis: PoseHypothesis, *, timer: StageTimer) -> LocalizationResult:
+        """A successful result from a verified hypothesis."""
+        inliers = len(hypothesis.matches)
+        confidence = min(1.0, inliers / (2.0 * self.config.min_inliers))
+        return LocalizationResult(success=True, pose=np.linalg.inv(hypothesis.cam_from_world), inliers=inliers,
+                                  keyframe=hypothesis.keyframe, confidence=confidence,
+                                  position_std_m=hypothesis.position_std_m,
+                                  timings_ms=dict(timer.stages), matches=hypothesis.matches)

@@ -1,0 +1,67 @@
+"""Localize every frame of a footage, frame by frame (relocalize) or as a stream (track)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+from tqdm import tqdm
+
+from evac.core.camera import Camera
+from evac.core.trajectory import Trajectory
+from evac.localize.localizer import Localizer
+from evac.localize.tracker import Tracker
+from evac.mapping.frames import Footage
+
+
+class LocalizeMode(Enum):
+    """How frames are treated."""
+
+    RELOCALIZE = "relocalize"  # every frame on its own
+    TRACK = "track"  # one device's stream: motion model, local map, relocalization when lost
+
+
+@dataclass
+class FootageRun:
+    """What localizing a footage produced.
+
+    Attributes:
+        trajectory: camera-to-world poses of the localized frames (footage timestamps).
+        ms_per_frame: (frames,) processing time per frame, failed ones included.
+        frames: number of frames in the footage.
+    """
+
+    trajectory: Trajectory
+    ms_per_frame: np.ndarray
+    frames: int
+
+
+def localize_footage(localizer: Localizer, footage: Footage, camera: Camera, *,
+                     mode: LocalizeMode = LocalizeMode.RELOCALIZE, progress: bool = True) -> FootageRun:
+    """Localize each frame; time only the localization (not the decoding).
+
+    Arguments:
+        localizer: the map's localizer.
+        footage: the frames.
+        camera: their intrinsics.
+        mode: relocalize every frame, or track the stream.
+        progress: show a tqdm bar on stderr.
+
+    Returns:
+        The localized trajectory and the per-frame timings.
+    """
+    tracker = Tracker(localizer) if mode is LocalizeMode.TRACK else None
+    stamps, poses, times = [], [], []
+    for _, stamp, image in tqdm(footage.frames(), total=len(footage), desc=f"localize ({mode.value})",
+                                unit="frame", disable=not progress):
+        start = time.perf_counter()
+        result = tracker.track(image, camera) if tracker is not None else localizer.localize(image, camera)
+        times.append(1000.0 * (time.perf_counter() - start))
+        if result.success:
+            stamps.append(stamp)
+            poses.append(result.pose)
+    trajectory = Trajectory(timestamps=np.asarray(stamps, dtype=float),
+                            poses=np.stack(poses) if poses else np.zeros((0, 4, 4)))
+    return FootageRun(trajectory=trajectory, ms_per_frame=np.asarray(times), frames=len(footage))

@@ -1,0 +1,218 @@
+"""Per-device tracking of an image stream (ORB-SLAM2 ``Tracking::Track`` without mapping).
+
+Each frame: constant-velocity prediction -> the previous frame's map points projected into a search
+window -> refinement -> local-map tracking (points of the keyframes that see the tracked points and of
+their covisible keyframes) -> refinement. A lost (or, if blurred, weakly tracked) frame is tracked again
+from its dense features and with a looser chi-square test. When that fails, or before the first
+fix, the frame is relocalized from scratch by the :class:`Localizer`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from evac.core.camera import Camera
+from evac.localize.localizer import (LocalizationResult, Localizer, PoseHypothesis, extend_by_projection,
+                                refine_with_matches)
+from evac.localize.matching import Matches, ProjectionConfig, QueryFrame, match_by_projection, viewing_keyframes
+from evac.localize.pose import CHI2_2DOF_95, PnPConfig
+from evac.localize.timing import StageTimer
+
+
+class TrackingState(Enum):
+    """Where a tracker stands."""
+
+    NOT_INITIALIZED = "not_initialized"
+    OK = "ok"
+    LOST = "lost"
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Tracking thresholds (ORB-SLAM2 monocular values where it has them).
+
+    Attributes:
+        motion: projection of the previous frame's points around the predicted pose.
+        motion_wide: the retry with a doubled window when too few matched.
+        min_motion_matches: below this, retry with the wide window.
+        local_map: projection of the local map's points around the tracked pose.
+        local_keyframes: keyframes seeing the tracked points that seed the local map.
+        covisible: covisible keyframes added per seed keyframe.
+        nearby: keyframes seeing most of the pose's view added too (the area the camera turns towards
+            may share no points with the keyframes seen so far).
+        fallback: projection of those keyframes' points around the prediction when too few of the last
+            frame's points match.
+        min_inliers: inliers needed to keep tracking.
+        min_inliers_after_fix: inliers needed on the frame right after a (re)localization.
+        min_tight_inliers_dense: a dense (blurred) frame tracked with fewer inliers under the tight
+            chi-square test is tracked again with ``blurred_refinement`` (few tight inliers on a
+            smeared frame drift: 0.25-0.45 m, 2-6 deg over a 31-46 px head turn).
+        blurred_refinement: that looser refinement: twice the chi-square threshold (sigma x 1.4; on
+            the blurred walks 1.000 / 1.000 of the frames within 0.25 m / 2 deg, 0.993 / 1.000 with
+            the relocalizer's 4 x).
+        max_step_m: largest camera displacement from the predicted pose accepted as tracking.
+        max_turn_deg: largest rotation away from the predicted pose accepted as tracking.
+    """
+
+    motion: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=15.0, ratio=0.8,
+                                                                                  max_distance=50))
+    motion_wide: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=30.0, ratio=0.8, max_distance=50,
+                                                                                       neighbours=32))
+    fallback: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=10.0))
+    min_motion_matches: int = 20
+    local_map: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=4.0, neighbours=6))
+    local_keyframes: int = 5
+    covisible: int = 5
+    nearby: int = 5
+    min_inliers: int = 30
+    min_inliers_after_fix: int = 50
+    min_tight_inliers_dense: int = 60
+    blurred_refinement: PnPConfig = field(default_factory=lambda: PnPConfig(chi2_threshold=2.0 * CHI2_2DOF_95))
+    max_step_m: float = 0.5
+    max_turn_deg: float = 20.0
+
+
+@dataclass
+class Tracker:
+    """Keeps one device's state between frames.
+
+    Attributes:
+        localizer: the shared single-image localizer (its map is used for tracking).
+        config: thresholds.
+        state: tracking state.
+        cam_from_world: the last tracked world-to-camera pose.
+        velocity: last frame-to-frame motion (``T_cw(t) @ inv(T_cw(t-1))``); None right after a
+            (re)localization, when the motion is unknown and the wide window is searched.
+        tracked: map points matched in the last frame.
+        tracked_descriptors: (len(tracked), 32) the last frame's descriptors of those matches.
+    """
+
+    localizer: Localizer
+    config: TrackerConfig = field(default_factory=TrackerConfig)
+    state: TrackingState = TrackingState.NOT_INITIALIZED
+    cam_from_world: np.ndarray | None = None
+    velocity: np.ndarray | None = None
+    tracked: Matches = field(default_factory=Matches.empty)
+    tracked_descriptors: np.ndarray = field(default_factory=lambda: np.zeros((0, 32), np.uint8))
+
+    def reset(self) -> None:
+        """Forget the device's motion (e.g. after a long gap)."""
+        self.state, self.cam_from_world, self.velocity = TrackingState.NOT_INITIALIZED, None, None
+        self.forget_matches()
+
+    def forget_matches(self) -> None:
+        """Drop the last frame's matches."""
+        self.tracked, self.tracked_descriptors = Matches.empty(), np.zeros((0, 32), np.uint8)
+
+    def track(self, image: np.ndarray, camera: Camera) -> LocalizationResult:
+        """Localize the next frame of the stream.
+
+        Arguments:
+            image: grey or BGR uint8 image of the camera's size.
+            camera: its intrinsics.
+
+        Returns:
+            The frame's result (``success`` False when neither tracking nor relocalization verified).
+        """
+        timer = StageTimer()
+        frame = self.localizer.query_frame(image, camera, timer=timer)
+        result, dense = None, None
+        if self.state is TrackingState.OK:
+            result, dense = self.track_blurred(image, frame, timer=timer)
+        tracked = result is not None
+        if tracked:
+            frame = dense or frame
+        else:
+            result, frame = self.localizer.relocalize_image(image, frame, timer=timer, dense=dense)
+        self.update(result, frame, tracked=tracked)
+        return result
+
+    def track_blurred(self, image: np.ndarray, frame: QueryFrame, *, timer: StageTimer
+                      ) -> tuple[LocalizationResult | None, QueryFrame | None]:
+        """Track a frame; when that fails (motion blur), again from its dense features, then with the
+        looser ``blurred_refinement`` (tried last: its inliers bias the rotation of frames the tight
+        test tracks).
+
+        Returns:
+            The result (None when lost) and the dense frame when one was extracted.
+        """
+        localizer = self.localizer
+        result = self.track_frame(frame, pnp=localizer.config.pnp, timer=timer)
+        if result is not None and (not frame.dense or result.inliers >= self.config.min_tight_inliers_dense):
+            return result, None
+        dense = localizer.denser_frame(image, frame, timer=timer)
+        blurred = dense or frame
+        if dense is not None:
+            result = self.track_frame(dense, pnp=localizer.config.pnp, timer=timer)
+        if blurred.dense and (result is None or result.inliers < self.config.min_tight_inliers_dense):
+            result = self.track_frame(blurred, pnp=self.config.blurred_refinement, timer=timer) or result
+        return result, dense
+
+    def track_frame(self, frame: QueryFrame, *, pnp: PnPConfig, timer: StageTimer) -> LocalizationResult | None:
+        """Motion-model and local-map tracking; None when the frame is lost.
+
+        The motion model's search uses the last frame's points (and descriptors); when too few of them
+        match, the points of the keyframes nearest to the predicted pose are searched instead.
+
+        Arguments:
+            pnp: refinement settings.
+        """
+        world, config = self.localizer.world, self.config
+        known_motion = self.velocity is not None
+        predicted = self.velocity @ self.cam_from_world if known_motion else self.cam_from_world
+        previous, descriptors = self.tracked.points, self.tracked_descriptors
+        with timer.stage("motion"):
+            matches = match_by_projection(frame, world, previous, predicted, descriptors=descriptors,
+                                          config=config.motion if known_motion else config.motion_wide)
+            if known_motion and len(matches) < config.min_motion_matches:
+                matches = match_by_projection(frame, world, previous, predicted, descriptors=descriptors,
+                                              config=config.motion_wide)
+            if len(matches) < config.min_motion_matches:  # the view turned away from the last points
+                matches = match_by_projection(frame, world, world.local_points(self.nearby_map(frame, predicted)),
+                                              predicted, config=config.fallback)
+        if len(matches) < config.min_motion_matches:
+            return None
+        with timer.stage("refine"):
+            pose, matches = refine_with_matches(frame, world, predicted, matches, config=pnp)
+        if len(matches) < config.min_motion_matches // 2:
+            return None
+        seeds, _ = world.observing_keyframes(matches.points)
+        seeds = seeds[:config.local_keyframes]
+        local = np.unique(np.concatenate([seeds, self.nearby_map(frame, pose)]
+                                         + [world.best_covisible(k, count=config.covisible) for k in seeds]))
+        with timer.stage("local_map"):
+            pose, matches = extend_by_projection(frame, world, pose, matches, local, projection=config.local_map,
+                                                 pnp=pnp)
+        needed = config.min_inliers if known_motion else config.min_inliers_after_fix
+        if len(matches) < needed or not self.plausible_step(predicted, pose):
+            return None  # tracked poses are gated by the motion model, not by the relocalizer's uncertainty cap
+        hypothesis = self.localizer.assess(frame, PoseHypothesis(cam_from_world=pose, matches=matches,
+                                                                 keyframe=int(seeds[0])), timer=timer)
+        return self.localizer.result(hypothesis, timer=timer)
+
+    def nearby_map(self, frame: QueryFrame, cam_from_world: np.ndarray) -> np.ndarray:
+        """The keyframes that see most of a pose's view, and their best covisible keyframes."""
+        world, config = self.localizer.world, self.config
+        viewing = viewing_keyframes(world, cam_from_world, frame.camera, count=config.nearby)
+        return np.unique(np.concatenate([viewing] + [world.best_covisible(k, count=config.covisible) for k in viewing]))
+
+    def plausible_step(self, predicted: np.ndarray, cam_from_world: np.ndarray) -> bool:
+        """Whether a tracked pose stays within a frame's plausible motion of the prediction."""
+        relative = cam_from_world @ np.linalg.inv(predicted)
+        turn = np.degrees(np.arccos(np.clip((np.trace(relative[:3, :3]) - 1) / 2, -1.0, 1.0)))
+        step = np.linalg.norm(relative[:3, :3].T @ relative[:3, 3])
+        return bool(step <= self.config.max_step_m and turn <= self.config.max_turn_deg)
+
+    def update(self, result: LocalizationResult, frame: QueryFrame, *, tracked: bool) -> None:
+        """Advance the motion model with a frame's result (``tracked``: found by tracking, not relocalized)."""
+        if not result.success:
+            self.state, self.velocity = TrackingState.LOST, None
+            self.forget_matches()
+            return
+        cam_from_world = np.linalg.inv(result.pose)
+        self.velocity = cam_from_world @ np.linalg.inv(self.cam_from_world) if tracked else None
+        self.state, self.cam_from_world, self.tracked = TrackingState.OK, cam_from_world, result.matches
+        self.tracked_descriptors = frame.features.descriptors[result.matches.features]

@@ -1,0 +1,434 @@
+"""Bring a map into the floorplan frame: up axis, floor height, 2D similarity, wall ICP.
+
+1. Up: the normal of the plane of the cameras' right vectors (a walking person holds the
+   device with little roll; trackers keep gravity); the floor plane (open3d ``segment_plane`` on the
+   points below the cameras) gives the height: the floor becomes z = 0.
+2. Plan position: a 2D similarity (Umeyama) from anchors ``frame, x, y`` (where the
+   recording person stood), or the identity when the poses are already floorplan poses.
+3. Refinement: 2D point-to-line ICP of the wall points (map points between ``wall_band``
+   heights) against the floorplan's wall faces.
+   The refinement is kept only when it lowers the residual by ``min_icp_gain`` (relative):
+   along a corridor the walls barely constrain the along-corridor shift, and a map from
+   good poses is better left alone than slid by a few jamb points. Maps bent onto >= 3
+   anchors skip it (:func:`wall_check` only): on the school walk ICP moved such a map,
+   5 mm from ground truth after the best rigid fit, by 3.8 cm.
+The residual reported is the median distance of wall points to the nearest wall face.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+from evac.core.errors import EvacError
+from evac.floorplan import Floorplan
+
+
+class AlignmentError(EvacError):
+    """Anchors or geometry that cannot place the map on the floorplan."""
+
+
+@dataclass(frozen=True)
+class AlignmentConfig:
+    """Thresholds of the alignment."""
+
+    floor_distance_m: float = 0.03
+    floor_near_m: float = 3.5
+    floor_wall_clearance_m: float = 0.3
+    height_window_s: float = 10.0
+    max_floor_tilt_deg: float = 10.0
+    wall_band: tuple[float, float] = (0.3, 2.0)
+    icp_distances_m: tuple[float, ...] = (0.5, 0.15, 0.05)
+    icp_iterations: int = 30
+    wall_samples_per_cell: int = 4
+    min_icp_gain: float = 0.1
+
+
+@dataclass
+class Alignment:
+    """A similarity ``x_plan = scale * rotation @ x_map + translation`` and how well it fits."""
+
+    scale: float
+    rotation: np.ndarray
+    translation: np.ndarray
+    method: str
+    residual_m: float = float("nan")
+    anchors: int = 0
+    anchor_rmse_m: float = float("nan")
+    wall_points: int = 0
+
+    def apply_points(self, xyz: np.ndarray) -> np.ndarray:
+        """Map points (n, 3) -> floorplan frame."""
+        return self.scale * xyz @ self.rotation.T + self.translation
+
+    def apply_poses(self, poses: np.ndarray) -> np.ndarray:
+        """Camera-to-world poses (n, 4, 4) -> floorplan frame (rotation and centre; no scale in R)."""
+        out = poses.copy()
+        out[:, :3, :3] = np.einsum("ij,njk->nik", self.rotation, poses[:, :3, :3])
+        out[:, :3, 3] = self.apply_points(poses[:, :3, 3])
+        return out
+
+    def then(self, other: "Alignment", *, method: str) -> "Alignment":
+        """This transform followed by ``other``."""
+        return Alignment(scale=other.scale * self.scale, rotation=other.rotation @ self.rotation,
+                         translation=other.scale * other.rotation @ self.translation + other.translation,
+                         method=method)
+
+    def summary(self) -> dict:
+        """JSON-ready description."""
+        data = asdict(self)
+        data["rotation"] = self.rotation.tolist()
+        data["translation"] = self.translation.tolist()
+        return data
+
+
+def identity(method: str = "identity") -> Alignment:
+    """The transform that changes nothing."""
+    return Alignment(scale=1.0, rotation=np.eye(3), translation=np.zeros(3), method=method)
+
+
+def read_anchors(path: str | Path) -> np.ndarray:
+    """Anchors CSV ``frame,x,y`` (header optional) -> (n, 3) float rows; at least two."""
+    path = Path(path)
+    if not path.is_file():
+        raise AlignmentError(f"anchors file not found: {path}")
+    rows = []
+    with path.open(newline="") as handle:
+        for number, row in enumerate(csv.reader(handle), start=1):
+            if not row or row[0].strip().startswith("#") or (number == 1 and row[0].strip() == "frame"):
+                continue
+            try:
+                values = [float(v) for v in row]
+            except ValueError:
+                raise AlignmentError(f"{path}:{number}: expected 'frame,x,y' numbers, got {row}") from None
+            if len(values) != 3 or not np.isfinite(values).all():
+                raise AlignmentError(f"{path}:{number}: expected 'frame,x,y'")
+            rows.append(values)
+    if len(rows) < 2:
+        raise AlignmentError(f"{path}: need at least 2 anchors (frame,x,y), got {len(rows)}")
+    return np.array(rows)
+
+
+def camera_up(poses: np.ndarray) -> Alignment:
+    """Rotation taking the up direction to +z: the normal of the plane the cameras' x axes span.
+
+    A person holds the device with little roll, so the cameras' right vectors stay horizontal
+    whatever the pitch; the mean up vector (-y) would instead lean by the mean pitch.
+    The sign follows the cameras' mean -y.
+    """
+    right = poses[:, :3, 0]
+    _, vectors = np.linalg.eigh(right.T @ right)
+    up = vectors[:, 0]
+    if up @ -poses[:, :3, 1].mean(axis=0) < 0:
+        up = -up
+    return Alignment(scale=1.0, rotation=_rotation_between(up, np.array([0.0, 0.0, 1.0])),
+                     translation=np.zeros(3), method="camera-up")
+
+
+def floor(poses: np.ndarray, points: np.ndarray, config: AlignmentConfig = AlignmentConfig(), *,
+          plan: Floorplan | None = None) -> Alignment:
+    """Height shift putting the floor plane under the cameras at z = 0 (metric, z-up input).
+
+    With ``plan`` (points already placed on it) only points at least ``floor_wall_clearance_m``
+    from a wall face count: textured skirting boards put a dense slab of points some 10 cm above
+    the floor (measured: the floor found 12.6 cm too high on the small floor's v8 footage).
+
+    The tilt stays that of the cameras' up vectors: a floor seen along a narrow corridor
+    fixes its height well but its tilt across the corridor poorly (measured 1.5 deg off).
+    Identity (method "no-floor") when no floor plane is found among the points.
+    """
+    if plan is not None:
+        points = points[wall_distances(points, plan, samples=4) >= config.floor_wall_clearance_m]
+    height = _floor_height(points, poses[:, :3, 3], config)
+    if height is None:
+        return identity("no-floor")
+    return Alignment(scale=1.0, rotation=np.eye(3), translation=np.array([0.0, 0.0, -height]),
+                     method="floor-plane")
+
+
+def _floor_height(points: np.ndarray, centres: np.ndarray, config: AlignmentConfig) -> float | None:
+    """Height of the floor plane under the cameras, or None.
+
+    Only points within ``floor_near_m`` of a camera count. The floor is the lowest well-populated height: the first 2 cm slab (3-slab moving average)
+    holding >= 30 % of the fullest slab's points below the cameras (textured lower walls put
+    as many points at every height up to half a metre as the floor has, so the densest
+    slab is not always the floor). ``segment_plane`` on the points near it must find a
+    near-horizontal plane, whose inliers' median height is returned.
+    """
+    below = points[points[:, 2] < np.median(centres[:, 2]) - 0.5]
+    near, _ = cKDTree(centres).query(below)
+    below = below[near < config.floor_near_m]  # far floor points, seen at grazing angles, scatter in height
+    if len(below) < 50:
+        return None
+    edges = np.arange(below[:, 2].min(), below[:, 2].max() + 0.02, 0.02)
+    counts = np.convolve(np.histogram(below[:, 2], bins=edges)[0], np.ones(3) / 3, mode="same")
+    first = int(np.argmax(counts >= 0.3 * counts.max()))
+    peak = first + int(np.argmax(counts[first:first + 8]))  # the floor's own peak, 15 cm above its edge
+    slab = below[np.abs(below[:, 2] - edges[peak] - 0.01) < 0.04]
+    if len(slab) < 30:
+        return None
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(slab))
+    o3d.utility.random.seed(0)  # the same map gets the same floor (two builds of one map differed by 0.4 cm in keyframe error)
+    plane, inliers = cloud.segment_plane(distance_threshold=config.floor_distance_m, ransac_n=3,
+                                         num_iterations=1000, probability=0.9999)
+    normal = np.asarray(plane[:3]) / np.linalg.norm(plane[:3])
+    if np.degrees(np.arccos(min(abs(normal[2]), 1.0))) > config.max_floor_tilt_deg or len(inliers) < 30:
+        return None
+    return float(np.median(slab[inliers, 2]))
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking unit vector ``a`` to unit vector ``b``."""
+    axis = np.cross(a, b)
+    s, c = np.linalg.norm(axis), float(np.dot(a, b))
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    k = axis / s
+    skew = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + s * skew + (1 - c) * skew @ skew
+
+
+def similarity_2d(source: np.ndarray, target: np.ndarray, *, weights: np.ndarray | None = None,
+                  with_scale: bool = True) -> Alignment:
+    """(Weighted) Umeyama similarity in the plane taking ``source`` (n, 2) onto ``target`` (n, 2), as 3D."""
+    if len(source) < 2:
+        raise AlignmentError("a 2D similarity needs at least two correspondences")
+    w = np.ones(len(source)) if weights is None else np.asarray(weights, dtype=float)
+    w = w / w.sum()
+    mu_s, mu_t = w @ source, w @ target
+    s_c, t_c = source - mu_s, target - mu_t
+    u, sigma, vt = np.linalg.svd((t_c * w[:, None]).T @ s_c)
+    d = np.diag([1.0, np.sign(np.linalg.det(u @ vt))])
+    rot2 = u @ d @ vt
+    variance = float(w @ (s_c**2).sum(axis=1))
+    if variance < 1e-12:
+        raise AlignmentError("the anchors coincide; place them apart")
+    scale = float(np.trace(np.diag(sigma) @ d) / variance) if with_scale else 1.0
+    rotation = np.eye(3)
+    rotation[:2, :2] = rot2
+    translation = np.zeros(3)
+    translation[:2] = mu_t - scale * rot2 @ mu_s
+    return Alignment(scale=scale, rotation=rotation, translation=translation, method="anchors",
+                     anchors=len(source))
+
+
+def from_anchors(anchors: np.ndarray, frame_positions: np.ndarray) -> Alignment:
+    """2D similarity from anchor rows ``(frame, x, y)`` and the map positions (n, 3) of those frames.
+
+    The height is scaled with the plan (a uniform similarity).
+    """
+    alignment = similarity_2d(frame_positions[:, :2], anchors[:, 1:3])
+    fitted = alignment.apply_points(frame_positions)[:, :2]
+    alignment.anchor_rmse_m = float(np.sqrt(np.mean(np.sum((fitted - anchors[:, 1:3]) ** 2, axis=1))))
+    return alignment
+
+
+def warp_by_anchors(poses: np.ndarray, times: np.ndarray, anchor_times: np.ndarray, anchor_source: np.ndarray,
+                    anchor_xy: np.ndarray, *, min_spread_m: float = 2.0) -> np.ndarray:
+    """Bend a drifting trajectory onto anchors: a moving 2D similarity (moving least squares in time).
+
+    Each pose gets the weighted similarity of the anchors, weights ``exp(-(dt / width)^2)``;
+    ``width`` starts at the median time between anchors and grows (x1.5) until the weighted
+    anchors spread over ``min_spread_m`` (rotation and scale need a baseline: a person who stood
+    still at several anchors fixes no heading). A slowly drifting device trajectory (heading and
+    scale drift) is so corrected locally.
+
+    Arguments:
+        poses: (n, 4, 4) levelled (z-up) camera-to-world poses.
+        times: (n,) their timestamps.
+        anchor_times: (m,) anchor timestamps, m >= 3.
+        anchor_source: (m, 3) trajectory positions at the anchors (same frame as ``poses``).
+        anchor_xy: (m, 2) floorplan positions of the anchors.
+        min_spread_m: weighted RMS distance of the anchors from their centre to reach.
+    Returns:
+        (n, 4, 4) poses in the floorplan frame (heights scaled, not yet floored).
+    """
+    spacing = max(float(np.median(np.diff(np.sort(anchor_times)))), 1e-6)
+    duration = float(np.ptp(anchor_times)) + spacing
+    if _spread(anchor_xy, np.ones(len(anchor_xy))) < min_spread_m:
+        raise AlignmentError(f"the anchors lie within {min_spread_m} m of each other; "
+                             "they cannot fix the heading")
+    out = np.empty_like(poses)
+    for index, stamp in enumerate(times):
+        width = spacing
+        weights = np.exp(-(((anchor_times - stamp) / width) ** 2)) + 1e-9
+        while _spread(anchor_xy, weights) < min_spread_m and width < 4 * duration:
+            width *= 1.5
+            weights = np.exp(-(((anchor_times - stamp) / width) ** 2)) + 1e-9
+        local = similarity_2d(anchor_source[:, :2], anchor_xy, weights=weights)
+        out[index] = local.apply_poses(poses[index:index + 1])[0]
+    return out
+
+
+def level_camera_heights(poses: np.ndarray, times: np.ndarray, *, window_s: float = 10.0) -> np.ndarray:
+    """Remove slow vertical drift: shift each pose so the running median camera height is constant.
+
+    Structure from motion drifts in height as it does in plan (measured up to 30 cm over the 2-min
+    school walk), and 2D anchors cannot see it; a person walking one floor holds the device at a
+    steady height, so the height's slow part (median over ``window_s``) is drift. Gait bob and
+    short head movements (shorter than the window) are kept.
+
+    Arguments:
+        poses: (n, 4, 4) z-up camera-to-world poses.
+        times: (n,) their timestamps (s).
+        window_s: running-median window.
+    Returns:
+        (n, 4, 4) poses with levelled heights (orientations unchanged).
+    """
+    heights = poses[:, 2, 3]
+    running = np.array([np.median(heights[np.abs(times - stamp) <= window_s / 2]) for stamp in times])
+    out = poses.copy()
+    out[:, 2, 3] = heights - (running - np.median(heights))
+    return out
+
+
+def consistent_anchors(anchor_times: np.ndarray, anchor_source: np.ndarray, anchor_xy: np.ndarray, *,
+                       max_error_m: float = 0.5) -> np.ndarray:
+    """Which anchors agree with the others: (m,) bool.
+
+    Each anchor's trajectory position is warped by the other anchors alone
+    (:func:`warp_by_anchors`); while some land more than ``max_error_m`` (or three times the median
+    miss, if larger) from their own floorplan positions, one of them is left out at a time, so one
+    bad anchor does not condemn its neighbours. Such an anchor sits on a
+    stretch the trajectory got wrong (SfM on the school walk: up to 3 m) and would bend its
+    neighbourhood onto that error. At least 3 anchors are kept.
+    """
+    agree = np.ones(len(anchor_times), dtype=bool)
+    while agree.sum() > 3:
+        kept = np.flatnonzero(agree)
+        miss = _misses(anchor_times[kept], anchor_source[kept], anchor_xy[kept])
+        flagged = np.flatnonzero(miss > max(max_error_m, 3 * float(np.median(miss))))
+        if len(flagged) == 0:
+            break
+        # a bad anchor also spoils its neighbours' predictions: drop the flagged one whose removal
+        # leaves the other flagged anchors missing least
+        left = [_misses(anchor_times[np.delete(kept, f)], anchor_source[np.delete(kept, f)],
+                        anchor_xy[np.delete(kept, f)])[np.delete(flagged, i) - (np.delete(flagged, i) > f)].sum()
+                for i, f in enumerate(flagged)]
+        agree[kept[flagged[int(np.argmin(left))]]] = False
+    return agree
+
+
+def _misses(times: np.ndarray, source: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Each anchor's leave-one-out miss (m,)."""
+    return np.array([_leave_one_out_miss(times, source, xy, index) for index in range(len(times))])
+
+
+def _leave_one_out_miss(times: np.ndarray, source: np.ndarray, xy: np.ndarray, index: int) -> float:
+    """Plan distance between anchor ``index`` and where the other anchors' warp puts it (0 if they cannot)."""
+    others = np.arange(len(times)) != index
+    probe = np.eye(4)[None].copy()
+    probe[0, :3, 3] = source[index]
+    try:
+        moved = warp_by_anchors(probe, times[index:index + 1], times[others], source[others], xy[others])
+    except AlignmentError:
+        return 0.0
+    return float(np.linalg.norm(moved[0, :2, 3] - xy[index]))
+
+
+def _spread(xy: np.ndarray, weights: np.ndarray) -> float:
+    w = weights / weights.sum()
+    centre = w @ xy
+    return float(np.sqrt(w @ np.sum((xy - centre) ** 2, axis=1)))
+
+
+def wall_faces(plan: Floorplan, *, samples: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """Points on every wall face (border between an occupied and a free cell) and the faces' normals.
+
+    Returns:
+        (points (n, 2), unit normals (n, 2) pointing into the free cell).
+    """
+    occupied = ~plan.free
+    points, normals = [], []
+    rows, cols = plan.shape
+    for d_row, d_col in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        neighbour_free = np.zeros_like(occupied)
+        src = (slice(max(-d_row, 0), rows - max(d_row, 0)), slice(max(-d_col, 0), cols - max(d_col, 0)))
+        dst = (slice(max(d_row, 0), rows - max(-d_row, 0)), slice(max(d_col, 0), cols - max(-d_col, 0)))
+        neighbour_free[src] = plan.free[dst]
+        r, c = np.nonzero(occupied & neighbour_free)
+        centre = plan.cell_to_world(r, c)
+        normal = np.array([d_col, -d_row], dtype=float)  # row grows downwards, world y upwards
+        along = np.array([-normal[1], normal[0]])
+        offsets = (np.arange(samples) + 0.5) / samples - 0.5
+        edge = centre[:, None, :] + 0.5 * plan.resolution * normal + plan.resolution * offsets[None, :, None] * along
+        points.append(edge.reshape(-1, 2))
+        normals.append(np.broadcast_to(normal, (len(points[-1]), 2)))
+    return np.concatenate(points), np.concatenate(normals)
+
+
+def refine_with_walls(points: np.ndarray, plan: Floorplan, config: AlignmentConfig = AlignmentConfig()
+                      ) -> Alignment:
+    """2D rigid point-to-line ICP of the wall points (floorplan-frame map points) against the wall faces.
+
+    Point-to-line (Gauss-Newton on yaw, x, y; distances to the face lines, not to face samples),
+    coarse to fine over ``config.icp_distances_m``. open3d's point-to-point ICP against the
+    sampled faces was measured to shift a map with exact poses by 2.3 cm along a corridor
+    (the samples' spacing biases it); point-to-line does not.
+    """
+    walls = _wall_points(points, config)
+    targets, normals = wall_faces(plan, samples=config.wall_samples_per_cell)
+    tree = cKDTree(targets)
+    yaw, shift = 0.0, np.zeros(2)
+    for distance in config.icp_distances_m:
+        for _ in range(config.icp_iterations):
+            moved = _rotate(walls[:, :2], yaw) + shift
+            gap, nearest = tree.query(moved, distance_upper_bound=distance)
+            close = np.isfinite(gap)
+            if close.sum() < 10:
+                break
+            n, q, p = normals[nearest[close]], targets[nearest[close]], moved[close]
+            residual = np.sum(n * (p - q), axis=1)
+            jacobian = np.column_stack([n[:, 1] * p[:, 0] - n[:, 0] * p[:, 1], n])
+            step = np.linalg.lstsq(jacobian, -residual, rcond=None)[0]
+            yaw += step[0]
+            shift = _rotate(shift[None], step[0])[0] + step[1:]
+            if np.abs(step).max() < 1e-6:
+                break
+    rotation = np.eye(3)
+    rotation[:2, :2] = _rotation_2d(yaw)
+    icp = Alignment(scale=1.0, rotation=rotation, translation=np.array([*shift, 0.0]), method="wall-icp",
+                    wall_points=len(walls))
+    icp.residual_m = wall_residual(icp.apply_points(walls), plan)
+    unchanged = wall_check(points, plan, config)
+    return icp if icp.residual_m <= (1 - config.min_icp_gain) * unchanged.residual_m else unchanged
+
+
+def wall_check(points: np.ndarray, plan: Floorplan, config: AlignmentConfig = AlignmentConfig()) -> Alignment:
+    """The identity, carrying the wall residual of the (floorplan-frame) map points as they are."""
+    walls = _wall_points(points, config)
+    checked = identity("wall-check")
+    checked.residual_m, checked.wall_points = wall_residual(walls, plan), len(walls)
+    return checked
+
+
+def _wall_points(points: np.ndarray, config: AlignmentConfig) -> np.ndarray:
+    low, high = config.wall_band
+    walls = points[(points[:, 2] > low) & (points[:, 2] < high)]
+    if len(walls) < 20:
+        raise AlignmentError(f"only {len(walls)} map points at wall height; cannot fit the walls")
+    return walls
+
+
+def _rotation_2d(angle: float) -> np.ndarray:
+    return np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+
+
+def _rotate(xy: np.ndarray, angle: float) -> np.ndarray:
+    return xy @ _rotation_2d(angle).T
+
+
+def wall_distances(points: np.ndarray, plan: Floorplan, *, samples: int = 20) -> np.ndarray:
+    """Plan distance of each point (n, >=2) to the nearest wall face (sampled at resolution / samples)."""
+    distance, _ = cKDTree(wall_faces(plan, samples=samples)[0]).query(points[:, :2])
+    return distance
+
+
+def wall_residual(wall_points: np.ndarray, plan: Floorplan) -> float:
+    """Median plan distance of wall points (n, 3) to the nearest wall face."""
+    return float(np.median(wall_distances(wall_points, plan)))

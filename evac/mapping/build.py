@@ -1,0 +1,349 @@
+"""The map-building pipeline: footage -> keyframes -> matches -> tracks -> points -> aligned bundle.
+
+``main(...)`` takes paths (hloc style) and runs the steps of the sibling modules:
+:mod:`mapping.keyframes` (selection), :mod:`mapping.tracks` (pairs, matches, tracks),
+:mod:`mapping.triangulation` (known poses) or :mod:`mapping.sfm` (no poses; then
+:mod:`mapping.priors`),
+:mod:`mapping.alignment` (floorplan frame), :mod:`mapping.points` (per-point statistics,
+covisibility), :mod:`mapping.bundle` (on disk), :mod:`mapping.plot` (overview PNG).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from evac import floorplan
+from evac.core.camera import Camera, read_camera
+from evac.core.errors import EvacError
+from evac.core.trajectory import read_tum
+from evac.mapping import alignment as align
+from evac.mapping.bundle import MapBundle, save_bundle
+from evac.mapping.features import OrbConfig
+from evac.mapping.frames import open_footage
+from evac.mapping.keyframes import Keyframe, KeyframePolicy, select_keyframes
+from evac.mapping.points import covisibility_edges, representative_descriptors, viewing_geometry
+from evac.mapping.priors import PriorConfig, adjust_with_position_priors
+from evac.mapping.sfm import SfmConfig, reconstruct_without_poses
+from evac.mapping.tracks import PairConfig, Tracks, build_tracks, candidate_pairs, match_pairs
+from evac.mapping.triangulation import PointCloud, TriangulationConfig, bundle_adjust, triangulate_tracks
+from evac.mapping.vocabulary import KeyframeDatabase, Vocabulary
+
+
+class MapBuildError(EvacError):
+    """Footage or inputs from which no map can be built."""
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """All parameters of a build (stored in the bundle's manifest)."""
+
+    orb: OrbConfig = OrbConfig()
+    keyframes: KeyframePolicy = KeyframePolicy()
+    pairs: PairConfig = PairConfig()
+    triangulation: TriangulationConfig = TriangulationConfig()
+    sfm: SfmConfig = SfmConfig()
+    priors: PriorConfig = PriorConfig()
+    alignment: align.AlignmentConfig = align.AlignmentConfig()
+    vocabulary_k: int = 10
+    fps: float = 30.0
+    pose_tolerance_s: float = 0.02
+    anchor_gap_s: float = 1.0
+
+
+@dataclass
+class FlatFeatures:
+    """All keyframes' features concatenated; keyframe ``k`` owns ``offsets[k]:offsets[k+1]``."""
+
+    offsets: np.ndarray
+    xy: np.ndarray
+    octave: np.ndarray
+    angle: np.ndarray
+    descriptors: np.ndarray
+    keyframe: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.keyframe = np.repeat(np.arange(len(self.offsets) - 1), np.diff(self.offsets))
+
+    @classmethod
+    def of(cls, keyframes: list[Keyframe]) -> "FlatFeatures":
+        """Concatenate the keyframes' features."""
+        sizes = [len(k.features) for k in keyframes]
+        return cls(offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+                   xy=np.concatenate([k.features.xy for k in keyframes]),
+                   octave=np.concatenate([k.features.octave for k in keyframes]),
+                   angle=np.concatenate([k.features.angle for k in keyframes]),
+                   descriptors=np.concatenate([k.features.descriptors for k in keyframes]))
+
+
+@dataclass
+class BuildReport:
+    """What a build produced (also the printed summary)."""
+
+    out: Path
+    keyframes: int
+    map_points: int
+    mean_reprojection_px: float
+    alignment_residual_m: float
+    build_seconds: float
+    frames: int
+    plot: Path | None = None
+
+
+def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, out: str | Path, *,
+         device_poses: str | Path | None = None, anchors: str | Path | None = None,
+         config: BuildConfig = BuildConfig(), plot: bool = True, progress: bool = True) -> BuildReport:
+    """Build a map bundle from footage and write it to ``out``.
+
+    Arguments:
+        footage: video file or image folder.
+        camera: OpenCV YAML intrinsics.
+        floorplan_path: floorplan YAML the map is aligned to.
+        out: bundle folder to write (replaced atomically).
+        device_poses: TUM poses of the recording device per frame; known-pose triangulation
+            when given, structure from motion otherwise.
+        anchors: CSV ``frame,x,y`` of floorplan positions at some frames.
+        config: build parameters.
+        plot: write ``out/overview.png``.
+        progress: tqdm bars on stderr.
+    Returns:
+        The :class:`BuildReport`.
+    """
+    started = time.perf_counter()
+    cam, plan, frames = read_camera(camera), floorplan.load(floorplan_path), open_footage(footage, fps=config.fps)
+    anchor_rows = align.read_anchors(anchors) if anchors is not None else None
+    if anchor_rows is None and device_poses is None:
+        raise MapBuildError("without --device-poses the map's scale and place are unknown: give --anchors")
+    if anchor_rows is not None and (anchor_rows[:, 0].min() < 0 or anchor_rows[:, 0].max() >= len(frames)):
+        raise MapBuildError(f"anchor frames must lie in 0..{len(frames) - 1}")
+    laps = _Laps()
+    keyframes = select_keyframes(frames, camera=cam, orb=config.orb, policy=config.keyframes, progress=progress)
+    laps.lap("keyframes")
+    if len(keyframes) < 3:
+        raise MapBuildError(f"only {len(keyframes)} keyframes in {footage}: the footage is too short or featureless")
+    flat = FlatFeatures.of(keyframes)
+    vocabulary = Vocabulary.train(flat.descriptors, image_ids=flat.keyframe, k=config.vocabulary_k)
+    words = vocabulary.words(flat.descriptors)
+    laps.lap("vocabulary")
+    bows = [vocabulary.bow_from_words(words[flat.offsets[k]:flat.offsets[k + 1]]) for k in range(len(keyframes))]
+    database = KeyframeDatabase(vocabulary.num_words)
+    for index, bow in enumerate(bows):
+        database.add(index, bow)
+    pairs = candidate_pairs(keyframes, bows, database, config.pairs)
+    matches = match_pairs(keyframes, pairs, flat.offsets, config=config.pairs, progress=progress)
+    laps.lap("matching")
+    timestamps = np.array([k.timestamp for k in keyframes])
+    anchor_stamps = None if anchor_rows is None else frames.timestamps[anchor_rows[:, 0].astype(int)]
+    if device_poses is not None:
+        raw = _poses_at(device_poses, timestamps, tolerance=config.pose_tolerance_s)
+        registered, sfm_models, sfm_reprojection = np.arange(len(keyframes)), None, None
+        anchor_source = None if anchor_rows is None else \
+            _poses_at(device_poses, anchor_stamps, tolerance=config.pose_tolerance_s)[:, :3, 3]
+    else:
+        recovered = reconstruct_without_poses(flat, matches, cam, config=config.sfm)
+        registered, raw, sfm_models = recovered.registered, recovered.poses, recovered.models
+        sfm_reprojection = recovered.reprojection_px
+        usable = _registered_anchors(anchor_stamps, timestamps[registered], config)
+        anchor_rows, anchor_stamps = anchor_rows[usable], anchor_stamps[usable]
+        anchor_source = np.stack([np.interp(anchor_stamps, timestamps[registered], raw[:, axis, 3])
+                                  for axis in range(3)], axis=1)
+    poses, anchor_positions, warped = _placed_poses(raw, timestamps[registered], anchor_rows, anchor_stamps,
+                                                    anchor_source, metric=device_poses is not None,
+                                                    height_window_s=config.alignment.height_window_s)
+    cloud, poses, reprojection = _points_from_poses(flat, matches, registered, poses, cam, config,
+                                                    refine_poses=device_poses is None)
+    laps.lap("reconstruction")
+    if len(cloud.xyz) < 50:
+        raise MapBuildError(f"only {len(cloud.xyz)} map points could be triangulated")
+    transform = _align(poses, cloud.xyz, plan, config.alignment, anchor_rows=anchor_rows,
+                       anchor_positions=anchor_positions, warped=warped)
+    bundle = _assemble(keyframes, registered, flat, words, vocabulary, cloud, transform.apply_points(cloud.xyz),
+                       transform.apply_poses(poses), cam, plan, config)
+    laps.lap("alignment_and_points")
+    seconds = time.perf_counter() - started
+    bundle.alignment = transform.summary()
+    bundle.build = {"footage": str(footage), "frames": len(frames), "device_poses": device_poses is not None,
+                    "anchors": 0 if anchor_rows is None else len(anchor_rows),
+                    "config": dataclasses.asdict(config)}
+    bundle.stats = {"mean_reprojection_px": reprojection, "alignment_residual_m": transform.residual_m,
+                    "build_seconds": seconds, "stage_seconds": laps.seconds, "keyframes_selected": len(keyframes),
+                    "keyframe_pairs": len(pairs), "matches": len(matches), "sfm_models": sfm_models,
+                    "sfm_reprojection_px": sfm_reprojection}
+    written = save_bundle(bundle, out)
+    report = BuildReport(out=written, keyframes=bundle.num_keyframes, map_points=bundle.num_points,
+                         mean_reprojection_px=reprojection, alignment_residual_m=transform.residual_m,
+                         build_seconds=seconds, frames=len(frames))
+    if plot:
+        from evac.mapping.plot import plot_overview
+        report.plot = plot_overview(bundle, plan, written / "overview.png")
+    return report
+
+
+class _Laps:
+    """Wall-clock seconds per pipeline stage."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.seconds[name] = round(now - self._last, 3)
+        self._last = now
+
+
+def _poses_at(path: str | Path, timestamps: np.ndarray, *, tolerance: float) -> np.ndarray:
+    trajectory = read_tum(path)
+    found, poses = trajectory.at(timestamps, tolerance=tolerance)
+    if not found.all():
+        missing = timestamps[~found]
+        raise MapBuildError(f"{path}: no pose within {tolerance} s of {len(missing)} keyframe timestamps "
+                            f"(first {missing[0]:.3f} s)")
+    return poses
+
+
+def _registered_anchors(anchor_stamps: np.ndarray, registered_stamps: np.ndarray, config: BuildConfig
+                        ) -> np.ndarray:
+    """Which anchors lie near a registered keyframe (in time): (n,) bool.
+
+    SfM may register only part of the walk; an anchor outside it would pair with a wrong position.
+    """
+    gap = np.abs(anchor_stamps[:, None] - registered_stamps[None, :]).min(axis=1)
+    usable = gap <= config.anchor_gap_s
+    if usable.sum() < 2:
+        raise MapBuildError(f"only {int(usable.sum())} anchors lie within {config.anchor_gap_s} s of a keyframe "
+                            f"that structure from motion registered; need 2")
+    return usable
+
+
+def _placed_poses(raw: np.ndarray, timestamps: np.ndarray, anchor_rows: np.ndarray | None,
+                  anchor_stamps: np.ndarray | None, anchor_source: np.ndarray | None, *, metric: bool,
+                  height_window_s: float = 10.0) -> tuple[np.ndarray, np.ndarray | None, bool]:
+    """Keyframe poses levelled, and bent onto the anchors when there are >= 3.
+
+    Arguments:
+        raw: (K, 4, 4) device or SfM poses.
+        timestamps: (K,) their times.
+        anchor_rows, anchor_stamps: anchors ``frame, x, y`` and their times (or None).
+        anchor_source: (n, 3) positions of the raw trajectory at the anchors.
+        metric: the raw poses are in metres (device); SfM poses with 2 anchors are first scaled
+            and placed by the anchors' similarity, so triangulation thresholds in metres hold, and
+            SfM poses get their slow height drift removed (:func:`align.level_camera_heights`,
+            ``height_window_s``).
+    Returns:
+        (poses (K, 4, 4), anchor positions in the poses' frame or None, whether the poses were warped
+        onto the floorplan).
+    """
+    if anchor_rows is None:
+        return raw, None, False  # the device frame is taken as the floorplan frame
+    up = align.camera_up(raw)
+    poses, positions = up.apply_poses(raw), up.apply_points(anchor_source)
+    if len(anchor_rows) >= 3:
+        agree = np.ones(len(anchor_rows), dtype=bool) if metric else \
+            align.consistent_anchors(anchor_stamps, positions, anchor_rows[:, 1:3])
+        poses = align.warp_by_anchors(poses, timestamps, anchor_stamps[agree], positions[agree],
+                                      anchor_rows[agree, 1:3])
+        positions, warped = None, True
+    elif metric:
+        return poses, positions, False
+    else:
+        placed = align.from_anchors(anchor_rows, positions)
+        poses, positions, warped = placed.apply_poses(poses), placed.apply_points(positions), False
+    if not metric:
+        poses = align.level_camera_heights(poses, timestamps, window_s=height_window_s)
+    return poses, positions, warped
+
+
+def _points_from_poses(flat: FlatFeatures, matches: np.ndarray, registered: np.ndarray, poses: np.ndarray,
+                       camera: Camera, config: BuildConfig, *, refine_poses: bool = False
+                       ) -> tuple[PointCloud, np.ndarray, float]:
+    """Triangulate the tracks among the registered keyframes with their poses, then bundle-adjust.
+
+    With ``refine_poses`` (SfM poses placed by the anchors) the poses are then freed in a
+    bundle adjustment with position priors (:mod:`mapping.priors`) and the points triangulated
+    afresh with the refined poses.
+
+    Returns:
+        (point cloud, poses (R, 4, 4) of the registered keyframes, mean reprojection error px).
+    """
+    count = len(flat.offsets) - 1
+    tracks = build_tracks(matches[np.isin(flat.keyframe[matches], registered).all(axis=1)], flat.keyframe)
+    full = np.repeat(np.eye(4)[None], count, axis=0)
+    full[registered] = poses
+    cloud, reprojection = _triangulate_and_adjust(tracks, flat, full, camera, config)
+    if refine_poses:
+        full[registered] = adjust_with_position_priors(cloud, flat.xy, flat.keyframe, flat.offsets, full, registered,
+                                                       camera, config=config.priors,
+                                                       triangulation=config.triangulation)
+        cloud, reprojection = _triangulate_and_adjust(tracks, flat, full, camera, config)
+    return cloud, full[registered], reprojection
+
+
+def _triangulate_and_adjust(tracks: Tracks, flat: FlatFeatures, poses: np.ndarray, camera: Camera, config: BuildConfig
+                            ) -> tuple[PointCloud, float]:
+    """Points of the tracks with the poses (K, 4, 4) held fixed, and the mean reprojection error px."""
+    cloud = triangulate_tracks(tracks, flat.xy, flat.keyframe, poses, camera, config.triangulation)
+    cloud, _, reprojection = bundle_adjust(cloud, flat.xy, flat.keyframe, flat.offsets, poses, camera,
+                                           config.triangulation)
+    return cloud, reprojection
+
+
+def _align(poses: np.ndarray, points: np.ndarray, plan: floorplan.Floorplan, config: align.AlignmentConfig, *,
+           anchor_rows: np.ndarray | None, anchor_positions: np.ndarray | None, warped: bool) -> align.Alignment:
+    """Place (anchors; identity for warped or floorplan-frame poses), floor at z = 0, then wall ICP."""
+    if warped:
+        coarse = align.identity("anchor-warp")
+        coarse.anchors = len(anchor_rows)
+    elif anchor_rows is None:
+        coarse = align.identity("device-frame")
+    else:
+        up = align.camera_up(poses)
+        placed = align.from_anchors(anchor_rows, up.apply_points(anchor_positions))
+        coarse = _keep_anchor_stats(up.then(placed, method="camera-up+anchors"), placed)
+    floor = align.floor(coarse.apply_poses(poses), coarse.apply_points(points), config, plan=plan)
+    coarse = _keep_anchor_stats(coarse.then(floor, method=f"{coarse.method}+{floor.method}"), coarse)
+    placed = coarse.apply_points(points)
+    icp = align.wall_check(placed, plan, config) if warped else align.refine_with_walls(placed, plan, config)
+    final = _keep_anchor_stats(coarse.then(icp, method=f"{coarse.method}+{icp.method}"), coarse)
+    final.residual_m, final.wall_points = icp.residual_m, icp.wall_points
+    return final
+
+
+def _keep_anchor_stats(alignment: align.Alignment, source: align.Alignment) -> align.Alignment:
+    alignment.anchors, alignment.anchor_rmse_m = source.anchors, source.anchor_rmse_m
+    return alignment
+
+
+def _assemble(keyframes: list[Keyframe], registered: np.ndarray, flat: FlatFeatures, words: np.ndarray,
+              vocabulary: Vocabulary, cloud: PointCloud, xyz: np.ndarray, poses: np.ndarray, camera: Camera,
+              plan: floorplan.Floorplan, config: BuildConfig) -> MapBundle:
+    """The bundle of the registered keyframes (features renumbered, points' statistics computed)."""
+    keep = np.isin(flat.keyframe, registered)
+    new_id = np.full(len(flat.xy), -1, dtype=np.int64)
+    new_id[keep] = np.arange(int(keep.sum()))
+    sizes = np.diff(flat.offsets)[registered]
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    keyframe_index = np.full(len(keyframes), -1, dtype=np.int64)
+    keyframe_index[registered] = np.arange(len(registered))
+    obs_feature = new_id[cloud.obs_feature]
+    feature_point = np.full(int(keep.sum()), -1, dtype=np.int64)
+    feature_point[obs_feature] = cloud.obs_point
+    obs_keyframe = keyframe_index[flat.keyframe[cloud.obs_feature]]
+    descriptors = flat.descriptors[keep]
+    normals, ranges = viewing_geometry(xyz, cloud.obs_point, obs_keyframe, flat.octave[cloud.obs_feature],
+                                       poses[:, :3, 3], scale_factor=config.orb.scale_factor,
+                                       nlevels=config.orb.nlevels)
+    return MapBundle(
+        camera=camera, orb=config.orb, keyframe_poses=poses,
+        keyframe_timestamps=np.array([keyframes[k].timestamp for k in registered]), keyframe_offsets=offsets,
+        feature_xy=flat.xy[keep], feature_octave=flat.octave[keep], feature_angle=flat.angle[keep],
+        feature_descriptors=descriptors, feature_point=feature_point, feature_word=words[keep],
+        points_xyz=xyz, point_descriptors=representative_descriptors(len(xyz), cloud.obs_point, obs_feature,
+                                                                     descriptors),
+        point_normals=normals, point_distance_range=ranges,
+        covisibility=covisibility_edges(cloud.obs_point, obs_keyframe), vocabulary=vocabulary,
+        floorplan_checksum=plan.checksum())

@@ -1,0 +1,144 @@
+"""Keyframe selection by tracked-feature overlap and parallax (after ORB-SLAM's ``NeedNewKeyFrame``).
+
+Every frame's ORB features are matched to the last keyframe's (mutual nearest neighbours,
+ratio test, then a fundamental-matrix RANSAC). ``reference`` is how many of them were
+tracked in the first frame after the keyframe (ORB-SLAM's ``nRefMatches``). A frame
+becomes a keyframe when
+
+- tracking weakens: tracked < ``overlap`` x reference (ORB-SLAM: 0.9 with a map; here the
+  frame-to-frame feature repeatability makes a lower ratio right), or
+- there is enough parallax: the median displacement of tracked features, after removing
+  the part a pure rotation explains (homography fit), exceeds ``parallax_px``, or
+- too many frames passed (``max_gap``), or tracking is about to be lost (< ``min_tracked``);
+
+and always at least ``min_gap`` frames after the previous one. The frame just before a
+lost track is taken when the track is lost, so consecutive keyframes stay connected.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from evac.core.camera import Camera
+from evac.mapping.features import Features, OrbConfig, extract, match
+from evac.mapping.frames import Footage
+
+
+@dataclass(frozen=True)
+class KeyframePolicy:
+    """Thresholds of the keyframe decision."""
+
+    overlap: float = 0.6
+    parallax_px: float = 40.0
+    min_gap: int = 2
+    max_gap: int = 30
+    min_tracked: int = 80
+
+
+class Decision(Enum):
+    """What to do after looking at a frame."""
+
+    NONE = "none"
+    CURRENT = "current"  # make this frame a keyframe
+    PREVIOUS = "previous"  # tracking is lost here: make the frame before it a keyframe
+
+
+@dataclass
+class Keyframe:
+    """A selected frame and its features."""
+
+    frame_index: int
+    timestamp: float
+    features: Features
+
+
+@dataclass
+class _TrackState:
+    reference: int | None = None
+    previous: tuple[int, float, Features] | None = None
+    frames_since: int = 0
+
+
+def verified_matches(a: Features, b: Features, *, threshold_px: float = 2.0) -> np.ndarray:
+    """Descriptor matches between two images kept by a fundamental-matrix RANSAC.
+
+    Returns:
+        (k, 2) int64 feature index pairs (in a, in b).
+    """
+    pairs = match(a.descriptors, b.descriptors)
+    if len(pairs) < 8:
+        return np.zeros((0, 2), dtype=np.int64)
+    _, inliers = cv2.findFundamentalMat(a.xy[pairs[:, 0]], b.xy[pairs[:, 1]], cv2.FM_RANSAC,
+                                        threshold_px, 0.999)
+    if inliers is None:
+        return np.zeros((0, 2), dtype=np.int64)
+    return pairs[inliers.ravel() > 0, :2]
+
+
+def translational_parallax(a: Features, b: Features, pairs: np.ndarray) -> float:
+    """Median pixel displacement not explained by a homography (i.e. by pure rotation)."""
+    if len(pairs) < 8:
+        return 0.0
+    src, dst = a.xy[pairs[:, 0]], b.xy[pairs[:, 1]]
+    homography, _ = cv2.findHomography(src, dst, cv2.RANSAC, 3.0)
+    if homography is None:
+        return float(np.median(np.linalg.norm(dst - src, axis=1)))
+    warped = cv2.perspectiveTransform(src.reshape(-1, 1, 2), homography).reshape(-1, 2)
+    return float(np.median(np.linalg.norm(dst - warped, axis=1)))
+
+
+def select_keyframes(footage: Footage, *, camera: Camera | None = None, orb: OrbConfig = OrbConfig(),
+                     policy: KeyframePolicy = KeyframePolicy(), progress: bool = True) -> list[Keyframe]:
+    """Walk through the footage and keep the keyframes.
+
+    Arguments:
+        footage: the frames.
+        camera: intrinsics; keypoints are undistorted with them.
+        orb: ORB parameters.
+        policy: keyframe thresholds.
+        progress: show a tqdm bar on stderr.
+    Returns:
+        Keyframes in time order; the first frame is always one.
+    """
+    keyframes: list[Keyframe] = []
+    state = _TrackState()
+    for index, stamp, image in tqdm(footage.frames(), total=len(footage), desc="keyframes", unit="frame",
+                                    disable=not progress):
+        features = extract(image, orb, camera=camera)
+        if not keyframes:
+            keyframes.append(Keyframe(index, stamp, features))
+            continue
+        last = keyframes[-1]
+        pairs = verified_matches(last.features, features)
+        state.frames_since += 1
+        if state.reference is None:
+            state.reference = max(len(pairs), 1)
+        decision = _decide(policy, state, tracked=len(pairs),
+                           parallax=translational_parallax(last.features, features, pairs))
+        if decision is Decision.CURRENT:
+            keyframes.append(Keyframe(index, stamp, features))
+            state = _TrackState()
+        elif decision is Decision.PREVIOUS and state.previous is not None:
+            p_index, p_stamp, p_features = state.previous
+            keyframes.append(Keyframe(p_index, p_stamp, p_features))
+            state = _TrackState(reference=max(len(verified_matches(p_features, features)), 1),
+                                previous=(index, stamp, features), frames_since=1)
+            continue
+        state.previous = (index, stamp, features)
+    return keyframes
+
+
+def _decide(policy: KeyframePolicy, state: _TrackState, *, tracked: int, parallax: float) -> Decision:
+    if tracked < policy.min_tracked:
+        return Decision.PREVIOUS if state.frames_since > 1 else Decision.CURRENT
+    if state.frames_since < policy.min_gap:
+        return Decision.NONE
+    weak = tracked < policy.overlap * state.reference
+    if weak or parallax > policy.parallax_px or state.frames_since >= policy.max_gap:
+        return Decision.CURRENT
+    return Decision.NONE

@@ -1,0 +1,150 @@
+"""Running the server: blocking for ``evac serve``, or in a background thread for tests and the demo."""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
+
+import uvicorn
+
+from evac.server.app import create_app
+from evac.server.config import ServerConfig
+from evac.server.localization import BackendFactory, LocalizationPool
+from evac.server.service import EvacService
+
+STARTUP_TIMEOUT_S = 120.0
+
+
+def build_service(config: ServerConfig, *, backend: BackendFactory | None = None, backend_args: tuple = ()) -> EvacService:
+    """The service of a config: with localization workers when there is a map (or an explicit backend).
+
+    Arguments:
+        config: server settings.
+        backend: picklable factory of the workers' frame backend; default: the map bundle's localizer.
+        backend_args: its arguments; default ``(config.map_dir,)``.
+    """
+    pool = None
+    if backend is None and config.map_dir is not None:
+        check_map(config)
+    if backend is not None or config.map_dir is not None:
+        from evac.server.backends import map_localizer
+
+        pool = LocalizationPool(factory=backend or map_localizer, args=backend_args or (str(config.map_dir),),
+                                workers=config.workers, queue_per_worker=config.queue_per_worker,
+                                retry_after_s=config.retry_after_s)
+    return EvacService(config=config, pool=pool)
+
+
+def check_map(config: ServerConfig) -> None:
+    """Refuse, with the bundle's own message, a map that is missing, corrupt or built for another floor."""
+    from evac import floorplan
+    from evac.mapping.bundle import load_bundle
+
+    load_bundle(config.map_dir, floorplan=floorplan.load(config.floorplan))
+
+
+def uvicorn_config(service: EvacService, *, host: str, port: int) -> uvicorn.Config:
+    """uvicorn settings: one process, uvloop + httptools when installed, no access log."""
+    return uvicorn.Config(create_app(service), host=host, port=port, log_level="warning", access_log=False,
+                          loop="auto", http="auto", ws="websockets-sansio", lifespan="on", ws_max_size=8 * 1024 * 1024)
+
+
+def serve(service: EvacService, *, host: str = "127.0.0.1", port: int = 8000) -> None:
+    """Serve until interrupted."""
+    uvicorn.Server(uvicorn_config(service, host=host, port=port)).run()
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port nobody listens on right now."""
+    with socket.socket() as probe:
+        probe.bind((host, 0))
+        return probe.getsockname()[1]
+
+
+@dataclass
+class BackgroundServer:
+    """A server on a loopback port in a thread: ``with BackgroundServer(service) as url: ...``."""
+
+    service: EvacService
+    host: str = "127.0.0.1"
+    port: int = field(default_factory=free_port)
+    _server: uvicorn.Server | None = None
+    _thread: threading.Thread | None = None
+
+    @property
+    def url(self) -> str:
+        """Base URL, e.g. ``http://127.0.0.1:8123``."""
+        return f"http://{self.host}:{self.port}"
+
+    def __enter__(self) -> str:
+        self._server = uvicorn.Server(uvicorn_config(self.service, host=self.host, port=self.port))
+        self._thread = threading.Thread(target=lambda: asyncio.run(self._server.serve()), daemon=True)
+        self._thread.start()
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        while not self._server.started:
+            if not self._thread.is_alive() or time.monotonic() > deadline:
+                raise RuntimeError("the server did not start (see the log above)")
+            time.sleep(0.05)
+        return self.url
+
+    def __exit__(self, *exc) -> None:
+        self._server.should_exit = True
+        self._thread.join(timeout=30)
+
+
+@dataclass
+class ServerProcess:
+    """``evac serve`` in a child process (its own interpreter, so clients in this process do not share
+    its GIL): ``with ServerProcess(config) as url: ...``; stopped with SIGINT (uvicorn's graceful stop)."""
+
+    config: ServerConfig
+    host: str = "127.0.0.1"
+    port: int = field(default_factory=free_port)
+    log: Path | None = None
+    _process: subprocess.Popen | None = None
+    _output: object = None
+
+    @property
+    def url(self) -> str:
+        """Base URL, e.g. ``http://127.0.0.1:8123``."""
+        return f"http://{self.host}:{self.port}"
+
+    def command(self) -> list[str]:
+        """The ``evac serve`` command line of the config."""
+        command = [sys.executable, "-m", "evac.cli", "serve", "--floorplan", str(self.config.floorplan),
+                   "--workers", str(self.config.workers), "--host", self.host, "--port", str(self.port),
+                   "--tick-hz", str(self.config.tick_hz), "--client-ttl", str(self.config.client_ttl_s)]
+        return command + (["--map", str(self.config.map_dir)] if self.config.map_dir is not None else [])
+
+    def __enter__(self) -> str:
+        self._output = open(self.log, "w") if self.log is not None else subprocess.DEVNULL
+        self._process = subprocess.Popen(self.command(), stdout=self._output, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        while time.monotonic() < deadline and self._process.poll() is None:
+            try:
+                if httpx.get(self.url + "/healthz", timeout=2).status_code == 200:
+                    return self.url
+            except httpx.HTTPError:
+                time.sleep(0.3)
+        self.__exit__()
+        raise RuntimeError(f"the server did not start (exit code {self._process.returncode}; log: {self.log})")
+
+    def __exit__(self, *exc) -> None:
+        if self._process.poll() is None:
+            self._process.send_signal(signal.SIGINT)
+            try:
+                self._process.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self._process.kill()
+                self._process.wait()
+        if self._output is not subprocess.DEVNULL:
+            self._output.close()

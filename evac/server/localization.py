@@ -1,0 +1,226 @@
+"""Frame localization in worker processes (the paper's Fig. 8 workers) behind a small interface.
+
+Each worker process loads its backend (e.g. the map bundle) once, in the pool initializer, and
+then turns uploaded images into poses. The master sends a client's frames always to the same
+worker so per-device trackers keep their state, and bounds the frames in flight per worker:
+when a worker's queue is full the request is refused (503) instead of queueing without bound.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import multiprocessing
+import os
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from evac.core.camera import Camera, CameraError
+from evac.server.errors import BadImage, ImageTooLarge, InvalidInput, Overloaded
+
+IMAGE_SIGNATURES = (b"\xff\xd8\xff", b"\x89PNG\r\n\x1a\n")
+"""JPEG and PNG magic bytes: anything else is refused before it reaches a worker."""
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics as a frame upload carries them (the image gives the size)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    dist: tuple[float, ...] = ()
+
+    def camera(self, width: int, height: int) -> Camera:
+        """The full camera for an image of ``width`` x ``height``; InvalidInput when it makes no sense."""
+        try:
+            camera = Camera(width=width, height=height, fx=self.fx, fy=self.fy, cx=self.cx, cy=self.cy,
+                            dist=np.asarray(self.dist or (0.0, 0.0, 0.0, 0.0), dtype=float))
+        except CameraError as err:
+            raise InvalidInput(str(err)) from None
+        if not (0 <= self.cx < width and 0 <= self.cy < height):
+            raise InvalidInput(f"principal point ({self.cx}, {self.cy}) lies outside the {width}x{height} image")
+        return camera
+
+
+@dataclass(frozen=True)
+class FrameJob:
+    """One frame for a worker: encoded image, intrinsics, device timestamp."""
+
+    client_id: str
+    image: bytes
+    intrinsics: Intrinsics
+    timestamp: float
+
+
+@dataclass(frozen=True)
+class Localized:
+    """What a backend found for one frame: a camera-to-floorplan pose, or ``success=False``."""
+
+    success: bool
+    pose: np.ndarray | None = None
+    inliers: int = 0
+
+
+@dataclass(frozen=True)
+class FrameOutcome:
+    """A worker's answer: the localization, or the request error the frame caused, plus timing."""
+
+    localized: Localized | None
+    worker_seconds: float
+    error: str | None = None
+    error_status: int = 0
+
+
+class FrameBackend(Protocol):
+    """What a worker process runs: built once per worker, then called for every frame."""
+
+    def localize(self, image: np.ndarray, camera: Camera, *, client_id: str, timestamp: float) -> Localized:
+        """Pose of one grayscale image, or ``Localized(success=False)``; never a guessed pose."""
+
+    def forget(self, client_id: str) -> None:
+        """Drop per-client state (the client expired)."""
+
+
+BackendFactory = Callable[..., FrameBackend]
+
+_backend: FrameBackend | None = None
+
+
+def check_image_bytes(data: bytes, *, max_bytes: int) -> None:
+    """Cheap checks in the master: non-empty, within the size limit, JPEG or PNG signature."""
+    if not data:
+        raise BadImage("the image is empty")
+    if len(data) > max_bytes:
+        raise ImageTooLarge(f"the image has {len(data)} bytes, the limit is {max_bytes}")
+    if not data.startswith(IMAGE_SIGNATURES):
+        raise BadImage("the image is neither JPEG nor PNG")
+
+
+def decode_gray(data: bytes) -> np.ndarray:
+    """Decode a JPEG/PNG to an 8-bit grayscale image; BadImage when it is corrupt."""
+    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
+    if image is None or image.size == 0:
+        raise BadImage("the image cannot be decoded (corrupt or truncated JPEG/PNG)")
+    return image
+
+
+def init_worker(factory: BackendFactory, args: tuple) -> None:
+    """Pool initializer: one thread for OpenCV, then build the backend once for this process."""
+    global _backend
+    cv2.setNumThreads(1)
+    _backend = factory(*args)
+
+
+def worker_ready() -> int:
+    """Answers once the initializer has run (the backend is loaded): the worker's pid."""
+    return os.getpid()
+
+
+def run_frame_job(job: FrameJob) -> FrameOutcome:
+    """Worker side of one frame: decode, validate intrinsics against the image, localize."""
+    start = time.perf_counter()
+    try:
+        image = decode_gray(job.image)
+        camera = job.intrinsics.camera(image.shape[1], image.shape[0])
+        localized = _backend.localize(image, camera, client_id=job.client_id, timestamp=job.timestamp)
+    except (BadImage, InvalidInput) as err:
+        return FrameOutcome(None, time.perf_counter() - start, error=str(err), error_status=err.status)
+    return FrameOutcome(localized, time.perf_counter() - start)
+
+
+def forget_client(client_id: str) -> None:
+    """Worker side of a client's expiry."""
+    _backend.forget(client_id)
+
+
+@dataclass
+class WorkerShard:
+    """One single-process executor and the number of its frames waiting or running."""
+
+    factory: BackendFactory
+    args: tuple
+    executor: ProcessPoolExecutor | None = None
+    depth: int = 0
+
+    def start(self) -> None:
+        """(Re)start the process; the backend loads in it."""
+        self.executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                            initializer=init_worker, initargs=(self.factory, self.args))
+
+    def stop(self) -> None:
+        """Stop the process, cancelling what waits."""
+        if self.executor is not None:
+            self.executor.shutdown(wait=True, cancel_futures=True)
+            self.executor = None
+
+
+@dataclass
+class LocalizationPool:
+    """The master's handle on the localization workers.
+
+    Arguments:
+        factory: picklable callable building a :class:`FrameBackend` inside a worker.
+        args: its arguments (e.g. the map directory).
+        workers: number of worker processes.
+        queue_per_worker: frames waiting or running per worker before :class:`Overloaded`.
+        retry_after_s: what an overloaded client is told to wait.
+    """
+
+    factory: BackendFactory
+    args: tuple = ()
+    workers: int = 2
+    queue_per_worker: int = 4
+    retry_after_s: int = 1
+    shards: list[WorkerShard] = field(default_factory=list)
+
+    async def start(self) -> list[int]:
+        """Start every worker and wait until each has loaded its backend; returns their pids."""
+        self.shards = [WorkerShard(self.factory, self.args) for _ in range(self.workers)]
+        for shard in self.shards:
+            shard.start()
+        return list(await asyncio.gather(*(self._call(s, worker_ready) for s in self.shards)))
+
+    def stop(self) -> None:
+        """Stop every worker."""
+        for shard in self.shards:
+            shard.stop()
+
+    def queue_depths(self) -> list[int]:
+        """Frames waiting or running, per worker."""
+        return [s.depth for s in self.shards]
+
+    async def localize(self, job: FrameJob, *, worker: int) -> FrameOutcome:
+        """Run a frame on its client's worker; Overloaded when that worker's queue is full."""
+        shard = self.shards[worker % len(self.shards)]
+        if shard.depth >= self.queue_per_worker:
+            raise Overloaded(f"localization worker {worker % len(self.shards)} is busy "
+                             f"({shard.depth} frames queued): retry later", retry_after_s=self.retry_after_s)
+        shard.depth += 1
+        try:
+            return await self._call(shard, run_frame_job, job)
+        finally:
+            shard.depth -= 1
+
+    async def forget(self, client_id: str, *, worker: int) -> None:
+        """Tell a client's worker to drop its state."""
+        await self._call(self.shards[worker % len(self.shards)], forget_client, client_id)
+
+    async def _call(self, shard: WorkerShard, function: Callable, *args):
+        """Run ``function`` on a shard; a crashed worker is restarted and the request refused with 503."""
+        executor = shard.executor
+        try:
+            return await asyncio.wrap_future(executor.submit(function, *args))
+        except BrokenProcessPool:
+            if shard.executor is executor:  # the first caller to notice restarts it
+                shard.stop()
+                shard.start()
+            raise Overloaded("a localization worker crashed and is restarting: retry later",
+                             retry_after_s=self.retry_after_s) from None

@@ -1,0 +1,108 @@
+"""Parsing what devices send (HTTP form/JSON or msgpack over the WebSocket) into checked records."""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from evac.server.errors import InvalidInput
+from evac.server.localization import Intrinsics
+from evac.server.poses import Pose, pose_from_api
+
+
+class PoseFrame(enum.Enum):
+    """The frame a reported pose is expressed in."""
+
+    FLOORPLAN = "floorplan"
+    DEVICE = "device"
+
+
+@dataclass(frozen=True)
+class PoseReport:
+    """A pose tracked on the device: camera-to-world in ``frame`` at device time ``timestamp``."""
+
+    timestamp: float
+    pose: Pose
+    frame: PoseFrame
+
+
+@dataclass(frozen=True)
+class FrameUpload:
+    """A camera frame: encoded image, intrinsics, device time, and the device's own pose if it tracks one."""
+
+    image: bytes
+    intrinsics: Intrinsics
+    timestamp: float
+    device_pose: np.ndarray | None = None
+
+
+def required(data: Mapping[str, Any], key: str) -> Any:
+    """``data[key]``; InvalidInput naming the key when it is absent."""
+    if key not in data or data[key] is None:
+        raise InvalidInput(f"missing field {key!r}")
+    return data[key]
+
+
+def finite_number(value: Any, *, what: str) -> float:
+    """A finite float; InvalidInput otherwise."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"{what} must be a number, got {value!r}") from None
+    if not math.isfinite(number):
+        raise InvalidInput(f"{what} must be finite, got {value!r}")
+    return number
+
+
+def number_list(value: Any, *, what: str) -> list[float]:
+    """A list of numbers given as a sequence or a comma-separated string."""
+    if isinstance(value, str):
+        value = [v for v in value.replace(" ", "").split(",") if v]
+    if not isinstance(value, (list, tuple)):
+        raise InvalidInput(f"{what} must be a list of numbers or a comma-separated string")
+    return [finite_number(v, what=what) for v in value]
+
+
+def parse_pose_report(data: Mapping[str, Any]) -> PoseReport:
+    """A pose report from ``{"timestamp", "position", "orientation", "frame"}``; InvalidInput when malformed."""
+    frame_name = data.get("frame") or PoseFrame.FLOORPLAN.value
+    try:
+        frame = PoseFrame(frame_name)
+    except ValueError:
+        raise InvalidInput(f"frame must be 'floorplan' or 'device', got {frame_name!r}") from None
+    return PoseReport(timestamp=finite_number(required(data, "timestamp"), what="timestamp"),
+                      pose=pose_from_api(required(data, "position"), required(data, "orientation")),
+                      frame=frame)
+
+
+def parse_intrinsics(data: Mapping[str, Any]) -> Intrinsics:
+    """``fx, fy, cx, cy`` (positive focal lengths) and optional ``dist``; InvalidInput when malformed."""
+    fx, fy, cx, cy = (finite_number(required(data, key), what=key) for key in ("fx", "fy", "cx", "cy"))
+    if fx <= 0 or fy <= 0:
+        raise InvalidInput(f"focal lengths must be positive, got fx={fx}, fy={fy}")
+    dist = tuple(number_list(data["dist"], what="dist")) if data.get("dist") not in (None, "") else ()
+    if len(dist) not in (0, 4, 5, 8):
+        raise InvalidInput(f"dist must hold 4, 5 or 8 OpenCV coefficients, got {len(dist)}")
+    return Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy, dist=dist)
+
+
+def parse_device_pose(value: Any) -> np.ndarray | None:
+    """Optional device-frame pose of a frame: 7 numbers ``tx, ty, tz, qx, qy, qz, qw`` (list or string)."""
+    if value in (None, ""):
+        return None
+    numbers = number_list(value, what="device_pose")
+    if len(numbers) != 7:
+        raise InvalidInput(f"device_pose must be 7 numbers tx,ty,tz,qx,qy,qz,qw, got {len(numbers)}")
+    return pose_from_api(numbers[:3], numbers[3:]).matrix
+
+
+def parse_frame_upload(data: Mapping[str, Any], image: bytes) -> FrameUpload:
+    """A frame upload from its fields and the encoded image bytes; InvalidInput when a field is malformed."""
+    return FrameUpload(image=image, intrinsics=parse_intrinsics(data),
+                       timestamp=finite_number(required(data, "timestamp"), what="timestamp"),
+                       device_pose=parse_device_pose(data.get("device_pose")))

@@ -1,0 +1,181 @@
+"""The master's request handling, shared by the HTTP endpoints and the WebSocket stream."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import gc
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from evac import floorplan
+from evac.localize.errors import AlignmentError
+from evac.server.config import ServerConfig
+from evac.server.errors import BadImage, InvalidInput, NoMap, NotAligned, OutOfMap, Overloaded
+from evac.server.localization import FrameJob, LocalizationPool, check_image_bytes
+from evac.server.messages import FrameUpload, PoseFrame, PoseReport
+from evac.server.metrics import Metrics, probe_loop_lag, server_rss_bytes
+from evac.server.navigator import Navigator
+from evac.server.poses import Pose, heading_deg, pose_to_api
+from evac.server.registry import Client, PoseSource, Registry
+
+WORKER_ERRORS = {BadImage.status: BadImage, InvalidInput.status: InvalidInput}
+"""The request errors a worker can report for a frame, by status."""
+
+
+@dataclass
+class EvacService:
+    """Clients, navigator, localization workers and metrics of one running server.
+
+    Arguments:
+        config: the server's settings.
+        pool: localization workers, None when the server has no map (poses only).
+    """
+
+    config: ServerConfig
+    pool: LocalizationPool | None = None
+    metrics: Metrics = field(default_factory=Metrics)
+    started_at: float = field(default_factory=time.monotonic)
+
+    def __post_init__(self) -> None:
+        self.plan = floorplan.load(self.config.floorplan)
+        self.navigator = Navigator(self.plan, beta=self.config.beta, gamma=self.config.gamma,
+                                   max_age_s=self.config.client_ttl_s)
+        self.registry = Registry(workers=self.config.workers)
+        self._tasks: list[asyncio.Task] = []
+
+    async def start(self) -> None:
+        """Start the workers (waiting for their maps to load), the tick loop and the loop-lag probe.
+
+        The heap built so far (modules, floorplan tables, compiled kernels) is frozen out of the garbage
+        collector: it lives as long as the server, and leaving it in would make every full collection
+        walk it (pauses of 0.1 s and more, measured, while every reply waits).
+        """
+        if self.pool is not None:
+            await self.pool.start()
+        await self.navigator.tick()
+        gc.collect()
+        gc.freeze()
+        self._tasks = [asyncio.create_task(self._tick_forever()), asyncio.create_task(probe_loop_lag(self.metrics.loop_lag.observe))]
+
+    async def stop(self) -> None:
+        """Stop the tick loop, the probe and the workers."""
+        for task in self._tasks:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        if self.pool is not None:
+            self.pool.stop()
+
+    async def _tick_forever(self) -> None:
+        """Every 1/tick_hz: expire silent clients, recompute density and field."""
+        period = 1.0 / self.config.tick_hz
+        while True:
+            started = time.monotonic()
+            for client in self.registry.expire(ttl_s=self.config.client_ttl_s):
+                self.navigator.remove(client.id)
+                if self.pool is not None and client.worker >= 0:
+                    with contextlib.suppress(Overloaded):  # a restarting worker has no state to drop
+                        await self.pool.forget(client.id, worker=client.worker)
+            await self.navigator.tick()
+            await asyncio.sleep(max(0.0, period - (time.monotonic() - started)))
+
+    def reply(self, client: Client, *, success: bool, frame_ts: float) -> dict:
+        """The answer to a frame or pose: this result's pose and the client's route from the latest field."""
+        route = None
+        if client.pose is not None:
+            try:
+                route, plan = self.navigator.route_json(client.pose.xy, heading_deg=heading_deg(client.pose))
+            except OutOfMap:
+                client.route = None  # off the walkable floor: no route until it is back
+            else:
+                client.assign_route(plan)
+        return {
+            "success": success,
+            "pose": pose_to_api(client.pose) if success else None,
+            "frame_ts": frame_ts,
+            "route": route,
+            "density_version": self.navigator.density_version,
+        }
+
+    def accept_pose(self, client: Client, pose: Pose, *, frame_ts: float, source: PoseSource) -> None:
+        """Record a client's floorplan pose and feed the density map."""
+        client.update_pose(pose, frame_ts=frame_ts, source=source)
+        self.navigator.report(client.id, pose.xy)
+
+    def handle_pose(self, client: Client, report: PoseReport) -> dict:
+        """A pose tracked on the device; device-frame poses go through the client's alignment."""
+        pose = report.pose
+        if report.frame is PoseFrame.DEVICE:
+            try:
+                pose = Pose.from_matrix(client.alignment.to_floor(pose.matrix))
+            except AlignmentError as err:
+                raise NotAligned(str(err)) from None
+        self.accept_pose(client, pose, frame_ts=report.timestamp, source=PoseSource.POSE)
+        return self.reply(client, success=True, frame_ts=report.timestamp)
+
+    async def handle_frame(self, client: Client, upload: FrameUpload) -> dict:
+        """A camera frame: localize it on the client's worker, then answer with pose and route."""
+        if self.pool is None:
+            raise NoMap("this server was started without a map bundle (--map): it can only take poses")
+        check_image_bytes(upload.image, max_bytes=self.config.max_image_bytes)
+        job = FrameJob(client_id=client.id, image=upload.image, intrinsics=upload.intrinsics,
+                       timestamp=upload.timestamp)
+        outcome = await self.pool.localize(job, worker=self.registry.worker_of(client))
+        if outcome.error is not None:
+            raise WORKER_ERRORS[outcome.error_status](outcome.error)
+        localized = outcome.localized
+        self.metrics.observe_frame(localized=localized.success, worker_seconds=outcome.worker_seconds)
+        if localized.success:
+            self.accept_pose(client, Pose.from_matrix(localized.pose), frame_ts=upload.timestamp,
+                             source=PoseSource.FRAME)
+            if upload.device_pose is not None and client.alignment_due(self.config.alignment_interval_s):
+                with contextlib.suppress(AlignmentError):  # a degenerate refit keeps the previous fit
+                    await asyncio.to_thread(client.alignment.add, upload.device_pose, localized.pose)
+        return self.reply(client, success=localized.success, frame_ts=upload.timestamp)
+
+    def route_for(self, x: float, y: float) -> dict:
+        """``GET /v1/route``: the route from any position, with no client attached."""
+        route, _ = self.navigator.route_json(np.array([x, y]), heading_deg=None)
+        return {"route": route, "density_version": self.navigator.density_version}
+
+    def state(self) -> dict:
+        """``GET /v1/state``: clients with pose, heading, route and freshness; exits with assigned counts."""
+        now = time.monotonic()
+        clients, assigned = [], np.zeros(len(self.plan.exits), dtype=int)
+        for client in self.registry.clients.values():
+            entry = {"id": client.id, "name": client.name, "source": client.source.value,
+                     "last_seen_s": round(now - client.last_seen, 2),
+                     "localized_s": None if client.localized_at is None else round(now - client.localized_at, 2),
+                     "route_changes": client.route_changes, "frame_ts": client.frame_ts,
+                     "position": None, "heading_deg": None,
+                     "exit": None, "waypoints": None}
+            if client.pose is not None:
+                entry["position"] = [round(float(v), 3) for v in client.pose.xy]
+                entry["heading_deg"] = round(heading_deg(client.pose), 1)
+            if client.route is not None:
+                entry["exit"] = client.route.exit_name
+                entry["waypoints"] = client.route.waypoints
+                assigned[client.route.exit_index] += 1
+            clients.append(entry)
+        exits = [{"name": region.name, "centre": np.round(region.centre, 2).tolist(), "assigned": int(n)}
+                 for region, n in zip(self.plan.exits, assigned)]
+        return {"clients": clients, "exits": exits, "density_version": self.navigator.density_version,
+                "field_age_s": round(now - self.navigator.computed_at, 3),
+                "frames_per_s": self.metrics.frames_per_second(),
+                "localized_fraction": self.metrics.localized_fraction(),
+                "uptime_s": round(now - self.started_at, 1)}
+
+    def metrics_text(self) -> str:
+        """``GET /metrics``: Prometheus text."""
+        depths = self.pool.queue_depths() if self.pool is not None else []
+        return self.metrics.render(queue_depths=depths, gauges={
+            "clients": len(self.registry.clients),
+            "density_version": self.navigator.density_version,
+            "field_compute_seconds": self.navigator.field_seconds,
+            "ticks_total": self.navigator.ticks,
+            "rss_bytes": server_rss_bytes(),
+            "master_cpu_seconds": time.process_time(),
+        })

@@ -1,0 +1,168 @@
+"""WebSocket ``/v1/stream``: binary msgpack frames or poses in, one msgpack answer per message out.
+
+Per connection at most one frame is being localized; a frame that arrives meanwhile waits in a
+single slot, and a newer one replaces it (the replaced frame is answered ``dropped``), so the
+latest frame wins and nothing queues without bound. Poses are answered at once.
+
+Messages (maps): ``{"type": "pose", "seq", "timestamp", "position", "orientation", "frame"}`` or
+``{"type": "frame", "seq", "image": <bytes>, "fx", "fy", "cx", "cy", "timestamp"[, "dist"][, "device_pose"]}``.
+Answers carry the same ``seq`` and a ``type``: ``reply`` (the HTTP reply's fields), ``dropped``,
+``throttle`` (``retry_after_s``: the workers are overloaded) or ``error`` (``status``, ``detail``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+
+import msgpack
+from fastapi import WebSocket, WebSocketDisconnect
+
+from evac.server.errors import BadImage, InvalidInput, Overloaded, RequestError, Unauthorized
+from evac.server.messages import FrameUpload, parse_frame_upload, parse_pose_report
+from evac.server.registry import Client
+from evac.server.service import EvacService
+
+POLICY_VIOLATION = 1008
+
+
+def pack(message: dict) -> bytes:
+    """One msgpack answer."""
+    return msgpack.packb(message, use_bin_type=True)
+
+
+def unpack(data: bytes | None) -> dict:
+    """One msgpack message as a map; InvalidInput when it is not one."""
+    if data is None:
+        raise InvalidInput("send binary msgpack messages, not text")
+    try:
+        message = msgpack.unpackb(data, raw=False)
+    except (ValueError, msgpack.UnpackException) as err:
+        raise InvalidInput(f"not a msgpack message: {err}") from None
+    if not isinstance(message, dict):
+        raise InvalidInput("a message must be a msgpack map")
+    return message
+
+
+def frame_upload(message: dict) -> FrameUpload:
+    """The frame a ``frame`` message carries."""
+    image = message.get("image")
+    if not isinstance(image, (bytes, bytearray)):
+        raise BadImage("the frame's 'image' must be binary JPEG/PNG bytes")
+    return parse_frame_upload(message, bytes(image))
+
+
+@dataclass
+class PendingFrame:
+    """The frame waiting for the connection's next localization slot."""
+
+    seq: object
+    upload: FrameUpload
+    received: float
+
+
+@dataclass
+class StreamSession:
+    """One client's WebSocket connection."""
+
+    service: EvacService
+    client: Client
+    websocket: WebSocket
+    pending: PendingFrame | None = None
+    ready: asyncio.Event = field(default_factory=asyncio.Event)
+    send_lock: asyncio.Lock = field(default_factory=asyncio.Lock)
+
+    async def run(self) -> None:
+        """Read messages until the client disconnects."""
+        worker = asyncio.create_task(self.localize_frames())
+        try:
+            while True:
+                message = await self.websocket.receive()
+                if message["type"] == "websocket.disconnect":
+                    break
+                await self.on_message(message.get("bytes"), time.perf_counter())
+        finally:
+            worker.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await worker
+
+    async def on_message(self, data: bytes | None, received: float) -> None:
+        """Answer a pose at once; put a frame in the slot, answering the one it replaces as dropped."""
+        seq = None
+        try:
+            message = unpack(data)
+            seq = message.get("seq")
+            self.client.last_seen = time.monotonic()
+            if self.client.id not in self.service.registry.clients:
+                raise Unauthorized("this client expired: register again with POST /v1/clients")
+            if message.get("type") == "pose":
+                reply = self.service.handle_pose(self.client, parse_pose_report(message))
+                return await self.send({"type": "reply", "seq": seq, **reply}, "ws_pose", received)
+            if message.get("type") != "frame":
+                raise InvalidInput(f"message type must be 'pose' or 'frame', got {message.get('type')!r}")
+            upload = frame_upload(message)
+        except RequestError as error:
+            return await self.send_error(error, seq, "ws_message", received)
+        if self.pending is not None:
+            self.service.metrics.frames_dropped += 1
+            await self.send({"type": "dropped", "seq": self.pending.seq, "frame_ts": self.pending.upload.timestamp,
+                             "detail": "superseded by a newer frame"}, "ws_frame", self.pending.received, status=409)
+        self.pending = PendingFrame(seq, upload, received)
+        self.ready.set()
+
+    async def localize_frames(self) -> None:
+        """Localize the slot's frame whenever there is one, and answer it."""
+        while True:
+            await self.ready.wait()
+            self.ready.clear()
+            frame, self.pending = self.pending, None
+            if frame is None:
+                continue
+            try:
+                reply = await self.service.handle_frame(self.client, frame.upload)
+            except RequestError as error:
+                await self.send_error(error, frame.seq, "ws_frame", frame.received)
+            else:
+                await self.send({"type": "reply", "seq": frame.seq, **reply}, "ws_frame", frame.received)
+
+    async def send_error(self, error: RequestError, seq: object, kind: str, received: float) -> None:
+        """A ``throttle`` answer for overload, an ``error`` answer otherwise."""
+        if isinstance(error, Overloaded):
+            message = {"type": "throttle", "seq": seq, "retry_after_s": error.retry_after_s, "detail": str(error)}
+        else:
+            message = {"type": "error", "seq": seq, "status": error.status, "detail": str(error)}
+        await self.send(message, kind, received, status=error.status)
+
+    async def send(self, message: dict, kind: str, received: float, *, status: int = 200) -> None:
+        """Send one answer and time it from the message's arrival (nothing when the client has gone)."""
+        async with self.send_lock:
+            try:
+                await self.websocket.send_bytes(pack(message))
+            except (WebSocketDisconnect, RuntimeError):  # closed meanwhile: the reader loop ends the session
+                return
+        self.service.metrics.observe_request(kind, time.perf_counter() - received, status)
+
+
+def bearer(websocket: WebSocket) -> str | None:
+    """The connection's bearer credentials: the Authorization header, or ``?token=`` for browsers."""
+    token = websocket.query_params.get("token")
+    return websocket.headers.get("authorization") or (f"Bearer {token}" if token else None)
+
+
+def stream_endpoint(service: EvacService) -> Callable[[WebSocket], Awaitable[None]]:
+    """The ``/v1/stream`` handler bound to a service."""
+
+    async def stream(websocket: WebSocket) -> None:
+        """Authenticate (handshake refused without a valid token), then serve the session."""
+        try:
+            client = service.registry.authenticate(bearer(websocket))
+        except Unauthorized as error:
+            await websocket.close(code=POLICY_VIOLATION, reason=str(error)[:120])
+            return
+        await websocket.accept()
+        await StreamSession(service, client, websocket).run()
+
+    return stream

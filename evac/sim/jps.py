@@ -1,0 +1,129 @@
+"""The JuPedSim 1.4 cross-check: the same scenario in CollisionFreeSpeedModel.
+
+The walkable area is the exact union of free cells; every exit is an exit stage
+with a journey of its own. Each strategy's exit choice sets the journey at
+t = 0, and its re-plans move people with ``switch_agent_journey``. JuPedSim
+walks people to their exit on its own shortest paths, so only the exit choice
+(not the in-between route of density-weighted fields) carries over.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from evac.core.errors import EvacError
+from evac.floorplan.model import Floorplan
+from evac.sim.crowd import CrowdConfig, EgressRecord
+from evac.sim.polygon import largest_part, region_polygon, walkable_polygon
+from evac.sim.strategies import Strategy
+
+
+class JupedsimError(EvacError):
+    """JuPedSim is missing or rejected the scenario."""
+
+
+@dataclass(frozen=True)
+class JupedsimConfig:
+    """JuPedSim run parameters.
+
+    Attributes:
+        dt_s: JuPedSim's time step (its default is 0.01 s; 0.05 s is 2.5x faster than 0.02 s
+            and gave 78.8 s instead of 72.3 s on one 502-person crowd on the paper's map).
+        time_gap_s: CollisionFreeSpeedModel time gap.
+        check_every_s: how often exits are looked at and strategies re-planned.
+        stall_s: a run stops when nobody has left for this long (CFSM agents can deadlock in
+            corners); those still inside count as not evacuated.
+    """
+
+    dt_s: float = 0.05
+    time_gap_s: float = 1.0
+    check_every_s: float = 0.5
+    stall_s: float = 120.0
+
+
+def _import_jupedsim():
+    """The jupedsim module, or a JupedsimError saying it is missing."""
+    try:
+        import jupedsim
+    except ImportError as err:  # pragma: no cover - depends on the installation
+        raise JupedsimError(f"jupedsim is not importable: {err}") from None
+    return jupedsim
+
+
+def run_jupedsim(plan: Floorplan, starts: np.ndarray, strategy: Strategy, *,
+                 crowd: CrowdConfig | None = None, config: JupedsimConfig | None = None,
+                 observer=None) -> EgressRecord:
+    """Evacuate people from ``starts`` in JuPedSim, exits chosen (and re-chosen) by ``strategy``.
+
+    Arguments:
+        plan: the floorplan.
+        starts: (N, 2) start positions (>= 0.2 m from walls, >= 0.4 m apart).
+        strategy: the router.
+        crowd: body radius, free speed and time limit are taken from it.
+        config: JuPedSim parameters.
+        observer: optional callable ``(t, xy, active)`` called every ``check_every_s`` (as in
+            :meth:`sim.crowd.CrowdSim.run`; people who left keep their last position).
+    Returns:
+        The evacuation record.
+    """
+    jps = _import_jupedsim()
+    crowd, config = crowd or CrowdConfig(), config or JupedsimConfig()
+    area = largest_part(walkable_polygon(plan))
+    sim = jps.Simulation(model=jps.CollisionFreeSpeedModel(), geometry=area, dt=config.dt_s)
+    stages, journeys = [], []
+    for region in plan.exits:
+        stage = sim.add_exit_stage(region_polygon(region).intersection(area))
+        stages.append(stage)
+        journeys.append(sim.add_journey(jps.JourneyDescription([stage])))
+    exits = strategy.plan(starts, None).exits.copy()
+    person_of: dict[int, int] = {}
+    try:
+        for person, (xy, exit_index) in enumerate(zip(starts, exits)):
+            agent = sim.add_agent(jps.CollisionFreeSpeedModelAgentParameters(
+                position=(float(xy[0]), float(xy[1])), journey_id=journeys[exit_index], stage_id=stages[exit_index],
+                desired_speed=crowd.max_speed_mps, radius=crowd.radius_m, time_gap=config.time_gap_s))
+            person_of[agent] = person
+    except Exception as err:  # JuPedSim raises plain RuntimeErrors for bad placements
+        raise JupedsimError(f"JuPedSim rejected a start position: {err}") from None
+    exit_time = np.full(len(starts), np.inf)
+    exit_used = np.full(len(starts), -1)
+    switches = 0
+    per_check = max(1, int(round(config.check_every_s / config.dt_s)))
+    next_replan = strategy.replan_every_s or np.inf
+    last_exit = 0.0
+    xy_now = np.array(starts, dtype=float)
+    while (sim.agent_count() > 0 and sim.elapsed_time() < crowd.max_time_s
+           and sim.elapsed_time() - last_exit < config.stall_s):
+        for _ in range(per_check):
+            sim.iterate()
+            for agent in sim.removed_agents():
+                person = person_of[agent]
+                exit_time[person], exit_used[person] = sim.elapsed_time(), exits[person]
+                last_exit = sim.elapsed_time()
+        if sim.elapsed_time() >= next_replan and sim.agent_count() > 0:
+            switches += _replan(sim, strategy, person_of, exits, stages, journeys)
+            next_replan += strategy.replan_every_s
+        if observer is not None:
+            for agent in sim.agents():
+                xy_now[person_of[agent.id]] = agent.position
+            observer(sim.elapsed_time(), xy_now, ~np.isfinite(exit_time))
+    return EgressRecord(exit_time_s=exit_time, exit_used=exit_used, switches=switches)
+
+
+def _replan(sim, strategy: Strategy, person_of: dict[int, int], exits: np.ndarray,
+            stages: list[int], journeys: list[int]) -> int:
+    """Re-plan the people still inside and switch the journeys that changed; returns how many."""
+    agents = list(sim.agents())
+    ids = [a.id for a in agents]
+    people = np.array([person_of[i] for i in ids])
+    xy = np.array([a.position for a in agents], dtype=float)
+    inside = strategy.graph.node_at(xy) >= 0
+    advice = exits[people].copy()
+    advice[inside] = strategy.plan(xy[inside], exits[people][inside]).exits
+    changed = np.flatnonzero(advice != exits[people])
+    for k in changed:
+        sim.switch_agent_journey(ids[k], journeys[advice[k]], stages[advice[k]])
+    exits[people] = advice
+    return len(changed)

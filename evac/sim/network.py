@@ -1,0 +1,375 @@
+"""The floor as a flow network: rooms and corridor segments as nodes, their openings as capacitated edges.
+
+Nodes come from a watershed of the walkable area's clearance (distance to the
+nearest wall), so region borders fall on the necks: doors and corridor
+narrowings. The width of a border gives its capacity, ``specific_flow`` persons
+per metre per second; walking between region centres takes ``distance / speed``.
+
+On this network, :func:`quickest_egress_s` computes the quickest-flow
+(earliest-arrival flow) evacuation time by time-expanded max-flow with a binary
+search over the horizon, and :func:`ccrp_exits` routes everyone by capacity
+reservation over time (CCRP) — the core of the ``reserve`` strategy.
+"""
+
+from __future__ import annotations
+
+import heapq
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage, sparse
+from scipy.sparse.csgraph import dijkstra, maximum_flow
+from skimage.feature import peak_local_max
+from skimage.segmentation import watershed
+
+from evac.floorplan.model import Floorplan
+
+SPECIFIC_FLOW = 1.3
+"""Capacity of a unit width of door or corridor, persons per metre per second."""
+WALK_SPEED = 1.28
+"""Free walking speed on the network, m/s (the SLIP gait bound of sim.gait)."""
+STEP_S = 1.0
+"""Time step of the time-expanded network, seconds."""
+REGION_SPACING_M = 4.0
+"""Minimum distance between watershed seeds: roughly the size of a corridor segment."""
+
+
+@dataclass(frozen=True)
+class FloorNetwork:
+    """Regions of the floor and the directed, capacitated links between them.
+
+    Attributes:
+        plan: the floorplan.
+        labels: (rows, cols) region index of each free cell (-1 in walls).
+        centres: (K, 2) world centre of each region.
+        area_m2: (K,) region areas.
+        src, dst: (L,) directed links between regions (both directions are listed).
+        capacity: (L,) persons per step through each link.
+        steps: (L,) steps to walk from one region centre to the other.
+        exit_region: (E,) region holding each exit.
+        exit_capacity: (E,) persons per step through each exit.
+        exit_steps: (E,) steps from the region centre out through the exit.
+    """
+
+    plan: Floorplan
+    labels: np.ndarray
+    centres: np.ndarray
+    area_m2: np.ndarray
+    src: np.ndarray
+    dst: np.ndarray
+    capacity: np.ndarray
+    steps: np.ndarray
+    exit_region: np.ndarray
+    exit_capacity: np.ndarray
+    exit_steps: np.ndarray
+
+    @property
+    def regions(self) -> int:
+        """Number of regions (nodes)."""
+        return len(self.centres)
+
+    def region_of(self, xy: np.ndarray) -> np.ndarray:
+        """Region index under each world point (-1 in walls)."""
+        row, col = self.plan.world_to_cell(xy)
+        return self.labels[row, col]
+
+    def supply(self, xy: np.ndarray) -> np.ndarray:
+        """(K,) number of people in each region."""
+        return np.bincount(self.region_of(xy), minlength=self.regions).astype(float)
+
+
+def _segment(plan: Floorplan) -> np.ndarray:
+    """Watershed labels 0..K-1 of the free cells (-1 in walls)."""
+    clearance = ndimage.distance_transform_edt(plan.free)
+    spacing = max(1, int(round(REGION_SPACING_M / plan.resolution / 2)))
+    seeds = peak_local_max(clearance, min_distance=spacing, labels=plan.free.astype(int), exclude_border=False)
+    markers = np.zeros(plan.shape, dtype=int)
+    markers[seeds[:, 0], seeds[:, 1]] = np.arange(1, len(seeds) + 1)
+    labels = watershed(-clearance, markers, mask=plan.free)
+    unreached = plan.free & (labels == 0)  # free islands without a seed get one region each
+    islands, count = ndimage.label(unreached)
+    labels = np.where(unreached, islands + labels.max(), labels)
+    _, dense = np.unique(labels, return_inverse=True)
+    return np.where(plan.free, dense.reshape(labels.shape) - 1, -1)
+
+
+def _borders(plan: Floorplan, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pairs of neighbouring regions, border length (m) and border midpoint (world) of each."""
+    pairs, points = [], []
+    for a, b, ra, ca, rb, cb in (
+        (labels[:, :-1], labels[:, 1:], *np.mgrid[0:labels.shape[0], 0:labels.shape[1] - 1], None, None),
+        (labels[:-1, :], labels[1:, :], *np.mgrid[0:labels.shape[0] - 1, 0:labels.shape[1]], None, None),
+    ):
+        cross = (a >= 0) & (b >= 0) & (a != b)
+        lo, hi = np.minimum(a, b)[cross], np.maximum(a, b)[cross]
+        pairs.append(np.stack([lo, hi], axis=1))
+        points.append(plan.cell_to_world(ra[cross], ca[cross]))
+    pairs, points = np.concatenate(pairs), np.concatenate(points)
+    unique, inverse, counts = np.unique(pairs, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    mid = np.stack([np.bincount(inverse, points[:, k]) / counts for k in range(2)], axis=1)
+    return unique, counts * plan.resolution, mid
+
+
+def build_network(plan: Floorplan, *, specific_flow: float = SPECIFIC_FLOW, speed: float = WALK_SPEED) -> FloorNetwork:
+    """The region network of a floorplan.
+
+    Arguments:
+        plan: the floorplan.
+        specific_flow: persons per metre per second through an opening.
+        speed: free walking speed, m/s.
+    """
+    labels = _segment(plan)
+    regions = int(labels.max()) + 1
+    rc = np.argwhere(labels >= 0)
+    xy = plan.cell_to_world(rc[:, 0], rc[:, 1])
+    which = labels[rc[:, 0], rc[:, 1]]
+    count = np.bincount(which, minlength=regions)
+    centres = np.stack([np.bincount(which, xy[:, k], minlength=regions) / count for k in range(2)], axis=1)
+    pairs, width, mid = _borders(plan, labels)
+    walk = (np.linalg.norm(centres[pairs[:, 0]] - mid, axis=1) + np.linalg.norm(centres[pairs[:, 1]] - mid, axis=1))
+    steps = np.maximum(np.round(walk / speed / STEP_S), 1).astype(int)
+    capacity = specific_flow * width * STEP_S
+    exit_region, exit_capacity, exit_steps = [], [], []
+    for index, region in enumerate(plan.exits):
+        cells = np.argwhere(plan.exit_mask() == index)
+        holder = np.bincount(labels[cells[:, 0], cells[:, 1]]).argmax()
+        xmin, ymin, xmax, ymax = region.bounds
+        exit_region.append(holder)
+        exit_capacity.append(specific_flow * max(xmax - xmin, ymax - ymin) * STEP_S)
+        exit_steps.append(int(round(np.linalg.norm(centres[holder] - region.centre) / speed / STEP_S)))
+    return FloorNetwork(
+        plan=plan, labels=labels, centres=centres, area_m2=count * plan.resolution**2,
+        src=np.concatenate([pairs[:, 0], pairs[:, 1]]), dst=np.concatenate([pairs[:, 1], pairs[:, 0]]),
+        capacity=np.concatenate([capacity, capacity]), steps=np.concatenate([steps, steps]),
+        exit_region=np.array(exit_region), exit_capacity=np.array(exit_capacity), exit_steps=np.array(exit_steps),
+    )
+
+
+@dataclass(frozen=True)
+class Flow:
+    """One group routed by CCRP.
+
+    Attributes:
+        source: region the group starts in.
+        exit: exit it leaves by.
+        people: group size (may be fractional).
+        arrival_s: when it is out.
+    """
+
+    source: int
+    exit: int
+    people: float
+    arrival_s: float
+
+
+def _links_by_region(net: FloorNetwork) -> list[list[int]]:
+    """Outgoing link indices of every region; exits are links ``L + e`` into the sink."""
+    out: list[list[int]] = [[] for _ in range(net.regions)]
+    for link, region in enumerate(net.src):
+        out[region].append(link)
+    for index, region in enumerate(net.exit_region):
+        out[region].append(len(net.src) + index)
+    return out
+
+
+class _Reservations:
+    """Residual capacity of every link over time, stored sparsely (only touched steps).
+
+    ``first_free(link, t)`` jumps over full steps with path-compressed pointers.
+    """
+
+    def __init__(self, capacity: np.ndarray) -> None:
+        self.capacity = capacity.tolist()
+        self.used: list[dict[int, float]] = [{} for _ in self.capacity]
+        self.full: list[dict[int, int]] = [{} for _ in self.capacity]
+
+    def first_free(self, link: int, t: int) -> int:
+        """The first step >= t at which ``link`` has capacity left."""
+        full = self.full[link]
+        start = t
+        while t in full:
+            t = full[t]
+        while start in full and full[start] != t:  # compress the jumps just taken
+            full[start], start = t, full[start]
+        return t
+
+    def residual(self, link: int, t: int) -> float:
+        """Capacity left on ``link`` at step t."""
+        return self.capacity[link] - self.used[link].get(t, 0.0)
+
+    def reserve(self, link: int, t: int, amount: float) -> None:
+        """Use ``amount`` of ``link`` at step t."""
+        used = self.used[link][t] = self.used[link].get(t, 0.0) + amount
+        if used >= self.capacity[link] - 1e-9:
+            self.full[link][t] = t + 1
+
+
+def ccrp(net: FloorNetwork, supply: np.ndarray) -> list[Flow]:
+    """Capacity-constrained route planning: repeatedly the earliest-arriving path, reserved over time.
+
+    Arguments:
+        net: the floor network.
+        supply: (K,) people waiting in each region at t = 0.
+    Returns:
+        The routed groups, in routing order.
+    """
+    links = len(net.src)
+    head = np.concatenate([net.dst, np.full(len(net.exit_region), net.regions)]).tolist()
+    tail = np.concatenate([net.src, net.exit_region]).tolist()
+    steps = np.concatenate([net.steps, net.exit_steps]).tolist()
+    table = _Reservations(np.concatenate([net.capacity, net.exit_capacity]))
+    out = _links_by_region(net)
+    left = np.asarray(supply, dtype=float).copy()
+    flows: list[Flow] = []
+    sink = net.regions
+    while left.sum() > 1e-6:
+        sources = np.flatnonzero(left > 1e-6).tolist()
+        arrival = dict.fromkeys(sources, 0)
+        via: dict[int, tuple[int, int]] = {}
+        heap = [(0, s) for s in sources]
+        while heap:
+            t, u = heapq.heappop(heap)
+            if u == sink:
+                break
+            if t > arrival[u]:
+                continue
+            for link in out[u]:
+                depart = table.first_free(link, t)
+                reach, v = depart + steps[link], head[link]
+                if reach < arrival.get(v, np.inf):
+                    arrival[v] = reach
+                    via[v] = (link, depart)
+                    heapq.heappush(heap, (reach, v))
+        path, node = [], sink
+        while node in via:
+            link, depart = via[node]
+            path.append((link, depart))
+            node = tail[link]
+        amount = min(left[node], min(table.residual(link, depart) for link, depart in path))
+        for link, depart in path:
+            table.reserve(link, depart, amount)
+        left[node] -= amount
+        flows.append(Flow(source=node, exit=path[0][0] - links, people=float(amount),
+                          arrival_s=float(arrival[sink]) * STEP_S))
+    return flows
+
+
+def free_flow_s(net: FloorNetwork) -> np.ndarray:
+    """(K,) quickest walk from each region's centre out of the building when nothing queues."""
+    sink = net.regions
+    rows = np.concatenate([net.dst, np.full(len(net.exit_region), sink)])  # links reversed, towards the sink
+    cols = np.concatenate([net.src, net.exit_region])
+    steps = np.concatenate([net.steps, net.exit_steps]).astype(float) * STEP_S
+    graph = sparse.coo_matrix((steps, (rows, cols)), shape=(sink + 1, sink + 1)).tocsr()
+    return dijkstra(graph, directed=True, indices=sink, min_only=True)[:sink]
+
+
+def _quotas(people: int, shares: dict[int, float]) -> dict[int, int]:
+    """Whole numbers of people per exit proportional to ``shares`` (largest remainder)."""
+    exits = list(shares)
+    raw = np.array([shares[e] for e in exits])
+    raw = raw / raw.sum() * people
+    whole = np.floor(raw).astype(int)
+    for k in np.argsort(-(raw - whole))[: people - whole.sum()]:
+        whole[k] += 1
+    return dict(zip(exits, whole.tolist()))
+
+
+def ccrp_exits(net: FloorNetwork, xy: np.ndarray, exit_cost: np.ndarray, *,
+               current: np.ndarray | None = None) -> np.ndarray:
+    """An exit for each person from a CCRP plan of the crowd at ``xy``.
+
+    Each region's people are split over exits as CCRP's groups are; within a
+    region, people already heading to an exit with room in its quota keep it,
+    and the rest go to the exits cheapest for them; nobody is sent on a walk
+    longer than the plan's predicted egress time (:func:`_within_predicted_egress`).
+
+    Arguments:
+        net: the floor network.
+        xy: (N, 2) positions.
+        exit_cost: (E, N) walking distance from each person to each exit.
+        current: (N,) exits people are heading to now, or None.
+    Returns:
+        (N,) exit index per person.
+    """
+    region = net.region_of(xy)
+    shares: dict[int, dict[int, float]] = {}
+    flows = ccrp(net, net.supply(xy))
+    for flow in flows:
+        shares.setdefault(flow.source, {}).setdefault(flow.exit, 0.0)
+        shares[flow.source][flow.exit] += flow.people
+    exits = np.full(len(xy), -1)
+    for source, split in shares.items():
+        members = np.flatnonzero(region == source)
+        quota = _quotas(len(members), split)
+        if current is not None:
+            for person in members:
+                if quota.get(int(current[person]), 0) > 0:
+                    exits[person] = current[person]
+                    quota[int(current[person])] -= 1
+        for exit_index in sorted(quota, key=lambda e: exit_cost[e, members].mean()):
+            free = members[exits[members] < 0]
+            chosen = free[np.argsort(exit_cost[exit_index, free])[: quota[exit_index]]]
+            exits[chosen] = exit_index
+    return _within_predicted_egress(net, flows, exit_cost, exits)
+
+
+def _within_predicted_egress(net: FloorNetwork, flows: list[Flow], exit_cost: np.ndarray,
+                             exits: np.ndarray) -> np.ndarray:
+    """``exits``, except that whoever would walk longer than the plan's predicted egress time goes
+    to their nearest exit. That time is the farthest person's walk to their nearest exit plus the
+    queueing the plan predicts (its last arrival minus the latest free-flow time of any group), so
+    when nothing queues nobody is sent on a detour longer than the walk that ends the evacuation."""
+    free_flow = free_flow_s(net)
+    queueing_s = max(f.arrival_s for f in flows) - max(free_flow[f.source] for f in flows)
+    longest_m = exit_cost.min(axis=0).max() + max(queueing_s, 0.0) * WALK_SPEED
+    too_far = exit_cost[exits, np.arange(len(exits))] > longest_m + 1e-9
+    return np.where(too_far, exit_cost.argmin(axis=0), exits)
+
+
+def _time_expanded_max_flow(net: FloorNetwork, supply: np.ndarray, horizon: int, scale: float) -> int:
+    """Max flow (scaled persons) out of the building within ``horizon`` steps."""
+    K, T = net.regions, horizon + 1
+    source, sink = K * T, K * T + 1
+    big = int(scale * supply.sum()) + 1
+    node = lambda region, t: region * T + t  # noqa: E731
+    rows, cols, caps = [], [], []
+    starts = np.flatnonzero(supply > 0)
+    rows.append(np.full(len(starts), source)); cols.append(node(starts, 0))
+    caps.append(np.round(supply[starts] * scale).astype(np.int64))
+    t = np.arange(T - 1)
+    regions = np.arange(K)
+    rows.append(node(regions[:, None], t).ravel()); cols.append(node(regions[:, None], t + 1).ravel())
+    caps.append(np.full(K * (T - 1), big, dtype=np.int64))
+    for a, b, cap, tau in zip(net.src, net.dst, net.capacity, net.steps):
+        t = np.arange(0, T - tau)
+        rows.append(node(a, t)); cols.append(node(b, t + tau))
+        caps.append(np.full(len(t), int(cap * scale), dtype=np.int64))
+    for region, cap, tau in zip(net.exit_region, net.exit_capacity, net.exit_steps):
+        t = np.arange(0, T - tau)
+        rows.append(node(region, t)); cols.append(np.full(len(t), sink))
+        caps.append(np.full(len(t), int(cap * scale), dtype=np.int64))
+    rows, cols, caps = np.concatenate(rows), np.concatenate(cols), np.concatenate(caps)
+    graph = sparse.coo_matrix((caps, (rows, cols)), shape=(K * T + 2, K * T + 2)).tocsr()
+    graph.sum_duplicates()
+    return int(maximum_flow(graph.astype(np.int64), source, sink).flow_value)
+
+
+def quickest_egress_s(net: FloorNetwork, xy: np.ndarray, *, scale: float = 100.0) -> float:
+    """Quickest-flow egress time of the crowd at ``xy`` on the network (a lower bound for context).
+
+    Binary search for the shortest horizon in which the time-expanded network
+    carries everyone out; people start at their region's centre at t = 0.
+    """
+    supply = net.supply(xy)
+    need = int(np.round(supply[supply > 0] * scale).sum())
+    upper = int(np.ceil(max(f.arrival_s for f in ccrp(net, supply)) / STEP_S))
+    lower = 0
+    while lower < upper:
+        middle = (lower + upper) // 2
+        if _time_expanded_max_flow(net, supply, middle, scale) >= need:
+            upper = middle
+        else:
+            lower = middle + 1
+    return upper * STEP_S

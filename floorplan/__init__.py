@@ -1,6 +1,0 @@
-"""The shared floorplan model: occupancy grid, exits and doors in the world frame."""
-
-from floorplan.io import load, save, validate
-from floorplan.model import Floorplan, FloorplanError, Region
-
-__all__ = ["Floorplan", "FloorplanError", "Region", "load", "save", "validate"]
