@@ -14,12 +14,13 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from evac.core.cache import cache_dir
 from evac.core.camera import read_camera
-from evac.core.trajectory import Trajectory, pose_errors, read_tum
+from evac.core.trajectory import Trajectory, read_tum
 from evac.floorplan.bundled import path as bundled_path
 from evac.localize.evaluate import evaluate
 from evac.localize.localizer import Localizer
 from evac.localize.timing import StageTimer
 from evac.localize.tracker import Tracker
+from truth import assert_poses_close
 
 pytestmark = pytest.mark.slow
 
@@ -130,8 +131,7 @@ def test_tracker_keeps_a_motion_blurred_frame_with_its_prior(scene):
     assert sparse.dense  # the map's FAST threshold finds too few corners: the dense features describe it
     result = tracker.track(blurred, camera)
     assert result.success and "motion" in result.timings_ms
-    translation, rotation = pose_errors(result.pose[None], poses[-1][None])
-    assert translation[0] < 0.25 and rotation[0] < 2.0
+    assert_poses_close(result.pose, poses[-1], translation_m=0.25, rotation_deg=2.0)
 
 
 def test_frames_from_elsewhere_are_rejected(scene):

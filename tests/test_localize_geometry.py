@@ -7,11 +7,15 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from evac.core.camera import Camera
-from evac.core.trajectory import Trajectory, pose_errors
-from evac.localize.alignment import AlignmentConfig, DeviceFrameAlignment, Similarity, fit_alignment, umeyama
-from evac.localize.errors import AlignmentError, LocalizeError
+from evac.core.trajectory import Trajectory
+from evac.core.geometry import Similarity, umeyama
+from evac.localize.alignment import DeviceAlignmentConfig, DeviceFrameAlignment, fit_alignment
+from evac.core.errors import AlignmentError
+from evac.localize.errors import LocalizeError
 from evac.localize.evaluate import evaluate
-from evac.localize.pose import PnPConfig, estimate_pose, pose_uncertainty, project, refine_pose, spatial_support
+from evac.core.geometry import project
+from evac.localize.pose import PnPConfig, estimate_pose, pose_uncertainty, refine_pose, spatial_support
+from truth import assert_poses_close
 
 CAMERA = Camera.from_hfov(640, 480, 70.0)
 
@@ -39,7 +43,7 @@ def scene(rng: np.random.Generator, *, count: int = 300, outliers: int = 90, noi
 
 
 def test_projection_matches_pinhole():
-    uv, depth = project(np.eye(4), np.array([[1.0, -0.5, 4.0]]), CAMERA)
+    uv, depth = project(CAMERA, np.eye(4), np.array([[1.0, -0.5, 4.0]]))
     assert depth[0] == 4.0
     assert uv[0] == pytest.approx([CAMERA.fx / 4 + CAMERA.cx, -CAMERA.fy / 8 + CAMERA.cy])
 
@@ -51,8 +55,7 @@ def test_pnp_and_refinement_recover_pose_and_reject_outliers(seed):
     estimate = estimate_pose(points2d, points3d, CAMERA)
     assert estimate is not None
     refined = refine_pose(estimate.cam_from_world, points2d, points3d, octaves, CAMERA)
-    translation, rotation = pose_errors(np.linalg.inv(refined.cam_from_world)[None], np.linalg.inv(truth)[None])
-    assert translation[0] < 0.02 and rotation[0] < 0.1
+    assert_poses_close(np.linalg.inv(refined.cam_from_world), np.linalg.inv(truth), translation_m=0.02, rotation_deg=0.1)
     outlier_flags = refined.inliers[:90]
     assert outlier_flags.sum() <= 3  # random pixels rarely land within chi2 of their point
     assert refined.inliers[90:].mean() > 0.9  # chi2 95% test keeps ~95% of true inliers
@@ -65,8 +68,7 @@ def test_refinement_recovers_from_perturbed_start():
     start[:3, :3] = Rotation.from_rotvec([0.01, -0.01, 0.005]).as_matrix() @ start[:3, :3]
     start[:3, 3] += [0.03, -0.02, 0.02]
     refined = refine_pose(start, points2d, points3d, octaves, CAMERA, config=PnPConfig(refine_rounds=4))
-    translation, _ = pose_errors(np.linalg.inv(refined.cam_from_world)[None], np.linalg.inv(truth)[None])
-    assert translation[0] < 0.02
+    assert_poses_close(np.linalg.inv(refined.cam_from_world), np.linalg.inv(truth), translation_m=0.02)
     assert refined.num_inliers > 240
 
 
@@ -123,7 +125,7 @@ def test_alignment_of_straight_corridor_walk_uses_orientations():
 
 def test_device_frame_alignment_keeps_updated_and_maps_pose_only_reports():
     rng = np.random.default_rng(4)
-    alignment = DeviceFrameAlignment(config=AlignmentConfig(window=40))
+    alignment = DeviceFrameAlignment(config=DeviceAlignmentConfig(window=40))
     with pytest.raises(AlignmentError):
         alignment.to_floor(np.eye(4))
     first, drifted = known_transform(), Similarity(scale=1.0, rotation=known_transform().rotation,

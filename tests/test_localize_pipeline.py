@@ -17,7 +17,6 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from evac.core.camera import Camera
-from evac.core.trajectory import pose_errors
 import evac.localize.localizer as localizer_module
 from evac.localize.candidates import VoteConfig, descriptor_vote_candidates
 from evac.localize.localizer import Localizer
@@ -28,6 +27,7 @@ from evac.mapping.bundle import MapBundle, save_bundle
 from evac.mapping.features import Features, OrbConfig
 from evac.mapping.points import covisibility_edges, representative_descriptors, viewing_geometry
 from evac.mapping.vocabulary import Vocabulary
+from truth import assert_poses_close
 
 CAMERA = Camera.from_hfov(640, 480, 70.0)
 ORB = OrbConfig()
@@ -147,11 +147,6 @@ def query(localizer: Localizer, features: Features) -> QueryFrame:
     return QueryFrame.from_features(features, CAMERA, localizer.world)
 
 
-def errors(pose: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    translation, rotation = pose_errors(pose[None], truth[None])
-    return float(translation[0]), float(rotation[0])
-
-
 QUERY_POSES = [(5.3, 3.1, 20.0), (11.0, 5.5, 150.0), (17.5, 2.5, -40.0), (24.0, 4.8, 95.0), (8.2, 4.0, -120.0)]
 
 
@@ -162,8 +157,7 @@ def test_relocalization_recovers_held_out_pose(hall, localizer, x, y, yaw):
     features, _ = observe(truth, points, descriptors, angles, np.random.default_rng(int(x * 10)))
     result = localizer.relocalize(query(localizer, features), timer=StageTimer())
     assert result.success and result.inliers >= 50
-    translation, rotation = errors(result.pose, truth)
-    assert translation < 0.05 and rotation < 0.3
+    assert_poses_close(result.pose, truth, translation_m=0.05, rotation_deg=0.3)
     assert result.x == pytest.approx(x, abs=0.05) and result.y == pytest.approx(y, abs=0.05)
     assert np.degrees(result.heading) == pytest.approx(yaw, abs=0.5)
     assert {"candidates", "bow_matching", "pnp", "projection"} <= set(result.timings_ms)
@@ -193,20 +187,18 @@ def test_unknown_place_is_rejected(hall, localizer):
     assert not result.success and result.pose is None and result.x is None
 
 
-def test_tracker_follows_a_walk_and_relocalizes_after_a_jump(hall, localizer, monkeypatch):
+def test_tracker_follows_a_walk_and_relocalizes_after_a_jump(hall, localizer):
     _, points, descriptors, angles = hall
     rng = np.random.default_rng(3)
     walk = [camera_pose(3 + 0.15 * i, 3.5 + 0.05 * i, 10 + 2 * i) for i in range(12)]
     walk += [camera_pose(22 + 0.15 * i, 5.0, 170 - 2 * i) for i in range(6)]  # the device jumps away
     tracker = Tracker(localizer)
     frames = [observe(pose, points, descriptors, angles, rng)[0] for pose in walk]
-    monkeypatch.setattr(localizer, "query_frame", lambda features, camera, timer, dense=False: query(localizer, features))
     stages = []
     for truth, features in zip(walk, frames):
-        result = tracker.track(features, CAMERA)
+        result = tracker.track_features(features, CAMERA)
         assert result.success and tracker.state is TrackingState.OK
-        translation, rotation = errors(result.pose, truth)
-        assert translation < 0.1 and rotation < 0.5
+        assert_poses_close(result.pose, truth, translation_m=0.1, rotation_deg=0.5)
         stages.append("motion" in result.timings_ms and "candidates" not in result.timings_ms)
     assert not stages[0] and all(stages[1:12])  # first frame relocalizes, then the motion model tracks
     assert not stages[12] and stages[13]  # the jump loses tracking: relocalized, then tracked again
@@ -263,7 +255,6 @@ def test_descriptor_vote_relocalizes_when_the_bow_candidates_miss(hall, localize
     monkeypatch.setattr(localizer_module, "relocalization_candidates", lambda *args, **kwargs: np.zeros(0, np.int64))
     result = localizer.relocalize(query(localizer, features), timer=StageTimer())
     assert result.success and "vote" in result.timings_ms
-    translation, rotation = errors(result.pose, truth)
-    assert translation < 0.05 and rotation < 0.3
+    assert_poses_close(result.pose, truth, translation_m=0.05, rotation_deg=0.3)
     without = Localizer(localizer.map_dir, config=replace(localizer.config, vote=None), bundle=localizer.world.bundle)
     assert not without.relocalize(query(without, features), timer=StageTimer()).success

@@ -8,14 +8,16 @@ import numpy as np
 import pytest
 
 from evac.cli import main as evac
-from evac.core.trajectory import pose_errors, read_tum
+from evac.core.trajectory import read_tum
 from evac.floorplan.bundled import path as bundled_path
-from evac.mapping.alignment import AlignmentError, read_anchors, similarity_2d, warp_by_anchors
+from evac.core.errors import AlignmentError
+from evac.mapping.alignment import read_anchors, write_anchors, similarity_2d, warp_by_anchors
 from evac.mapping.bundle import load_bundle
-from evac.mapping.frames import FootageError, open_footage
+from evac.core.errors import FootageError
+from evac.mapping.frames import open_footage
 from evac.synth.footage import cached_walk
 
-from mapping_truth import surface_distance, write_anchors
+from truth import assert_poses_close, surface_distance
 
 CLIP = {"walk": "mapping", "seconds": 40.0, "fps": 2.5, "seed": 3, "width": 480, "height": 360}
 
@@ -30,7 +32,7 @@ def built(clip, tmp_path_factory):
     """A map built from the drifting device poses and anchors taken from ground truth every 4 s."""
     work = tmp_path_factory.mktemp("map")
     truth = read_tum(clip / "groundtruth.txt")
-    write_anchors(truth, int(4 * CLIP["fps"]), work / "anchors.csv")
+    write_anchors(truth, work / "anchors.csv", every=int(4 * CLIP["fps"]))
     code = evac(["map", "build", "--footage", str(clip / "frames"), "--camera", str(clip / "camera.yaml"),
                  "--floorplan", str(bundled_path("small")), "--device-poses", str(clip / "device_poses.txt"),
                  "--anchors", str(work / "anchors.csv"), "--out", str(work / "map")])
@@ -44,8 +46,7 @@ def test_keyframes_and_points_match_ground_truth(built, small_plan):
     bundle = load_bundle(work / "map", floorplan=small_plan)
     found, true_poses = truth.at(bundle.keyframe_timestamps)
     assert found.all() and bundle.num_keyframes >= 8
-    translation, rotation = pose_errors(bundle.keyframe_poses, true_poses)
-    assert np.median(translation) < 0.05 and np.median(rotation) < 1.0
+    assert_poses_close(bundle.keyframe_poses, true_poses, translation_m=0.05, rotation_deg=1.0, statistic="median")
     distance = surface_distance(small_plan, bundle.points_xyz)
     assert bundle.num_points > 1000 and np.median(distance) < 0.05
     assert bundle.stats["mean_reprojection_px"] < 1.5 and len(bundle.covisibility) > 0
@@ -56,7 +57,7 @@ def test_keyframes_and_points_match_ground_truth(built, small_plan):
 def test_map_info_json_and_keyframe_export(built, capsys):
     work, truth = built
     capsys.readouterr()
-    assert evac(["map", "info", str(work / "map"), "--json", "--keyframes", str(work / "kf.txt")]) == 0
+    assert evac(["map", "info", "--map", str(work / "map"), "--json", "--keyframes", str(work / "kf.txt")]) == 0
     info = json.loads(capsys.readouterr().out)
     for key in ("keyframes", "map_points", "mean_reprojection_px", "alignment_residual_m", "build_seconds"):
         assert info[key] is not None
@@ -74,7 +75,7 @@ def test_cli_refuses_bad_input(tmp_path, clip, capsys):
     corrupt = tmp_path / "corrupt"
     corrupt.mkdir()
     (corrupt / "manifest.json").write_text("{")
-    assert evac(["map", "info", str(corrupt)]) == 2
+    assert evac(["map", "info", "--map", str(corrupt)]) == 2
     assert "corrupt manifest" in capsys.readouterr().err
 
 

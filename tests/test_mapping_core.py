@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from evac.core.camera import Camera
-from evac.mapping.bundle import MapBundle, MapBundleError, load_bundle, read_manifest, save_bundle
+from evac.mapping.bundle import MapBundleError, load_bundle, read_manifest, save_bundle
 from evac.mapping.features import FeatureError, MatchConfig, OrbConfig, extract, hamming, hamming_pairs, match
-from evac.mapping.points import covisibility_edges, representative_descriptors, viewing_geometry
+from evac.mapping.points import representative_descriptors
 from evac.mapping.vocabulary import KeyframeDatabase, Vocabulary
 
 
@@ -117,45 +117,8 @@ def test_keyframe_database_counts_shared_words():
     assert database.scores(query, [3])[0] == pytest.approx(1.0)
 
 
-def _toy_bundle(seed: int = 5) -> MapBundle:
-    """Six keyframes looking at random points in front of them, fully consistent."""
-    rng = np.random.default_rng(seed)
-    camera = Camera.from_hfov(640, 480, 70)
-    points = rng.uniform([-2, 3, 0], [2, 5, 2.5], (200, 3))
-    poses, xy, octave, descriptors, feature_point = [], [], [], [], []
-    point_desc = rng.integers(0, 256, (200, 32), dtype=np.uint8)
-    look = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], dtype=float).T  # camera z -> world +y
-    for i in range(6):
-        pose = np.eye(4)
-        pose[:3, :3], pose[:3, 3] = look, [i * 0.3 - 0.75, 0, 1.5]
-        seen = rng.choice(200, 80, replace=False)
-        local = (points[seen] - pose[:3, 3]) @ pose[:3, :3]
-        xy.append((local[:, :2] / local[:, 2:] * camera.fx + [camera.cx, camera.cy]).astype(np.float32))
-        octave.append(rng.integers(0, 3, 80).astype(np.int32))
-        descriptors.append(point_desc[seen])
-        feature_point.append(np.where(np.arange(80) < 70, seen, -1).astype(np.int64))
-        poses.append(pose)
-    descriptors = np.concatenate(descriptors)
-    vocab = Vocabulary.train(descriptors, k=5, depth=2, seed=0)
-    feature_point = np.concatenate(feature_point)
-    offsets = np.arange(7) * 80
-    feature_kf = np.repeat(np.arange(6), 80)
-    obs = np.flatnonzero(feature_point >= 0)
-    normals, ranges = viewing_geometry(points, feature_point[obs], feature_kf[obs], np.concatenate(octave)[obs],
-                                       np.stack(poses)[:, :3, 3], scale_factor=1.2, nlevels=8)
-    return MapBundle(
-        camera=camera, orb=OrbConfig(), keyframe_poses=np.stack(poses), keyframe_timestamps=np.arange(6) * 0.5,
-        keyframe_offsets=offsets, feature_xy=np.concatenate(xy), feature_octave=np.concatenate(octave),
-        feature_angle=np.zeros(480, np.float32), feature_descriptors=descriptors, feature_point=feature_point,
-        feature_word=vocab.words(descriptors), points_xyz=points,
-        point_descriptors=representative_descriptors(200, feature_point[obs], obs, descriptors),
-        point_normals=normals, point_distance_range=ranges,
-        covisibility=covisibility_edges(feature_point[obs], feature_kf[obs]), vocabulary=vocab,
-        floorplan_checksum="abc123", alignment={"method": "toy"}, stats={"mean_reprojection_px": 0.0})
-
-
-def test_point_statistics_follow_orbslam_definitions():
-    bundle = _toy_bundle()
+def test_point_statistics_follow_orbslam_definitions(toy_bundle):
+    bundle = toy_bundle
     point, keyframes, features = bundle.observation_arrays()
     p = int(point[0])
     kfs, feats = bundle.point_observations(p)
@@ -181,8 +144,8 @@ def test_representative_descriptor_has_least_median_distance():
     assert np.array_equal(chosen[0], centre[0])
 
 
-def test_bundle_round_trip(tmp_path):
-    bundle = _toy_bundle()
+def test_bundle_round_trip(tmp_path, toy_bundle):
+    bundle = toy_bundle
     out = save_bundle(bundle, tmp_path / "map")
     loaded = load_bundle(out)
     for name in ("keyframe_poses", "feature_descriptors", "feature_point", "points_xyz", "covisibility"):
@@ -199,8 +162,8 @@ def test_bundle_round_trip(tmp_path):
 
 @pytest.mark.parametrize("damage", ["truncate", "flip_byte", "edit_manifest", "version", "missing",
                                     "bad_json", "counts"])
-def test_damaged_bundle_is_refused(tmp_path, damage):
-    out = save_bundle(_toy_bundle(), tmp_path / "map")
+def test_damaged_bundle_is_refused(tmp_path, damage, toy_bundle):
+    out = save_bundle(toy_bundle, tmp_path / "map")
     manifest_path = out / "manifest.json"
     manifest = json.loads(manifest_path.read_text())
     array = out / "points_xyz.npy"
@@ -227,7 +190,7 @@ def test_damaged_bundle_is_refused(tmp_path, damage):
         load_bundle(out)
 
 
-def test_bundle_for_another_floorplan_is_refused(tmp_path, small_plan):
-    out = save_bundle(_toy_bundle(), tmp_path / "map")
+def test_bundle_for_another_floorplan_is_refused(tmp_path, small_plan, toy_bundle):
+    out = save_bundle(toy_bundle, tmp_path / "map")
     with pytest.raises(MapBundleError, match="another floorplan"):
         load_bundle(out, floorplan=small_plan)

@@ -6,14 +6,15 @@ import numpy as np
 import pytest
 
 from evac.cli import main as evac
-from evac.core.trajectory import pose_errors, read_tum
+from evac.core.trajectory import read_tum
 from evac.floorplan.bundled import path as bundled_path
 from evac.mapping.bundle import load_bundle
 from evac.mapping.alignment import consistent_anchors
 from evac.mapping.sfm import position_outliers
 from evac.synth.footage import cached_walk
 
-from mapping_truth import surface_distance, write_anchors
+from evac.mapping.alignment import write_anchors
+from truth import assert_poses_close, surface_distance
 
 CLIP = {"walk": "mapping", "seconds": 30.0, "fps": 5.0, "seed": 3, "width": 480, "height": 360}
 
@@ -24,7 +25,7 @@ def sfm_map(tmp_path_factory):
     clip = cached_walk(bundled_path("small"), progress=False, **CLIP)
     work = tmp_path_factory.mktemp("sfm")
     truth = read_tum(clip / "groundtruth.txt")
-    write_anchors(truth, int(3 * CLIP["fps"]), work / "anchors.csv")
+    write_anchors(truth, work / "anchors.csv", every=int(3 * CLIP["fps"]))
     code = evac(["map", "build", "--footage", str(clip / "frames"), "--camera", str(clip / "camera.yaml"),
                  "--floorplan", str(bundled_path("small")), "--anchors", str(work / "anchors.csv"),
                  "--out", str(work / "map")])
@@ -41,8 +42,8 @@ def test_sfm_registers_one_model_and_aligns(sfm_map, small_plan):
     assert bundle.num_keyframes >= 0.8 * models[0]  # a few flung-off turning keyframes dropped (measured 39)
     found, true_poses = truth.at(bundle.keyframe_timestamps)
     assert found.all()
-    translation, rotation = pose_errors(bundle.keyframe_poses, true_poses)
-    assert np.median(translation) < 0.08 and np.median(rotation) < 3.0  # measured 6.0 cm, 1.5 deg
+    assert_poses_close(bundle.keyframe_poses, true_poses, translation_m=0.08, rotation_deg=3.0,
+                       statistic="median")  # measured 6.0 cm, 1.5 deg
     distance = surface_distance(small_plan, bundle.points_xyz)
     assert bundle.num_points > 1000 and np.median(distance) < 0.10  # measured 6.2 cm
     assert bundle.alignment["method"].startswith("anchor-warp")

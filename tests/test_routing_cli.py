@@ -24,11 +24,29 @@ def write_agents(tmp_path, rows: list[tuple]) -> str:
     return str(path)
 
 
+def test_route_json_switch_prints_the_routes(tmp_path, capsys):
+    agents = write_agents(tmp_path, [(12.0, 7.0), (3.0, 3.0)])
+    assert main(["route", "--floorplan", SMALL, "--agents", agents, "--json"]) == 0
+    routes = json.loads(capsys.readouterr().out)["routes"]
+    assert [r["agent"] for r in routes] == [0, 1] and all("exit" in r for r in routes)
+    assert main(["route", "--floorplan", SMALL, "--agents", agents]) == 2  # neither --out nor --json
+    assert "--out" in capsys.readouterr().err
+
+
+def test_route_positional_floorplan_still_works_and_warns_once(tmp_path, capsys):
+    agents = write_agents(tmp_path, [(12.0, 7.0)])
+    out = tmp_path / "routes.json"
+    assert main(["route", SMALL, "--agents", agents, "--out", str(out)]) == 0
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("evac: warning:")]
+    assert err == [f"evac: warning: 'evac route {SMALL}' is deprecated; use 'evac route --floorplan {SMALL}'"]
+    assert json.loads(out.read_text())["routes"][0]["exit"]
+
+
 def test_route_good_run_and_agent_in_wall(tmp_path, small_plan):
     wall_xy = small_plan.cell_to_world(*np.argwhere(~small_plan.free)[0])
     agents = write_agents(tmp_path, [(12.0, 7.0), tuple(wall_xy), (-5.0, 3.0), (3.0, 3.0)])
     out = tmp_path / "routes.json"
-    assert main(["route", SMALL, "--agents", agents, "--out", str(out)]) == 0
+    assert main(["route", "--floorplan", SMALL, "--agents", agents, "--out", str(out)]) == 0
     routes = json.loads(out.read_text())["routes"]
     assert [r["agent"] for r in routes] == [0, 1, 2, 3]
     for good in (routes[0], routes[3]):
@@ -43,9 +61,10 @@ def test_route_good_run_and_agent_in_wall(tmp_path, small_plan):
 def test_route_algorithms_agree(tmp_path, algorithm):
     agents = write_agents(tmp_path, [(12.0, 7.0), (3.0, 3.0), (20.0, 11.0)])
     out = tmp_path / f"{algorithm}.json"
-    assert main(["route", SMALL, "--agents", agents, "--algorithm", algorithm, "--out", str(out)]) == 0
+    assert main(["route", "--floorplan", SMALL, "--agents", agents, "--algorithm", algorithm,
+                 "--out", str(out)]) == 0
     reference = tmp_path / "reference.json"
-    main(["route", SMALL, "--agents", agents, "--out", str(reference)])
+    main(["route", "--floorplan", SMALL, "--agents", agents, "--out", str(reference)])
     got = [r["cost"] for r in json.loads(out.read_text())["routes"]]
     want = [r["cost"] for r in json.loads(reference.read_text())["routes"]]
     assert got == pytest.approx(want, rel=1e-9)
@@ -54,8 +73,8 @@ def test_route_algorithms_agree(tmp_path, algorithm):
 def test_no_density_routes_by_distance(tmp_path):
     agents = write_agents(tmp_path, [(12.0, 7.0)] * 30)
     crowded, calm = tmp_path / "crowded.json", tmp_path / "calm.json"
-    main(["route", SMALL, "--agents", agents, "--out", str(crowded)])
-    main(["route", SMALL, "--agents", agents, "--no-density", "--out", str(calm)])
+    main(["route", "--floorplan", SMALL, "--agents", agents, "--out", str(crowded)])
+    main(["route", "--floorplan", SMALL, "--agents", agents, "--no-density", "--out", str(calm)])
     assert json.loads(crowded.read_text())["routes"][0]["cost"] > json.loads(calm.read_text())["routes"][0]["cost"]
 
 
@@ -67,7 +86,7 @@ def test_no_density_routes_by_distance(tmp_path):
 def test_malformed_csv_is_one_line_and_exit_2(tmp_path, capsys, content, message):
     agents = tmp_path / "bad.csv"
     agents.write_text(content)
-    assert main(["route", SMALL, "--agents", str(agents), "--out", str(tmp_path / "r.json")]) == 2
+    assert main(["route", "--floorplan", SMALL, "--agents", str(agents), "--out", str(tmp_path / "r.json")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0] and err[0].startswith("evac: error:")
 
@@ -76,20 +95,21 @@ def test_malformed_floorplan_is_one_line_and_exit_2(tmp_path, capsys):
     bad_plan = tmp_path / "map.yaml"
     bad_plan.write_text("image: nowhere.png\nresolution: 1\norigin: [0, 0, 0]\nexits: []\n")
     agents = write_agents(tmp_path, [(1, 1)])
-    assert main(["route", str(bad_plan), "--agents", agents, "--out", str(tmp_path / "r.json")]) == 2
+    assert main(["route", "--floorplan", str(bad_plan), "--agents", agents, "--out", str(tmp_path / "r.json")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("evac: error:") and "Traceback" not in err[0]
 
 
 def test_missing_agents_file(tmp_path, capsys):
-    assert main(["route", SMALL, "--agents", str(tmp_path / "missing.csv"), "--out", str(tmp_path / "r.json")]) == 2
+    assert main(["route", "--floorplan", SMALL, "--agents", str(tmp_path / "missing.csv"),
+                 "--out", str(tmp_path / "r.json")]) == 2
     assert "cannot read agents file" in capsys.readouterr().err
 
 
 def test_bench_routing_json_and_plot(tmp_path):
     out, plot = tmp_path / "bench.json", tmp_path / "bench.png"
-    assert main(["bench", "routing", SMALL, "--agents", "5,20", "--workers", "1", "--repeats", "2",
-                 "--json", str(out), "--plot", str(plot)]) == 0
+    assert main(["bench", "routing", "--floorplan", SMALL, "--agents", "5,20", "--workers", "1", "--repeats", "2",
+                 "--report", str(out), "--plot", str(plot)]) == 0
     results = json.loads(out.read_text())["results"]
     assert len(results) == 4 * 2 * 2  # algorithms x densities x agent counts
     keys = {"algorithm", "agents", "workers", "density", "seconds_median", "seconds_min", "seconds_max"}
@@ -132,9 +152,22 @@ def test_demo_writes_its_picture(tmp_path, capsys):
 
 
 def test_bench_cpu_clock_needs_one_worker(tmp_path, capsys):
-    args = ["bench", "routing", SMALL, "--agents", "5", "--algorithms", "field", "--repeats", "1",
-            "--clock", "cpu", "--json", str(tmp_path / "b.json")]
+    args = ["bench", "routing", "--floorplan", SMALL, "--agents", "5", "--algorithms", "field", "--repeats", "1",
+            "--clock", "cpu", "--report", str(tmp_path / "b.json")]
     assert main([*args, "--workers", "1,2"]) == 2
     assert "--workers 1" in capsys.readouterr().err
     assert main([*args, "--workers", "1"]) == 0
     assert len(json.loads((tmp_path / "b.json").read_text())["results"]) == 2
+
+
+def test_bench_json_switch_prints_the_results_and_old_spellings_warn(tmp_path, capsys):
+    args = ["bench", "routing", "--agents", "5", "--algorithms", "field", "--repeats", "1", "--workers", "1",
+            "--density", "off"]
+    assert main([*args, "--floorplan", SMALL, "--json"]) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["results"][0]["algorithm"] == "field" and "warning" not in captured.err
+    # the old spelling: positional floorplan, --json OUT for the results file
+    assert main([*args, SMALL, "--json", str(tmp_path / "old.json")]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("evac: warning:") and "is deprecated; use" in line for line in err)
+    assert "--report" in err[1] and len(json.loads((tmp_path / "old.json").read_text())["results"]) == 1

@@ -18,7 +18,7 @@ from evac.core.trajectory import quaternion_xyzw, read_tum
 from evac.floorplan.io import load
 from evac.server.config import ServerConfig
 from evac.server.launch import BackgroundServer, build_service
-from test_server_support import oracle_server, query_footage, register, small_yaml  # noqa: F401 (fixtures)
+from server_oracle import oracle_server, register
 
 DELAY_S = 0.15
 MAX_IMAGE_BYTES = 400_000

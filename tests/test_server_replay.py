@@ -11,7 +11,7 @@ from evac.server.config import ServerConfig
 from evac.harness.crowd import pose_walks
 from evac.server.launch import BackgroundServer, build_service, free_port
 from evac.harness.replay import ReplayConfig, replay
-from test_server_support import oracle_server, query_footage, small_yaml  # noqa: F401 (fixtures)
+from server_oracle import oracle_server
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +57,7 @@ def test_frame_replay_localizes_every_known_frame(small_yaml, query_footage):
 def test_replay_cli_writes_its_json_and_refuses_an_unreachable_server(pose_server, walks, tmp_path, capsys):
     out = tmp_path / "report.json"
     command = ["replay", "--server", pose_server, "--footage", *map(str, walks), "--clients", "3", "--rate", "5",
-               "--mode", "poses", "--seconds", "1", "--json", str(out)]
+               "--mode", "poses", "--seconds", "1", "--report", str(out), "--json"]
     assert main(command) == 0
     report = json.loads(out.read_text())
     assert json.loads(capsys.readouterr().out) == report

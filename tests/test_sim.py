@@ -166,7 +166,7 @@ def test_cli_contract_and_determinism(tmp_path):
     runs = []
     for name in ("a", "b"):
         out = tmp_path / name
-        assert main(["simulate", floor, "--strategy", "nearest", "--agents", "15", "--trials", "2",
+        assert main(["simulate", "--floorplan", floor, "--strategy", "nearest", "--agents", "15", "--trials", "2",
                      "--seed", "7", "--out", str(out)]) == 0
         summary = json.loads((out / "summary.json").read_text())
         assert set(summary) == SUMMARY_KEYS
@@ -186,14 +186,17 @@ def test_cli_contract_and_determinism(tmp_path):
     ["--sweep", "0.02,x"],
 ])
 def test_bad_input_exits_2_with_one_line(tmp_path, capsys, extra):
-    assert main(["simulate", str(bundled_path("small")), "--out", str(tmp_path), *extra]) == 2
+    assert main(["simulate", "--floorplan", str(bundled_path("small")), "--out", str(tmp_path), *extra]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and err.startswith("evac: error:")
 
 
 def test_missing_floorplan_exits_2(tmp_path, capsys):
-    assert main(["simulate", str(tmp_path / "none.yaml"), "--out", str(tmp_path)]) == 2
+    assert main(["simulate", "--floorplan", str(tmp_path / "none.yaml"), "--out", str(tmp_path)]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert main(["simulate", str(tmp_path / "none.yaml"), "--out", str(tmp_path)]) == 2  # the old spelling
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and err[0].startswith("evac: warning:") and "--floorplan" in err[0]
 
 
 def test_tiny_jupedsim_run(small_plan):

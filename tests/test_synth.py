@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import cv2
 import numpy as np
 import pytest
@@ -13,7 +15,7 @@ from evac.cli import main
 from evac.core.trajectory import pose_errors, read_tum
 from evac.floorplan.bundled import path as bundled_path
 from evac.synth import Renderer, WalkKind, build_building, cached_walk, make_walk, read_depth, render_walk
-from evac.synth.bench import gray, orb_matches, verified_matches
+from evac.synth.bench import gray, orb_matches, verified_count
 from evac.synth.device import device_trajectory
 from evac.synth.motion import camera_poses
 from evac.synth.route import RoutePlanner
@@ -110,19 +112,19 @@ def test_textures_do_not_repeat(small_renderer):
     twin = gray(small_renderer.render(_view(12.1, 10.0, 80)).image)
     corridor_far = gray(small_renderer.render(_view(14.0, 7.3, 0)).image)
     corridor = gray(small_renderer.render(_view(5.0, 7.3, 0)).image)
-    near = verified_matches(*orb_matches(here, beside)[:2])
+    near = verified_count(*orb_matches(here, beside)[:2])
     assert near >= 150
-    assert verified_matches(*orb_matches(here, twin)[:2]) <= 0.1 * near
-    assert verified_matches(*orb_matches(corridor, corridor_far)[:2]) <= 0.1 * near
+    assert verified_count(*orb_matches(here, twin)[:2]) <= 0.1 * near
+    assert verified_count(*orb_matches(corridor, corridor_far)[:2]) <= 0.1 * near
 
 
 @pytest.mark.slow
 def test_cli_writes_consistent_footage(tmp_path, capsys):
     out = tmp_path / "clip"
-    code = main(["synth", str(bundled_path("small")), "--out", str(out), "--seconds", "0.5", "--fps", "4",
-                 "--depth", "--quiet", "--seed", "2"])
+    code = main(["synth", "--floorplan", str(bundled_path("small")), "--out", str(out), "--seconds", "0.5",
+                 "--fps", "4", "--depth", "--quiet", "--seed", "2", "--json"])
     assert code == 0
-    assert '"frames": 3' in capsys.readouterr().out
+    assert json.loads(capsys.readouterr().out)["frames"] == 3
     camera = read_camera(out / "camera.yaml")
     truth, device = read_tum(out / "groundtruth.txt"), read_tum(out / "device_poses.txt")
     assert (camera.width, camera.height) == (640, 480) and np.isclose(camera.fx, CAMERA.fx)
@@ -139,11 +141,11 @@ def test_cli_writes_consistent_footage(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["synth", "/nonexistent/map.yaml", "--out", "OUT"], "floorplan file not found"),
-    (["synth", "SMALL", "--out", "OUT", "--fps", "0"], "fps must lie"),
-    (["synth", "SMALL", "--out", "OUT", "--hfov", "400"], "hfov must lie"),
-    (["synth", "SMALL", "--out", "OUT", "--distortion", "0.1,x"], "--distortion expects four numbers"),
-    (["synth", "SMALL", "--out", "/proc/version/clip"], "cannot create the output folder"),
+    (["synth", "--floorplan", "/nonexistent/map.yaml", "--out", "OUT"], "floorplan file not found"),
+    (["synth", "--floorplan", "SMALL", "--out", "OUT", "--fps", "0"], "fps must lie"),
+    (["synth", "--floorplan", "SMALL", "--out", "OUT", "--hfov", "400"], "hfov must lie"),
+    (["synth", "--floorplan", "SMALL", "--out", "OUT", "--distortion", "0.1,x"], "--distortion expects four numbers"),
+    (["synth", "--floorplan", "SMALL", "--out", "/proc/version/clip"], "cannot create the output folder"),
 ])
 def test_cli_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, message):
     argv = [str(bundled_path("small")) if a == "SMALL" else str(tmp_path / "o") if a == "OUT" else a for a in argv]

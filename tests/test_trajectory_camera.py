@@ -7,7 +7,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from evac.core.camera import Camera, CameraError, read_camera, write_camera
-from evac.core.trajectory import Trajectory, TrajectoryError, pose_errors, read_tum, write_tum
+from evac.core.trajectory import Trajectory, TrajectoryError, read_tum, write_tum
+from truth import assert_poses_close
 
 
 def _random_poses(n: int, seed: int = 0) -> np.ndarray:
@@ -21,8 +22,7 @@ def _random_poses(n: int, seed: int = 0) -> np.ndarray:
 def test_tum_round_trip(tmp_path):
     trajectory = Trajectory(timestamps=np.arange(5) / 30.0, poses=_random_poses(5))
     back = read_tum(write_tum(tmp_path / "t.txt", trajectory))
-    t_err, r_err = pose_errors(back.poses, trajectory.poses)
-    assert t_err.max() < 1e-5 and r_err.max() < 1e-3
+    assert_poses_close(back.poses, trajectory.poses, translation_m=1e-5, rotation_deg=1e-3)
     found, _ = back.at(np.array([2 / 30.0, 0.5]))
     assert found.tolist() == [True, False]
 

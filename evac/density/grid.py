@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from evac.density.kernel import DensityKernel, build_kernel
+from evac.density.kernel import GAMMA, DensityKernel, build_kernel
 from evac.density.splat import splat_counts
 from evac.floorplan.model import Floorplan
 
@@ -12,7 +12,7 @@ _KERNELS: dict[tuple[str, float, float], DensityKernel] = {}
 _MAX_CACHED = 8
 
 
-def kernel_for(plan: Floorplan, *, gamma: float = 5.0, radius_m: float = 2.0) -> DensityKernel:
+def kernel_for(plan: Floorplan, *, gamma: float = GAMMA, radius_m: float = 2.0) -> DensityKernel:
     """The floorplan's kernel, built on first use and cached by floorplan checksum."""
     key = (plan.checksum(), float(gamma), float(radius_m))
     if key not in _KERNELS:
@@ -29,7 +29,7 @@ def node_density(kernel: DensityKernel, positions_xy: np.ndarray,
     return kernel.node_density(counts)
 
 
-def density_grid(plan: Floorplan, positions_xy: np.ndarray, *, gamma: float = 5.0,
+def density_grid(plan: Floorplan, positions_xy: np.ndarray, *, gamma: float = GAMMA,
                  radius_m: float = 2.0, weights: np.ndarray | None = None) -> np.ndarray:
     """The paper's density map for people at ``positions_xy``.
 
@@ -47,7 +47,7 @@ def density_grid(plan: Floorplan, positions_xy: np.ndarray, *, gamma: float = 5.
     return kernel.to_grid(node_density(kernel, positions_xy, weights=weights))
 
 
-def people_per_m2(density: np.ndarray, *, gamma: float = 5.0) -> np.ndarray:
+def people_per_m2(density: np.ndarray, *, gamma: float = GAMMA) -> np.ndarray:
     """Convert the paper's density into people per square metre.
 
     One person's kernel ``gamma / sqrt(2 pi) * exp(-d^2 / 2)`` integrates to

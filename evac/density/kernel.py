@@ -26,6 +26,13 @@ from scipy import sparse
 from evac.density.sightline import sight_line_cells
 from evac.floorplan.model import Floorplan
 
+GAMMA = 5.0
+"""Default density gain ``gamma`` of the paper's kernel ``gamma * N / sqrt(2 pi) * exp(-d^2 / 2)``
+(*Congestion-aware Evacuation Routing using Augmented Reality Devices*, ICRA 2020: gamma = 5). It scales
+the density term of the routing step cost (see :data:`evac.routing.grid.BETA`). Every density signature
+defaults to it; ``evac route --gamma`` and ``evac serve --gamma`` change it."""
+
+
 @dataclass(frozen=True)
 class DensityKernel:
     """A floorplan's visibility-masked density kernel.
@@ -63,7 +70,7 @@ class DensityKernel:
         return grid
 
 
-def build_kernel(plan: Floorplan, *, gamma: float = 5.0, radius_m: float = 2.0) -> DensityKernel:
+def build_kernel(plan: Floorplan, *, gamma: float = GAMMA, radius_m: float = 2.0) -> DensityKernel:
     """Precompute the visibility-masked kernel of a floorplan.
 
     Arguments:

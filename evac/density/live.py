@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from evac.density.grid import kernel_for, node_density
+from evac.density.kernel import GAMMA
 from evac.floorplan.model import Floorplan
 
 
@@ -40,7 +41,7 @@ class DensityMap:
         hold_s: age until which a report counts fully (default: half of ``max_age_s``).
     """
 
-    def __init__(self, plan: Floorplan, *, gamma: float = 5.0, radius_m: float = 2.0,
+    def __init__(self, plan: Floorplan, *, gamma: float = GAMMA, radius_m: float = 2.0,
                  max_age_s: float = 5.0, hold_s: float | None = None):
         if max_age_s <= 0:
             raise ValueError("max_age_s must be positive")

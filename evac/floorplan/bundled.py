@@ -23,12 +23,16 @@ from evac.floorplan.sketch import Sketch
 DATA_DIR = Path(__file__).resolve().parent.parent / "data" / "floorplans"
 
 
+def names() -> list[str]:
+    """The bundled floorplans' names ("school", "small")."""
+    return sorted(p.name for p in DATA_DIR.iterdir() if (p / "map.yaml").is_file())
+
+
 def path(name: str) -> Path:
     """The YAML file of a bundled floorplan ("school" or "small")."""
     yaml_path = DATA_DIR / name / "map.yaml"
     if not yaml_path.is_file():
-        known = sorted(p.name for p in DATA_DIR.iterdir() if (p / "map.yaml").is_file())
-        raise FloorplanError(f"no bundled floorplan {name!r}; bundled: {known}")
+        raise FloorplanError(f"no bundled floorplan {name!r}; bundled: {names()}")
     return yaml_path
 
 

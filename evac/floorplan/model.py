@@ -14,7 +14,9 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.path import Path as PolygonPath
+from scipy import ndimage
 
+from evac.core import geometry
 from evac.core.errors import EvacError
 
 
@@ -97,18 +99,16 @@ class Floorplan:
         Points outside the grid get indices outside ``[0, rows) x [0, cols)``;
         check with :meth:`in_bounds`.
         """
-        xy = np.asarray(xy, dtype=float)
-        rows = self.shape[0]
-        col = np.floor((xy[..., 0] - self.origin[0]) / self.resolution).astype(int)
-        row = rows - 1 - np.floor((xy[..., 1] - self.origin[1]) / self.resolution).astype(int)
-        return row, col
+        return geometry.world_to_cell(xy, self.origin, self.resolution, self.shape[0])
 
     def cell_to_world(self, row: np.ndarray, col: np.ndarray) -> np.ndarray:
         """World (x, y) of cell centres, shape (..., 2)."""
-        rows = self.shape[0]
-        x = self.origin[0] + (np.asarray(col, dtype=float) + 0.5) * self.resolution
-        y = self.origin[1] + (rows - 1 - np.asarray(row, dtype=float) + 0.5) * self.resolution
-        return np.stack([x, y], axis=-1)
+        return geometry.cell_to_world(row, col, self.origin, self.resolution, self.shape[0])
+
+    def cell_corner(self, row: np.ndarray, col: np.ndarray) -> np.ndarray:
+        """World (x, y) of the lower-left corners of cells, shape (..., 2); grid line ``r`` is the
+        top edge of row ``r``, so ``cell_corner(r - 1, c)`` is where lines r and c cross."""
+        return geometry.cell_corner(row, col, self.origin, self.resolution, self.shape[0])
 
     def in_bounds(self, row: np.ndarray, col: np.ndarray) -> np.ndarray:
         """True where (row, col) lies inside the grid."""
@@ -164,6 +164,16 @@ class Floorplan:
             digest.update(region.name.encode())
             digest.update(np.ascontiguousarray(region.polygon, dtype=float).tobytes())
         return digest.hexdigest()
+
+
+def room_labels(plan: Floorplan, closed: np.ndarray) -> np.ndarray:
+    """Connected free areas (4-connected) once the ``closed`` cells (e.g. doors) are shut; -1 elsewhere.
+
+    Returns:
+        (rows, cols) int32 labels 0, 1, ... per area.
+    """
+    labels, _ = ndimage.label(plan.free & ~closed)
+    return labels.astype(np.int32) - 1
 
 
 def _is_axis_aligned_rect(polygon: np.ndarray) -> bool:

@@ -20,27 +20,26 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
-from scipy import ndimage
 
 from evac.floorplan.bundled import bundled
-from evac.floorplan.model import Floorplan
+from evac.floorplan.model import Floorplan, room_labels
 from evac.routing import Planner, build_graph
 from evac.routing.plot import render_png
 from evac.routing.route import route_crowd
 
 
-def room_labels(plan: Floorplan) -> tuple[np.ndarray, np.ndarray]:
+def room_areas(plan: Floorplan) -> tuple[np.ndarray, np.ndarray]:
     """Label the rooms: free components that do not touch an exit once door cells are closed.
 
     Returns:
         ``(labels, room_ids)``: the (rows, cols) component labels and the ids that are rooms.
     """
-    closed = plan.free.copy()
+    doors = np.zeros(plan.shape, dtype=bool)
     for door in plan.doors:
-        closed &= ~plan.region_cells(door)
-    labels, count = ndimage.label(closed)
+        doors |= plan.region_cells(door)
+    labels = room_labels(plan, doors) + 1
     with_exit = np.unique(labels[plan.exit_mask() >= 0])
-    rooms = np.setdiff1d(np.arange(1, count + 1), with_exit)
+    rooms = np.setdiff1d(np.arange(1, labels.max() + 1), with_exit)
     return labels, rooms
 
 
@@ -49,7 +48,7 @@ def sample_crowd(plan: Floorplan, *, people: int = 300, crowded_rooms: int = 6,
     """World positions (people, 2): ``crowded_share`` packed into a few rooms,
     ``corridor_share`` already in the corridors (label 0 here), the rest spread over all rooms."""
     rng = np.random.default_rng(seed)
-    labels, rooms = room_labels(plan)
+    labels, rooms = room_areas(plan)
     labels = np.where(plan.free & ~np.isin(labels, rooms), 0, labels)
     labels[~plan.free] = -1
     if len(rooms) == 0:
@@ -96,5 +95,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"\nlive server on '{args.server_floor}': {args.headsets} headsets streaming frames, "
               f"{args.crowd} people streaming poses for {args.seconds:g} s")
         run_server_demo(ServerDemoConfig(floor=args.server_floor, out=out_dir, headsets=args.headsets,
-                                         crowd=args.crowd, seconds=args.seconds))
+                                         crowd=args.crowd, seconds=args.seconds, progress=not args.quiet))
     return 0

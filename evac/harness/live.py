@@ -29,7 +29,7 @@ QUERY_FPS = 5.0
 """Frame rate of the headsets' recorded walks (they send a subset of these frames)."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class ServerDemoConfig:
     """What the server demo runs.
 
@@ -45,6 +45,7 @@ class ServerDemoConfig:
         map_seconds: length of the mapping walk the sample map is built from (None: the whole tour,
             which the localizer needs: a shorter walk leaves corridors mapped one way only).
         map_fps: frame rate of that walk.
+        progress: progress bars while the sample map and the walks are made (``evac demo --quiet``: none).
     """
 
     floor: str = "small"
@@ -57,6 +58,7 @@ class ServerDemoConfig:
     workers: int = 2
     map_seconds: float | None = None
     map_fps: float = 2.5
+    progress: bool = True
 
 
 @dataclass
@@ -74,9 +76,10 @@ def frame_sources(floorplan_yaml: Path, config: ServerDemoConfig) -> FrameSource
         from evac.harness.samplemap import sample_map
         from evac.synth.footage import cached_walk
 
-        map_dir = sample_map(floorplan_yaml, seconds=config.map_seconds, fps=config.map_fps)
+        map_dir = sample_map(floorplan_yaml, seconds=config.map_seconds, fps=config.map_fps,
+                             progress=config.progress)
         footage = [cached_walk(floorplan_yaml, walk="query", seconds=config.seconds + 5.0, fps=QUERY_FPS,
-                               seed=100 + i) for i in range(config.headsets)]
+                               seed=100 + i, progress=config.progress) for i in range(config.headsets)]
     except (EvacError, ImportError) as err:
         return FrameSources(map_dir=None, footage=[], skipped=f"{type(err).__name__}: {err}")
     return FrameSources(map_dir=map_dir, footage=footage)

@@ -38,7 +38,7 @@ class ReplayError(EvacError):
     """The replay cannot run (server unreachable, registration refused)."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class ReplayConfig:
     """What to replay and how.
 

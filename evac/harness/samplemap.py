@@ -11,15 +11,6 @@ ANCHOR_EVERY_S = 5.0
 """The recording person marks where they stand on the floorplan about this often."""
 
 
-def write_anchors(footage: Path, out_csv: Path, *, every_s: float = ANCHOR_EVERY_S) -> Path:
-    """Anchors CSV ``frame,x,y`` of a walk: the floorplan positions a recording person would mark."""
-    truth = read_tum(footage / "groundtruth.txt")
-    step = max(int(round(every_s / max(float(truth.timestamps[1] - truth.timestamps[0]), 1e-6))), 1)
-    rows = [f"{i},{truth.poses[i][0, 3]:.3f},{truth.poses[i][1, 3]:.3f}" for i in range(0, len(truth), step)]
-    out_csv.write_text("frame,x,y\n" + "\n".join(rows) + "\n")
-    return out_csv
-
-
 def sample_map(floorplan_yaml: str | Path, *, seconds: float | None = None, fps: float = 5.0, seed: int = 0,
                progress: bool = True) -> Path:
     """The map bundle of a floor's synthetic mapping walk, built once and then reused from the cache.
@@ -34,6 +25,7 @@ def sample_map(floorplan_yaml: str | Path, *, seconds: float | None = None, fps:
     Returns:
         The bundle directory.
     """
+    from evac.mapping.alignment import write_anchors
     from evac.mapping.build import main as build_map
     from evac.synth.footage import cached_walk
 
@@ -41,7 +33,9 @@ def sample_map(floorplan_yaml: str | Path, *, seconds: float | None = None, fps:
     out = cache_dir("maps") / footage.name
     if (out / "manifest.json").is_file():
         return out
-    anchors = write_anchors(footage, cache_dir("maps", "anchors") / f"{footage.name}.csv")
+    truth = read_tum(footage / "groundtruth.txt")
+    every = max(int(round(ANCHOR_EVERY_S / max(float(truth.timestamps[1] - truth.timestamps[0]), 1e-6))), 1)
+    anchors = write_anchors(truth, cache_dir("maps", "anchors") / f"{footage.name}.csv", every=every)
     build_map(footage / "frames", footage / "camera.yaml", floorplan_yaml, out,
               device_poses=footage / "device_poses.txt", anchors=anchors, progress=progress)
     return out

@@ -7,12 +7,13 @@
     alignment = DeviceFrameAlignment(); alignment.add(device_pose, result.pose); alignment.to_floor(device_pose)
 """
 
-from evac.localize.alignment import AlignmentConfig, DeviceFrameAlignment, Similarity, fit_alignment, umeyama
-from evac.localize.errors import AlignmentError, LocalizeError
+from evac.core.errors import AlignmentError
+from evac.localize.alignment import DeviceAlignmentConfig, DeviceFrameAlignment, fit_alignment
+from evac.localize.errors import LocalizeError
 from evac.localize.evaluate import LocalizationReport, evaluate
 from evac.localize.localizer import LocalizationResult, Localizer, LocalizerConfig
 from evac.localize.tracker import Tracker, TrackerConfig, TrackingState
 
-__all__ = ["AlignmentConfig", "AlignmentError", "DeviceFrameAlignment", "LocalizationReport", "LocalizationResult",
-           "LocalizeError", "Localizer", "LocalizerConfig", "Similarity", "Tracker", "TrackerConfig", "TrackingState",
-           "evaluate", "fit_alignment", "umeyama"]
+__all__ = ["AlignmentError", "DeviceAlignmentConfig", "DeviceFrameAlignment", "LocalizationReport",
+           "LocalizationResult", "LocalizeError", "Localizer", "LocalizerConfig", "Tracker", "TrackerConfig",
+           "TrackingState", "evaluate", "fit_alignment"]

@@ -12,52 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from evac.localize.errors import AlignmentError
-
-
-@dataclass(frozen=True)
-class Similarity:
-    """``x_floor = scale * rotation @ x_device + translation``."""
-
-    scale: float
-    rotation: np.ndarray
-    translation: np.ndarray
-
-    def apply_points(self, points: np.ndarray) -> np.ndarray:
-        """Map (n, 3) device-frame points to the floorplan frame."""
-        return self.scale * np.asarray(points) @ self.rotation.T + self.translation
-
-    def apply_pose(self, device_pose: np.ndarray) -> np.ndarray:
-        """Map a 4x4 camera-to-device pose to a camera-to-floorplan pose (rotation stays orthonormal)."""
-        pose = np.eye(4)
-        pose[:3, :3] = self.rotation @ device_pose[:3, :3]
-        pose[:3, 3] = self.apply_points(device_pose[None, :3, 3])[0]
-        return pose
-
-
-def umeyama(source: np.ndarray, target: np.ndarray, *, with_scale: bool = True) -> Similarity:
-    """Least-squares similarity (or rigid) transform taking ``source`` to ``target`` (Umeyama 1991).
-
-    Arguments:
-        source: (n, 3) points, n >= 3 and not collinear.
-        target: (n, 3) corresponding points.
-        with_scale: estimate a scale; otherwise scale = 1.
-
-    Returns:
-        The transform.
-    """
-    source, target = np.asarray(source, dtype=float), np.asarray(target, dtype=float)
-    mean_s, mean_t = source.mean(axis=0), target.mean(axis=0)
-    centred_s, centred_t = source - mean_s, target - mean_t
-    covariance = centred_t.T @ centred_s / len(source)
-    u, singular, vt = np.linalg.svd(covariance)
-    sign = np.eye(3)
-    if np.linalg.det(u) * np.linalg.det(vt) < 0:
-        sign[2, 2] = -1
-    rotation = u @ sign @ vt
-    variance = np.mean(np.sum(centred_s**2, axis=1))
-    scale = float(np.trace(np.diag(singular) @ sign) / variance) if with_scale else 1.0
-    return Similarity(scale=scale, rotation=rotation, translation=mean_t - scale * rotation @ mean_s)
+from evac.core.errors import AlignmentError
+from evac.core.geometry import Similarity, umeyama
 
 
 def orientation_alignment(device_rotations: np.ndarray, floor_rotations: np.ndarray, device_points: np.ndarray,
@@ -81,8 +37,8 @@ def is_collinear(points: np.ndarray, *, min_spread_m: float) -> bool:
     return len(points) < 3 or singular[1] / np.sqrt(len(points)) < min_spread_m
 
 
-@dataclass(frozen=True)
-class AlignmentConfig:
+@dataclass(frozen=True, kw_only=True)
+class DeviceAlignmentConfig:
     """Robust fitting settings.
 
     Attributes:
@@ -125,7 +81,7 @@ def residuals(transform: Similarity, device_points: np.ndarray, floor_points: np
 
 
 def fit_alignment(device_poses: np.ndarray, floor_poses: np.ndarray, *,
-                  config: AlignmentConfig = AlignmentConfig()) -> AlignmentFit:
+                  config: DeviceAlignmentConfig = DeviceAlignmentConfig()) -> AlignmentFit:
     """RANSAC over 3-pair Umeyama fits, then a least-squares refit on the inliers.
 
     Arguments:
@@ -158,7 +114,7 @@ def fit_alignment(device_poses: np.ndarray, floor_poses: np.ndarray, *,
     return AlignmentFit(transform=transform, inliers=inliers, rms_m=rms)
 
 
-def ransac_inliers(source: np.ndarray, target: np.ndarray, *, config: AlignmentConfig) -> np.ndarray:
+def ransac_inliers(source: np.ndarray, target: np.ndarray, *, config: DeviceAlignmentConfig) -> np.ndarray:
     """Largest consensus set of 3-pair Umeyama hypotheses (all pairs if none beats 3)."""
     rng = np.random.default_rng(config.seed)
     best = np.ones(len(source), dtype=bool)
@@ -182,7 +138,7 @@ class DeviceFrameAlignment:
     pose-only reports with :meth:`to_floor`.
     """
 
-    config: AlignmentConfig = field(default_factory=AlignmentConfig)
+    config: DeviceAlignmentConfig = field(default_factory=DeviceAlignmentConfig)
     device_poses: deque = field(default_factory=deque)
     floor_poses: deque = field(default_factory=deque)
     fit: AlignmentFit | None = None

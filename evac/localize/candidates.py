@@ -10,7 +10,7 @@ from evac.localize.mapview import BowQuery, LocalizationMap
 from evac.mapping.vocabulary import BowVector
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class CandidateConfig:
     """Thresholds of the candidate search.
 
@@ -71,7 +71,7 @@ def relocalization_candidates(bow: BowVector, world: LocalizationMap, *,
     return np.array(ranked + others[:config.fallback], dtype=np.int64)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class VoteConfig:
     """The second candidate search, by descriptor votes (when no BoW candidate verifies).
 

@@ -7,7 +7,3 @@ from evac.core.errors import EvacError
 
 class LocalizeError(EvacError):
     """Bad input to the localizer: unreadable footage, a mismatched camera, an unusable map."""
-
-
-class AlignmentError(LocalizeError):
-    """A device-frame alignment that cannot be estimated (too few or degenerate pose pairs)."""

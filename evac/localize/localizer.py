@@ -30,12 +30,16 @@ from evac.mapping.bundle import MapBundle, load_bundle
 from evac.mapping.features import OrbConfig, extract
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class LocalizerConfig:
-    """Thresholds of single-image localization (ORB-SLAM2's where it has them).
+    """Thresholds of single-image localization (ORB-SLAM2's where it has them; presets in
+    :data:`LOCALIZER_CONFS`).
 
     Attributes:
         orb: detector settings for query images; None: those the map was built with.
+        always_dense: describe every frame by the dense features at once, not only frames where the
+            normal ones are too few or fail (saves the second extraction on blurred footage; the dense
+            frames' PnP settings and spatial-support gate then apply to every frame).
         dense_fast_threshold: FAST threshold of the dense features (None: never used): motion blur and
             sensor noise leave few corners above the map's threshold (with the synthetic camera effects, 27-43 % of
             the query frames gave < 1,000 of the 1,500 features at FAST 12, 0-5 % of clean ones; with the
@@ -83,6 +87,7 @@ class LocalizerConfig:
     """
 
     orb: OrbConfig | None = None
+    always_dense: bool = False
     dense_fast_threshold: int | None = 5
     dense_nfeatures: int = 3000
     sparse_features: int = 1000
@@ -106,6 +111,24 @@ class LocalizerConfig:
     max_candidates: int = 8
     covisible: int = 10
     nearby: int = 5
+
+
+LOCALIZER_CONFS: dict[str, LocalizerConfig] = {
+    # The measured configuration (README, localization): the map's ORB settings first, dense features
+    # (FAST 5, 3,000) for a frame with < 1,000 normal ones or one that fails with them.
+    "default": LocalizerConfig(),
+    # Footage with sensor noise, motion blur, exposure drift and JPEG compression (`evac synth --noise
+    # --blur --exposure-drift --jpeg-quality 75`), where FAST 12 found < 1,000 features on 27-43 % of the
+    # frames, which "default" then extracts twice: every frame is described by the dense features at once,
+    # so the dense frames' PnP (8 px RANSAC, 4 x chi-square) and support gate (40) apply to all. Measured
+    # against "default" on the effects query walks seeds 2 / 11 (demo sample map, one thread, a shared
+    # machine): within 0.25 m / 2 deg relocalize 0.867 / 0.946 (default 0.860 / 0.952), track 0.920 / 0.973
+    # (0.920 / 0.980), 0 false positives either way; median ms per frame higher (relocalize 40 / 41 against
+    # 38 / 31, track 29 / 30 against 27 / 26), relocalize p95 lower (77 / 63 against 87 / 78). So the
+    # default's adaptive fallback is as accurate on these walks; this preset trades median for worst-case time.
+    "effects": LocalizerConfig(always_dense=True),
+}
+"""Named :class:`LocalizerConfig` presets (``evac localize --conf``, ``evac serve --conf``)."""
 
 
 @dataclass
@@ -230,14 +253,15 @@ class Localizer:
         """ORB features of an image (undistorted with ``camera``) quantised with the map's vocabulary.
 
         Arguments:
-            dense: detect with ``dense_orb`` at once; otherwise only when the map's settings find fewer
-                than ``sparse_features`` (blur, noise).
+            dense: detect with ``dense_orb`` at once (so does ``config.always_dense``); otherwise only when
+                the map's settings find fewer than ``sparse_features`` (blur, noise).
         """
         image = np.asarray(image)
         if image.ndim < 2 or image.shape[:2] != (camera.height, camera.width):
             raise LocalizeError(f"image of shape {image.shape[:2]} does not match the camera's "
                                 f"{camera.height}x{camera.width}")
         with timer.stage("extract"):
+            dense = dense or self.config.always_dense
             features = None if dense and self.dense_orb is not None else extract(image, self.orb, camera=camera)
             sparse = features is None or len(features) < self.config.sparse_features
             if sparse and self.dense_orb is not None:

@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 
 from evac.core.camera import Camera
 from evac.localize.mapview import LocalizationMap, concatenated_ranges
-from evac.localize.pose import project
+from evac.core.geometry import project
 from evac.mapping.features import Features, hamming_pairs
 from evac.mapping.vocabulary import BowVector
 
@@ -82,9 +82,17 @@ class QueryFrame:
         return self._tree
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class BowMatchConfig:
-    """ORB-SLAM's relocalization ``SearchByBoW(pKF, F, ...)`` settings (ORBmatcher(0.75, true))."""
+    """ORB-SLAM's relocalization ``SearchByBoW(pKF, F, ...)`` settings (ORBmatcher(0.75, true)).
+
+    Attributes:
+        ratio: best / second-best Hamming distance cap (ORB-SLAM's ``mfNNratio`` 0.75 in relocalization).
+        max_distance: Hamming distance cap in bits (ORB-SLAM's ``TH_LOW`` = 50).
+        check_orientation: keep only matches whose keypoint rotation agrees with the three most common
+            rotations (ORB-SLAM's rotation histogram).
+        histogram_bins: bins of that rotation histogram over 360 deg (ORB-SLAM's ``HISTO_LENGTH`` = 30).
+    """
 
     ratio: float = 0.75
     max_distance: int = 50
@@ -92,7 +100,7 @@ class BowMatchConfig:
     histogram_bins: int = 30
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class ProjectionConfig:
     """Search by projection settings.
 
@@ -235,7 +243,7 @@ def visible_points(world: LocalizationMap, points: np.ndarray, cam_from_world: n
     Returns:
         (positions in ``points`` of the kept ones, their (m, 2) pixels, their predicted octaves).
     """
-    uv, depth = project(cam_from_world, world.bundle.points_xyz[points], camera)
+    uv, depth = project(camera, cam_from_world, world.bundle.points_xyz[points])
     centre = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
     rays = world.bundle.points_xyz[points] - centre
     distance = np.linalg.norm(rays, axis=1)

@@ -14,12 +14,13 @@ import pycolmap
 from scipy.spatial.transform import Rotation
 
 from evac.core.camera import Camera
+from evac.core.geometry import project
 
 CHI2_2DOF_95 = 5.991
 """Chi-square 95% quantile for 2 degrees of freedom: ORB-SLAM's outlier test on pixel residuals."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class PnPConfig:
     """Settings of PnP RANSAC and of the motion-only refinement rounds.
 
@@ -75,20 +76,6 @@ def rigid_matrix(rigid: pycolmap.Rigid3d) -> np.ndarray:
     return matrix
 
 
-def project(cam_from_world: np.ndarray, points3d: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
-    """Pinhole projection of world points.
-
-    Returns:
-        (uv, depth): (m, 2) pixels and (m,) depths along the optical axis (<= 0: behind the camera).
-    """
-    in_camera = points3d @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
-    depth = in_camera[:, 2]
-    safe = np.where(depth > 1e-9, depth, 1e-9)
-    uv = np.column_stack([camera.fx * in_camera[:, 0] / safe + camera.cx,
-                          camera.fy * in_camera[:, 1] / safe + camera.cy])
-    return uv, depth
-
-
 def octave_sigma2(octaves: np.ndarray, *, scale_factor: float = 1.2) -> np.ndarray:
     """Keypoint position variance per ORB octave: ``scale_factor ** (2 octave)``."""
     return np.power(scale_factor, 2.0 * np.asarray(octaves, dtype=float))
@@ -97,7 +84,7 @@ def octave_sigma2(octaves: np.ndarray, *, scale_factor: float = 1.2) -> np.ndarr
 def chi2_inliers(cam_from_world: np.ndarray, points2d: np.ndarray, points3d: np.ndarray, octaves: np.ndarray,
                  camera: Camera, *, config: PnPConfig = PnPConfig()) -> np.ndarray:
     """Correspondences whose squared reprojection error is within ``chi2 * sigma^2`` and in front."""
-    uv, depth = project(cam_from_world, points3d, camera)
+    uv, depth = project(camera, cam_from_world, points3d)
     squared = np.sum((uv - points2d) ** 2, axis=1)
     return (depth > 0) & (squared <= config.chi2_threshold * octave_sigma2(octaves, scale_factor=config.scale_factor))
 
@@ -198,7 +185,7 @@ def pose_uncertainty(cam_from_world: np.ndarray, points2d: np.ndarray, points3d:
         pose = world_from_cam.copy()
         pose[:3, :3] = Rotation.from_rotvec(delta[:3]).as_matrix() @ pose[:3, :3]
         pose[:3, 3] = pose[:3, 3] + delta[3:]
-        uv, _ = project(np.linalg.inv(pose), points3d, camera)
+        uv, _ = project(camera, np.linalg.inv(pose), points3d)
         return ((uv - points2d) / sigma).ravel()
 
     step = 1e-6

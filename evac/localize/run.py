@@ -7,9 +7,9 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
-from tqdm import tqdm
 
 from evac.core.camera import Camera
+from evac.core.progress import progress_bar
 from evac.core.trajectory import Trajectory
 from evac.localize.localizer import Localizer
 from evac.localize.tracker import Tracker
@@ -47,15 +47,15 @@ def localize_footage(localizer: Localizer, footage: Footage, camera: Camera, *,
         footage: the frames.
         camera: their intrinsics.
         mode: relocalize every frame, or track the stream.
-        progress: show a tqdm bar on stderr.
+        progress: a progress bar on stderr (drawn only on a terminal, see :mod:`evac.core.progress`).
 
     Returns:
         The localized trajectory and the per-frame timings.
     """
     tracker = Tracker(localizer) if mode is LocalizeMode.TRACK else None
     stamps, poses, times = [], [], []
-    for _, stamp, image in tqdm(footage.frames(), total=len(footage), desc=f"localize ({mode.value})",
-                                unit="frame", disable=not progress):
+    for _, stamp, image in progress_bar(footage.frames(), show=progress, total=len(footage),
+                                        desc=f"localize ({mode.value})", unit="frame"):
         start = time.perf_counter()
         result = tracker.track(image, camera) if tracker is not None else localizer.localize(image, camera)
         times.append(1000.0 * (time.perf_counter() - start))

@@ -20,6 +20,7 @@ from evac.localize.localizer import (LocalizationResult, Localizer, PoseHypothes
 from evac.localize.matching import Matches, ProjectionConfig, QueryFrame, match_by_projection, viewing_keyframes
 from evac.localize.pose import CHI2_2DOF_95, PnPConfig
 from evac.localize.timing import StageTimer
+from evac.mapping.features import Features
 
 
 class TrackingState(Enum):
@@ -30,7 +31,7 @@ class TrackingState(Enum):
     LOST = "lost"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class TrackerConfig:
     """Tracking thresholds (ORB-SLAM2 monocular values where it has them).
 
@@ -118,13 +119,28 @@ class Tracker:
             The frame's result (``success`` False when neither tracking nor relocalization verified).
         """
         timer = StageTimer()
-        frame = self.localizer.query_frame(image, camera, timer=timer)
+        return self.track_query(self.localizer.query_frame(image, camera, timer=timer), timer=timer, image=image)
+
+    def track_features(self, features: Features, camera: Camera) -> LocalizationResult:
+        """Localize the next frame from ORB features already extracted (undistorted pixels): as
+        :meth:`track`, without the dense-feature retries that need the image."""
+        timer = StageTimer()
+        return self.track_query(QueryFrame.from_features(features, camera, self.localizer.world), timer=timer)
+
+    def track_query(self, frame: QueryFrame, *, timer: StageTimer, image: np.ndarray | None = None
+                    ) -> LocalizationResult:
+        """Track a query frame, relocalizing when tracking loses it; ``image`` enables the dense retries."""
         result, dense = None, None
         if self.state is TrackingState.OK:
-            result, dense = self.track_blurred(image, frame, timer=timer)
+            if image is None:
+                result = self.track_frame(frame, pnp=self.localizer.config.pnp, timer=timer)
+            else:
+                result, dense = self.track_blurred(image, frame, timer=timer)
         tracked = result is not None
         if tracked:
             frame = dense or frame
+        elif image is None:
+            result = self.localizer.relocalize(frame, timer=timer)
         else:
             result, frame = self.localizer.relocalize_image(image, frame, timer=timer, dense=dense)
         self.update(result, frame, tracked=tracked)

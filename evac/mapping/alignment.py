@@ -25,22 +25,52 @@ import numpy as np
 import open3d as o3d
 from scipy.spatial import cKDTree
 
-from evac.core.errors import EvacError
+from evac.core.errors import AlignmentError
+from evac.core.geometry import Similarity, rotation_between, umeyama
+from evac.core.trajectory import Trajectory
 from evac.floorplan import Floorplan
 
 
-class AlignmentError(EvacError):
-    """Anchors or geometry that cannot place the map on the floorplan."""
+HEIGHT_WINDOW_S = 10.0
+"""Window (s) of the running-median camera height that removes slow vertical drift from SfM poses
+(:func:`level_camera_heights`, ``MapAlignmentConfig.height_window_s``)."""
 
 
-@dataclass(frozen=True)
-class AlignmentConfig:
-    """Thresholds of the alignment."""
+@dataclass(frozen=True, kw_only=True)
+class MapAlignmentConfig:
+    """Thresholds of the map-to-floorplan alignment (values chosen on the bundled floors' synthetic walks).
+
+    Attributes:
+        floor_distance_m: inlier distance of the floor plane's RANSAC (open3d ``segment_plane``).
+        floor_near_m: only points within this distance of a camera count for the floor (grazing floor points scatter).
+        floor_wall_clearance_m: points nearer a floorplan wall than this are not floor (skirting boards).
+        floor_below_cameras_m: floor candidates lie this far below the median camera height at least.
+        floor_min_points: fewest candidate points for a floor.
+        floor_slab_m: height bin of the floor histogram.
+        floor_slab_share: the floor is the first slab holding this share of the fullest slab's points.
+        floor_peak_slabs: the floor's own peak is searched this many slabs above that first slab.
+        floor_slab_half_width_m: half thickness of the slab the plane is fitted in.
+        floor_min_inliers: fewest slab points and plane inliers for a floor.
+        height_window_s: window of the running-median camera height that removes slow vertical drift.
+        max_floor_tilt_deg: a plane tilted more than this is no floor.
+        wall_band: heights (m) between which map points count as wall points.
+        icp_distances_m: correspondence distances of the wall ICP rounds.
+        icp_iterations: iterations per ICP round.
+        wall_samples_per_cell: samples per wall-face cell edge.
+        min_icp_gain: relative residual decrease the wall ICP must bring to be kept.
+    """
 
     floor_distance_m: float = 0.03
     floor_near_m: float = 3.5
     floor_wall_clearance_m: float = 0.3
-    height_window_s: float = 10.0
+    floor_below_cameras_m: float = 0.5
+    floor_min_points: int = 50
+    floor_slab_m: float = 0.02
+    floor_slab_share: float = 0.3
+    floor_peak_slabs: int = 8
+    floor_slab_half_width_m: float = 0.04
+    floor_min_inliers: int = 30
+    height_window_s: float = HEIGHT_WINDOW_S
     max_floor_tilt_deg: float = 10.0
     wall_band: tuple[float, float] = (0.3, 2.0)
     icp_distances_m: tuple[float, ...] = (0.5, 0.15, 0.05)
@@ -49,35 +79,28 @@ class AlignmentConfig:
     min_icp_gain: float = 0.1
 
 
-@dataclass
-class Alignment:
-    """A similarity ``x_plan = scale * rotation @ x_map + translation`` and how well it fits."""
+@dataclass(kw_only=True)
+class Alignment(Similarity):
+    """A map-to-floorplan similarity (see :class:`Similarity`) and how well it fits.
 
-    scale: float
-    rotation: np.ndarray
-    translation: np.ndarray
+    Attributes:
+        method: the steps that produced it, e.g. ``camera-up+anchors+floor+wall-icp``.
+        residual_m: median distance of wall points to the nearest wall face.
+        anchors: anchors used.
+        anchor_rmse_m: RMS distance of the anchored frames from their anchors after the fit.
+        wall_points: map points at wall height used by the wall check.
+    """
+
     method: str
     residual_m: float = float("nan")
     anchors: int = 0
     anchor_rmse_m: float = float("nan")
     wall_points: int = 0
 
-    def apply_points(self, xyz: np.ndarray) -> np.ndarray:
-        """Map points (n, 3) -> floorplan frame."""
-        return self.scale * xyz @ self.rotation.T + self.translation
-
-    def apply_poses(self, poses: np.ndarray) -> np.ndarray:
-        """Camera-to-world poses (n, 4, 4) -> floorplan frame (rotation and centre; no scale in R)."""
-        out = poses.copy()
-        out[:, :3, :3] = np.einsum("ij,njk->nik", self.rotation, poses[:, :3, :3])
-        out[:, :3, 3] = self.apply_points(poses[:, :3, 3])
-        return out
-
-    def then(self, other: "Alignment", *, method: str) -> "Alignment":
+    def then(self, other: Similarity, *, method: str) -> Alignment:
         """This transform followed by ``other``."""
-        return Alignment(scale=other.scale * self.scale, rotation=other.rotation @ self.rotation,
-                         translation=other.scale * other.rotation @ self.translation + other.translation,
-                         method=method)
+        scale, rotation, translation = self.compose(other)
+        return Alignment(scale=scale, rotation=rotation, translation=translation, method=method)
 
     def summary(self) -> dict:
         """JSON-ready description."""
@@ -90,6 +113,14 @@ class Alignment:
 def identity(method: str = "identity") -> Alignment:
     """The transform that changes nothing."""
     return Alignment(scale=1.0, rotation=np.eye(3), translation=np.zeros(3), method=method)
+
+
+def write_anchors(truth: Trajectory, path: Path, *, every: int) -> Path:
+    """Write anchors ``frame,x,y`` at every ``every``-th frame of a true trajectory: the floorplan
+    positions a recording person would mark (synthetic walks and tests)."""
+    rows = [f"{f},{truth.poses[f, 0, 3]:.4f},{truth.poses[f, 1, 3]:.4f}" for f in range(0, len(truth), every)]
+    path.write_text("frame,x,y\n" + "\n".join(rows) + "\n")
+    return path
 
 
 def read_anchors(path: str | Path) -> np.ndarray:
@@ -126,11 +157,11 @@ def camera_up(poses: np.ndarray) -> Alignment:
     up = vectors[:, 0]
     if up @ -poses[:, :3, 1].mean(axis=0) < 0:
         up = -up
-    return Alignment(scale=1.0, rotation=_rotation_between(up, np.array([0.0, 0.0, 1.0])),
+    return Alignment(scale=1.0, rotation=rotation_between(up, np.array([0.0, 0.0, 1.0])),
                      translation=np.zeros(3), method="camera-up")
 
 
-def floor(poses: np.ndarray, points: np.ndarray, config: AlignmentConfig = AlignmentConfig(), *,
+def floor(poses: np.ndarray, points: np.ndarray, config: MapAlignmentConfig = MapAlignmentConfig(), *,
           plan: Floorplan | None = None) -> Alignment:
     """Height shift putting the floor plane under the cameras at z = 0 (metric, z-up input).
 
@@ -151,69 +182,44 @@ def floor(poses: np.ndarray, points: np.ndarray, config: AlignmentConfig = Align
                      method="floor-plane")
 
 
-def _floor_height(points: np.ndarray, centres: np.ndarray, config: AlignmentConfig) -> float | None:
+def _floor_height(points: np.ndarray, centres: np.ndarray, config: MapAlignmentConfig) -> float | None:
     """Height of the floor plane under the cameras, or None.
 
-    Only points within ``floor_near_m`` of a camera count. The floor is the lowest well-populated height: the first 2 cm slab (3-slab moving average)
-    holding >= 30 % of the fullest slab's points below the cameras (textured lower walls put
+    Only points within ``floor_near_m`` of a camera count. The floor is the lowest well-populated height: the first
+    ``floor_slab_m`` slab (3-slab moving average) holding ``floor_slab_share`` of the fullest slab's points below the cameras (textured lower walls put
     as many points at every height up to half a metre as the floor has, so the densest
     slab is not always the floor). ``segment_plane`` on the points near it must find a
     near-horizontal plane, whose inliers' median height is returned.
     """
-    below = points[points[:, 2] < np.median(centres[:, 2]) - 0.5]
+    below = points[points[:, 2] < np.median(centres[:, 2]) - config.floor_below_cameras_m]
     near, _ = cKDTree(centres).query(below)
     below = below[near < config.floor_near_m]  # far floor points, seen at grazing angles, scatter in height
-    if len(below) < 50:
+    if len(below) < config.floor_min_points:
         return None
-    edges = np.arange(below[:, 2].min(), below[:, 2].max() + 0.02, 0.02)
+    slab_m = config.floor_slab_m
+    edges = np.arange(below[:, 2].min(), below[:, 2].max() + slab_m, slab_m)
     counts = np.convolve(np.histogram(below[:, 2], bins=edges)[0], np.ones(3) / 3, mode="same")
-    first = int(np.argmax(counts >= 0.3 * counts.max()))
-    peak = first + int(np.argmax(counts[first:first + 8]))  # the floor's own peak, 15 cm above its edge
-    slab = below[np.abs(below[:, 2] - edges[peak] - 0.01) < 0.04]
-    if len(slab) < 30:
+    first = int(np.argmax(counts >= config.floor_slab_share * counts.max()))
+    peak = first + int(np.argmax(counts[first:first + config.floor_peak_slabs]))  # the floor's own peak above its edge
+    slab = below[np.abs(below[:, 2] - edges[peak] - slab_m / 2) < config.floor_slab_half_width_m]
+    if len(slab) < config.floor_min_inliers:
         return None
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(slab))
     o3d.utility.random.seed(0)  # the same map gets the same floor (two builds of one map differed by 0.4 cm in keyframe error)
     plane, inliers = cloud.segment_plane(distance_threshold=config.floor_distance_m, ransac_n=3,
                                          num_iterations=1000, probability=0.9999)
     normal = np.asarray(plane[:3]) / np.linalg.norm(plane[:3])
-    if np.degrees(np.arccos(min(abs(normal[2]), 1.0))) > config.max_floor_tilt_deg or len(inliers) < 30:
+    tilt_deg = np.degrees(np.arccos(min(abs(normal[2]), 1.0)))
+    if tilt_deg > config.max_floor_tilt_deg or len(inliers) < config.floor_min_inliers:
         return None
     return float(np.median(slab[inliers, 2]))
-
-
-def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking unit vector ``a`` to unit vector ``b``."""
-    axis = np.cross(a, b)
-    s, c = np.linalg.norm(axis), float(np.dot(a, b))
-    if s < 1e-12:
-        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    k = axis / s
-    skew = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + s * skew + (1 - c) * skew @ skew
 
 
 def similarity_2d(source: np.ndarray, target: np.ndarray, *, weights: np.ndarray | None = None,
                   with_scale: bool = True) -> Alignment:
     """(Weighted) Umeyama similarity in the plane taking ``source`` (n, 2) onto ``target`` (n, 2), as 3D."""
-    if len(source) < 2:
-        raise AlignmentError("a 2D similarity needs at least two correspondences")
-    w = np.ones(len(source)) if weights is None else np.asarray(weights, dtype=float)
-    w = w / w.sum()
-    mu_s, mu_t = w @ source, w @ target
-    s_c, t_c = source - mu_s, target - mu_t
-    u, sigma, vt = np.linalg.svd((t_c * w[:, None]).T @ s_c)
-    d = np.diag([1.0, np.sign(np.linalg.det(u @ vt))])
-    rot2 = u @ d @ vt
-    variance = float(w @ (s_c**2).sum(axis=1))
-    if variance < 1e-12:
-        raise AlignmentError("the anchors coincide; place them apart")
-    scale = float(np.trace(np.diag(sigma) @ d) / variance) if with_scale else 1.0
-    rotation = np.eye(3)
-    rotation[:2, :2] = rot2
-    translation = np.zeros(3)
-    translation[:2] = mu_t - scale * rot2 @ mu_s
-    return Alignment(scale=scale, rotation=rotation, translation=translation, method="anchors",
+    fit = umeyama(source, target, weights=weights, with_scale=with_scale)
+    return Alignment(scale=fit.scale, rotation=fit.rotation, translation=fit.translation, method="anchors",
                      anchors=len(source))
 
 
@@ -265,7 +271,7 @@ def warp_by_anchors(poses: np.ndarray, times: np.ndarray, anchor_times: np.ndarr
     return out
 
 
-def level_camera_heights(poses: np.ndarray, times: np.ndarray, *, window_s: float = 10.0) -> np.ndarray:
+def level_camera_heights(poses: np.ndarray, times: np.ndarray, *, window_s: float = HEIGHT_WINDOW_S) -> np.ndarray:
     """Remove slow vertical drift: shift each pose so the running median camera height is constant.
 
     Structure from motion drifts in height as it does in plan (measured up to 30 cm over the 2-min
@@ -362,7 +368,7 @@ def wall_faces(plan: Floorplan, *, samples: int = 4) -> tuple[np.ndarray, np.nda
     return np.concatenate(points), np.concatenate(normals)
 
 
-def refine_with_walls(points: np.ndarray, plan: Floorplan, config: AlignmentConfig = AlignmentConfig()
+def refine_with_walls(points: np.ndarray, plan: Floorplan, config: MapAlignmentConfig = MapAlignmentConfig()
                       ) -> Alignment:
     """2D rigid point-to-line ICP of the wall points (floorplan-frame map points) against the wall faces.
 
@@ -399,7 +405,7 @@ def refine_with_walls(points: np.ndarray, plan: Floorplan, config: AlignmentConf
     return icp if icp.residual_m <= (1 - config.min_icp_gain) * unchanged.residual_m else unchanged
 
 
-def wall_check(points: np.ndarray, plan: Floorplan, config: AlignmentConfig = AlignmentConfig()) -> Alignment:
+def wall_check(points: np.ndarray, plan: Floorplan, config: MapAlignmentConfig = MapAlignmentConfig()) -> Alignment:
     """The identity, carrying the wall residual of the (floorplan-frame) map points as they are."""
     walls = _wall_points(points, config)
     checked = identity("wall-check")
@@ -407,7 +413,7 @@ def wall_check(points: np.ndarray, plan: Floorplan, config: AlignmentConfig = Al
     return checked
 
 
-def _wall_points(points: np.ndarray, config: AlignmentConfig) -> np.ndarray:
+def _wall_points(points: np.ndarray, config: MapAlignmentConfig) -> np.ndarray:
     low, high = config.wall_band
     walls = points[(points[:, 2] > low) & (points[:, 2] < high)]
     if len(walls) < 20:

@@ -10,7 +10,6 @@ covisibility), :mod:`mapping.bundle` (on disk), :mod:`mapping.plot` (overview PN
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +18,7 @@ import numpy as np
 
 from evac import floorplan
 from evac.core.camera import Camera, read_camera
+from evac.core.confs import to_dict
 from evac.core.errors import EvacError
 from evac.core.trajectory import read_tum
 from evac.mapping import alignment as align
@@ -38,9 +38,24 @@ class MapBuildError(EvacError):
     """Footage or inputs from which no map can be built."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class BuildConfig:
-    """All parameters of a build (stored in the bundle's manifest)."""
+    """All parameters of a build (stored in the bundle's manifest, shown by ``evac map info``; presets in
+    :data:`BUILD_CONFS`).
+
+    Attributes:
+        orb: ORB detector of the keyframes (also the queries' default in localization).
+        keyframes: when a frame becomes a keyframe (overlap with the reference, parallax in px, gaps in frames).
+        pairs: which keyframe pairs are matched (sequential window, BoW-retrieved revisits) and kept.
+        triangulation: point acceptance (reprojection px, views, ray angle deg, depth m) and bundle adjustment.
+        sfm: structure from motion when there are no device poses (pycolmap).
+        priors: the position-prior bundle adjustment of SfM poses placed by anchors.
+        alignment: floor plane, height levelling and wall ICP of the map-to-floorplan alignment.
+        vocabulary_k: branching factor of the vocabulary tree trained on the keyframes' descriptors.
+        fps: frame rate assumed for an image folder without timestamps (frames/s).
+        pose_tolerance_s: a device pose counts for a keyframe when its timestamp is this close (s).
+        anchor_gap_s: with SfM, an anchor is used only within this time (s) of a registered keyframe.
+    """
 
     orb: OrbConfig = OrbConfig()
     keyframes: KeyframePolicy = KeyframePolicy()
@@ -48,11 +63,26 @@ class BuildConfig:
     triangulation: TriangulationConfig = TriangulationConfig()
     sfm: SfmConfig = SfmConfig()
     priors: PriorConfig = PriorConfig()
-    alignment: align.AlignmentConfig = align.AlignmentConfig()
+    alignment: align.MapAlignmentConfig = align.MapAlignmentConfig()
     vocabulary_k: int = 10
     fps: float = 30.0
     pose_tolerance_s: float = 0.02
     anchor_gap_s: float = 1.0
+
+
+BUILD_CONFS: dict[str, BuildConfig] = {
+    # The configuration the README's mapping figures were measured with.
+    "default": BuildConfig(),
+    # A quicker map for trials: each keyframe matched with its 3 predecessors (not 6) and 1 retrieved
+    # revisit (not 3), 20 bundle-adjustment iterations (not 50); the same keyframes, features and
+    # vocabulary. On the small floor's 40 s test clip with device poses (2.5 fps, 480 x 360): 4.8 s
+    # instead of 6.1 s (matching 1.0 s instead of 2.1 s), the same 46 keyframes, 6,177 points instead of
+    # 6,176, median keyframe error 1.2 cm (1.3 cm). Without device poses (SfM) not measured: fewer
+    # pairs may register fewer keyframes.
+    "fast": BuildConfig(pairs=PairConfig(window=3, retrieved=1),
+                        triangulation=TriangulationConfig(ba_iterations=20)),
+}
+"""Named :class:`BuildConfig` presets (``evac map build --conf``)."""
 
 
 @dataclass
@@ -96,7 +126,8 @@ class BuildReport:
 
 def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, out: str | Path, *,
          device_poses: str | Path | None = None, anchors: str | Path | None = None,
-         config: BuildConfig = BuildConfig(), plot: bool = True, progress: bool = True) -> BuildReport:
+         config: BuildConfig = BuildConfig(), conf: str | None = None, plot: bool = True,
+         progress: bool = True) -> BuildReport:
     """Build a map bundle from footage and write it to ``out``.
 
     Arguments:
@@ -107,9 +138,10 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
         device_poses: TUM poses of the recording device per frame; known-pose triangulation
             when given, structure from motion otherwise.
         anchors: CSV ``frame,x,y`` of floorplan positions at some frames.
-        config: build parameters.
+        config: build parameters (e.g. ``resolve(BUILD_CONFS, name, overrides_yaml)``).
+        conf: the preset's name and override file, recorded in the manifest with the config.
         plot: write ``out/overview.png``.
-        progress: tqdm bars on stderr.
+        progress: progress bars on stderr (drawn only on a terminal, see :mod:`evac.core.progress`).
     Returns:
         The :class:`BuildReport`.
     """
@@ -168,7 +200,7 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
     bundle.alignment = transform.summary()
     bundle.build = {"footage": str(footage), "frames": len(frames), "device_poses": device_poses is not None,
                     "anchors": 0 if anchor_rows is None else len(anchor_rows),
-                    "config": dataclasses.asdict(config)}
+                    "conf": conf, "config": to_dict(config)}
     bundle.stats = {"mean_reprojection_px": reprojection, "alignment_residual_m": transform.residual_m,
                     "build_seconds": seconds, "stage_seconds": laps.seconds, "keyframes_selected": len(keyframes),
                     "keyframe_pairs": len(pairs), "matches": len(matches), "sfm_models": sfm_models,
@@ -222,7 +254,7 @@ def _registered_anchors(anchor_stamps: np.ndarray, registered_stamps: np.ndarray
 
 def _placed_poses(raw: np.ndarray, timestamps: np.ndarray, anchor_rows: np.ndarray | None,
                   anchor_stamps: np.ndarray | None, anchor_source: np.ndarray | None, *, metric: bool,
-                  height_window_s: float = 10.0) -> tuple[np.ndarray, np.ndarray | None, bool]:
+                  height_window_s: float = align.HEIGHT_WINDOW_S) -> tuple[np.ndarray, np.ndarray | None, bool]:
     """Keyframe poses levelled, and bent onto the anchors when there are >= 3.
 
     Arguments:
@@ -292,7 +324,7 @@ def _triangulate_and_adjust(tracks: Tracks, flat: FlatFeatures, poses: np.ndarra
     return cloud, reprojection
 
 
-def _align(poses: np.ndarray, points: np.ndarray, plan: floorplan.Floorplan, config: align.AlignmentConfig, *,
+def _align(poses: np.ndarray, points: np.ndarray, plan: floorplan.Floorplan, config: align.MapAlignmentConfig, *,
            anchor_rows: np.ndarray | None, anchor_positions: np.ndarray | None, warped: bool) -> align.Alignment:
     """Place (anchors; identity for warped or floorplan-frame poses), floor at z = 0, then wall ICP."""
     if warped:

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 
-from evac.core.arguments import subcommand_group
+from evac.core.arguments import (add_conf_arguments, add_floorplan_argument, add_json_switch, add_map_argument,
+                                 add_quiet_argument, print_result, resolve_conf, subcommand_group)
+from evac.core.confs import ConfigError, from_dict, to_dict
 from evac.core.trajectory import Trajectory, write_tum
+from evac.mapping.build import BUILD_CONFS, BuildConfig
 from evac.mapping.build import main as build_main
 from evac.mapping.bundle import load_bundle, read_manifest
 
@@ -17,56 +19,77 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``map`` command group."""
     commands = subcommand_group(subparsers, "map", help="build and inspect visual maps of a building")
 
-    build = commands.add_parser("build", help="footage -> map bundle aligned to the floorplan")
-    build.add_argument("--footage", required=True, help="video file or folder of frames")
-    build.add_argument("--camera", required=True, help="OpenCV YAML intrinsics")
-    build.add_argument("--floorplan", required=True, help="floorplan YAML")
-    build.add_argument("--device-poses", help="TUM poses of the recording device (known-pose triangulation)")
-    build.add_argument("--anchors", help="CSV frame,x,y: floorplan positions at some frames (>= 2)")
-    build.add_argument("--out", required=True, help="map bundle folder to write")
-    build.add_argument("--no-plot", action="store_true", help="skip the overview PNG")
-    build.add_argument("--json", action="store_true", help="print the summary as JSON")
+    build = commands.add_parser("build", help="footage -> map bundle aligned to the floorplan",
+                                description="Build a visual map (keyframes, ORB features, 3-D points, vocabulary) "
+                                "from a walkthrough and align it to the floorplan. Needs --device-poses (known-pose "
+                                "triangulation) or --anchors (structure from motion placed by >= 2 anchors), or both.")
+    build.add_argument("--footage", required=True, type=Path, metavar="VIDEO|DIR",
+                       help="video file or folder of frames")
+    build.add_argument("--camera", required=True, type=Path, metavar="CAMERA.yaml",
+                       help="intrinsics, OpenCV FileStorage YAML")
+    add_floorplan_argument(build, help="floorplan YAML the map is aligned to")
+    build.add_argument("--device-poses", type=Path, metavar="POSES.txt",
+                       help="TUM poses of the recording device (known-pose triangulation)")
+    build.add_argument("--anchors", type=Path, metavar="ANCHORS.csv",
+                       help="CSV frame,x,y: floorplan positions at some frames (>= 2)")
+    build.add_argument("--out", required=True, type=Path, metavar="DIR", help="map bundle folder to write")
+    add_conf_arguments(build, BUILD_CONFS, what="build")
+    build.add_argument("--no-plot", action="store_true", help="skip the overview PNG (DIR/overview.png)")
+    add_json_switch(build, help="print the summary as JSON on stdout")
+    add_quiet_argument(build)
     build.set_defaults(func=run_build)
 
-    info = commands.add_parser("info", help="manifest and statistics of a map bundle")
-    info.add_argument("mapdir", help="map bundle folder")
-    info.add_argument("--json", action="store_true", help="print JSON")
-    info.add_argument("--keyframes", metavar="OUT_TUM", help="export keyframe poses (source-frame timestamps)")
+    info = commands.add_parser("info", help="manifest, statistics and build config of a map bundle",
+                               description="Counts, statistics, alignment, identity and the build config "
+                               "(preset and every setting) of a map bundle.")
+    add_map_argument(info, positional_alias=True)
+    add_json_switch(info, help="print the information as JSON on stdout")
+    info.add_argument("--keyframes", type=Path, metavar="OUT.txt",
+                      help="export keyframe poses as TUM (source-frame timestamps)")
     info.set_defaults(func=run_info)
 
 
 def run_build(args: argparse.Namespace) -> int:
     """Build a map and print its summary."""
+    config = resolve_conf(args, BUILD_CONFS)
+    conf = args.conf if args.config is None else f"{args.conf} + {args.config}"
     report = build_main(args.footage, args.camera, args.floorplan, args.out, device_poses=args.device_poses,
-                        anchors=args.anchors, plot=not args.no_plot)
-    summary = {"out": str(report.out), "frames": report.frames, "keyframes": report.keyframes,
+                        anchors=args.anchors, config=config, conf=conf, plot=not args.no_plot,
+                        progress=not args.quiet)
+    summary = {"out": str(report.out), "conf": conf, "frames": report.frames, "keyframes": report.keyframes,
                "map_points": report.map_points, "mean_reprojection_px": _finite(report.mean_reprojection_px),
                "alignment_residual_m": _finite(report.alignment_residual_m),
                "build_seconds": round(report.build_seconds, 2),
                "plot": str(report.plot) if report.plot else None}
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    else:
-        print(f"map bundle {report.out}: {report.keyframes} keyframes from {report.frames} frames, "
-              f"{report.map_points} map points, mean reprojection {report.mean_reprojection_px:.2f} px, "
-              f"wall alignment residual {report.alignment_residual_m:.3f} m, {report.build_seconds:.1f} s"
-              + (f"; overview {report.plot}" if report.plot else ""))
+    print_result(summary, as_json=args.json,
+                 text=f"map bundle {report.out} ({conf}): {report.keyframes} keyframes from {report.frames} frames, "
+                 f"{report.map_points} map points, mean reprojection {report.mean_reprojection_px:.2f} px, "
+                 f"wall alignment residual {report.alignment_residual_m:.3f} m, {report.build_seconds:.1f} s"
+                 + (f"; overview {report.plot}" if report.plot else ""))
     return 0
 
 
 def run_info(args: argparse.Namespace) -> int:
-    """Print a bundle's manifest and statistics; optionally export its keyframe trajectory."""
-    bundle = load_bundle(args.mapdir)  # validates every file, not just the manifest
-    info = info_dict(read_manifest(args.mapdir))
+    """Print a bundle's manifest, statistics and build config; optionally export its keyframe trajectory."""
+    bundle = load_bundle(args.map)  # validates every file, not just the manifest
+    info = info_dict(read_manifest(args.map))
     if args.keyframes:
         write_tum(args.keyframes, Trajectory(timestamps=bundle.keyframe_timestamps, poses=bundle.keyframe_poses))
         info["keyframes_tum"] = str(Path(args.keyframes))
-    if args.json:
-        print(json.dumps(info, indent=2))
-    else:
-        for key, value in info.items():
-            print(f"{key}: {value}")
+    print_result(info, as_json=args.json)
     return 0
+
+
+def build_config_of(manifest: dict) -> tuple[BuildConfig | None, str | None]:
+    """The :class:`BuildConfig` a bundle was built with (None for bundles that did not record it), and why
+    it could not be read back when it could not (a bundle from another version of ``evac``)."""
+    recorded = manifest.get("build", {}).get("config")
+    if recorded is None:
+        return None, "not recorded in the manifest"
+    try:
+        return from_dict(BuildConfig, recorded, source="manifest build config"), None
+    except ConfigError as err:
+        return None, str(err)
 
 
 def info_dict(manifest: dict) -> dict:
@@ -87,7 +110,17 @@ def info_dict(manifest: dict) -> dict:
         "format_version": manifest["format_version"],
         "floorplan_checksum": manifest["floorplan_checksum"],
         "camera": manifest["camera"],
+        **_build_config_info(manifest),
     }
+
+
+def _build_config_info(manifest: dict) -> dict:
+    config, problem = build_config_of(manifest)
+    shown = to_dict(config) if config is not None else manifest.get("build", {}).get("config")
+    info = {"build_conf": manifest.get("build", {}).get("conf"), "build_config": shown}
+    if problem is not None:
+        info["build_config_note"] = problem
+    return info
 
 
 def _finite(value):

@@ -29,9 +29,19 @@ class FeatureError(EvacError):
     """An image or descriptor array that cannot be used."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class OrbConfig:
-    """Parameters of ``cv2.ORB_create`` (ORB-SLAM's defaults where they differ from OpenCV's)."""
+    """Parameters of ``cv2.ORB_create`` (ORB-SLAM's defaults where they differ from OpenCV's).
+
+    Attributes:
+        nfeatures: keypoints kept per image (this project's choice; ORB-SLAM2's example settings use 1,000-2,000).
+        scale_factor: ratio between pyramid levels (ORB-SLAM's 1.2).
+        nlevels: pyramid levels (ORB-SLAM's 8).
+        fast_threshold: FAST corner threshold in intensity levels (this project's choice; OpenCV's default
+            is 20; localization's dense features go down to 5).
+        edge_threshold: border in pixels where no keypoint is detected (ORB-SLAM's ``EDGE_THRESHOLD`` 19).
+        patch_size: side in pixels of the patch the descriptor samples (ORB-SLAM's ``PATCH_SIZE`` 31).
+    """
 
     nfeatures: int = 1500
     scale_factor: float = 1.2
@@ -174,9 +184,15 @@ def nearest_two(queries: np.ndarray, database: np.ndarray) -> tuple[np.ndarray, 
     return indices.astype(np.int64), distances.astype(np.int64)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class MatchConfig:
-    """Nearest-neighbour matching rules (ORB-SLAM's: ratio 0.75, TH_LOW 50 bits)."""
+    """Nearest-neighbour matching rules (ORB-SLAM's: ratio 0.75, TH_LOW 50 bits).
+
+    Attributes:
+        ratio: best / second-best Hamming distance cap (ORB-SLAM's 0.75).
+        max_distance: Hamming distance cap in bits (ORB-SLAM's ``TH_LOW`` = 50).
+        mutual: keep only mutual nearest neighbours (a cross check ORB-SLAM does not make).
+    """
 
     ratio: float = 0.75
     max_distance: int = 50

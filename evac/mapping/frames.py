@@ -18,14 +18,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from evac.core.errors import EvacError
+from evac.core.errors import FootageError
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm"}
 LIST_FILES = ("rgb.txt", "frames.txt", "timestamps.txt")
-
-
-class FootageError(EvacError):
-    """Footage that cannot be read."""
 
 
 @dataclass(frozen=True)

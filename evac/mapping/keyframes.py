@@ -22,16 +22,28 @@ from enum import Enum
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from evac.core.camera import Camera
+from evac.core.geometry import epipolar_inliers
+from evac.core.progress import progress_bar
 from evac.mapping.features import Features, OrbConfig, extract, match
 from evac.mapping.frames import Footage
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class KeyframePolicy:
-    """Thresholds of the keyframe decision."""
+    """Thresholds of the keyframe decision (this project's values, chosen on the bundled floors' walks).
+
+    Attributes:
+        overlap: a frame tracking fewer than this fraction of the matches the first frame after the last
+            keyframe had becomes a keyframe.
+        parallax_px: so does a frame whose median translational parallax to the last keyframe exceeds
+            this (pixels).
+        min_gap: frames at least between keyframes (unless tracking is lost).
+        max_gap: frames at most between keyframes.
+        min_tracked: below this many verified matches with the last keyframe tracking is lost: the
+            frame before becomes a keyframe.
+    """
 
     overlap: float = 0.6
     parallax_px: float = 40.0
@@ -73,11 +85,8 @@ def verified_matches(a: Features, b: Features, *, threshold_px: float = 2.0) -> 
     pairs = match(a.descriptors, b.descriptors)
     if len(pairs) < 8:
         return np.zeros((0, 2), dtype=np.int64)
-    _, inliers = cv2.findFundamentalMat(a.xy[pairs[:, 0]], b.xy[pairs[:, 1]], cv2.FM_RANSAC,
-                                        threshold_px, 0.999)
-    if inliers is None:
-        return np.zeros((0, 2), dtype=np.int64)
-    return pairs[inliers.ravel() > 0, :2]
+    inliers = epipolar_inliers(a.xy[pairs[:, 0]], b.xy[pairs[:, 1]], threshold_px=threshold_px)
+    return pairs[inliers, :2]
 
 
 def translational_parallax(a: Features, b: Features, pairs: np.ndarray) -> float:
@@ -101,14 +110,14 @@ def select_keyframes(footage: Footage, *, camera: Camera | None = None, orb: Orb
         camera: intrinsics; keypoints are undistorted with them.
         orb: ORB parameters.
         policy: keyframe thresholds.
-        progress: show a tqdm bar on stderr.
+        progress: a progress bar on stderr (drawn only on a terminal, see :mod:`evac.core.progress`).
     Returns:
         Keyframes in time order; the first frame is always one.
     """
     keyframes: list[Keyframe] = []
     state = _TrackState()
-    for index, stamp, image in tqdm(footage.frames(), total=len(footage), desc="keyframes", unit="frame",
-                                    disable=not progress):
+    for index, stamp, image in progress_bar(footage.frames(), show=progress, total=len(footage), desc="keyframes",
+                                            unit="frame"):
         features = extract(image, orb, camera=camera)
         if not keyframes:
             keyframes.append(Keyframe(index, stamp, features))

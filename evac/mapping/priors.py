@@ -25,7 +25,7 @@ from evac.mapping.triangulation import (PointCloud, TriangulationConfig, adjustm
                                    to_reconstruction)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class PriorConfig:
     """Pose-prior bundle adjustment settings.
 

@@ -42,7 +42,7 @@ class SfmEngine(str, Enum):
     INCREMENTAL = "incremental"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class SfmConfig:
     """Structure-from-motion settings.
 

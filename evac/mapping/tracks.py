@@ -13,15 +13,24 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from tqdm import tqdm
 
+from evac.core.progress import progress_bar
 from evac.mapping.keyframes import Keyframe, verified_matches
 from evac.mapping.vocabulary import KeyframeDatabase
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class PairConfig:
-    """Which keyframe pairs are matched and when a pair counts."""
+    """Which keyframe pairs are matched and when a pair counts (this project's values, chosen on the
+    bundled floors' synthetic walks).
+
+    Attributes:
+        window: each keyframe is matched with this many predecessors (sequential pairs).
+        retrieved: and with at most this many earlier keyframes beyond the window, best BoW score first
+            (revisits, loop closures).
+        min_score: least BoW similarity score of such a retrieved keyframe (L1 score in [0, 1]).
+        min_matches: a pair counts when this many matches pass the epipolar check.
+    """
 
     window: int = 6
     retrieved: int = 3
@@ -63,7 +72,7 @@ def match_pairs(keyframes: list[Keyframe], pairs: np.ndarray, offsets: np.ndarra
                 config: PairConfig = PairConfig(), progress: bool = True) -> np.ndarray:
     """Verified matches of all pairs as (k, 2) global feature index pairs."""
     found = []
-    for i, j in tqdm(pairs, desc="matching", unit="pair", disable=not progress):
+    for i, j in progress_bar(pairs, show=progress, desc="matching", unit="pair"):
         local = verified_matches(keyframes[i].features, keyframes[j].features)
         if len(local) >= config.min_matches:
             found.append(local + [offsets[i], offsets[j]])

@@ -16,12 +16,23 @@ import numpy as np
 import pycolmap
 
 from evac.core.camera import Camera
+from evac.core.geometry import project
 from evac.mapping.tracks import Tracks
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class TriangulationConfig:
-    """Point acceptance and bundle adjustment settings."""
+    """Point acceptance and bundle adjustment settings (this project's values).
+
+    Attributes:
+        max_error_px: largest reprojection error (pixels) of an observation that is kept.
+        min_views: fewest keyframes observing a point.
+        min_angle_deg: least parallax (degrees) of a point: twice the largest angle between one of its
+            viewing rays and their mean.
+        min_depth_m: least depth (metres) of a point in front of each observing camera.
+        ba_iterations: Ceres iterations of the bundle adjustment (pycolmap).
+        loss_scale_px: scale (pixels) of the robust loss of the bundle adjustment.
+    """
 
     max_error_px: float = 3.0
     min_views: int = 2
@@ -51,15 +62,6 @@ def world_to_camera(poses: np.ndarray) -> np.ndarray:
     rotation = np.transpose(poses[:, :3, :3], (0, 2, 1))
     translation = -np.einsum("kij,kj->ki", rotation, poses[:, :3, 3])
     return np.concatenate([rotation, translation[:, :, None]], axis=2)
-
-
-def project(camera: Camera, extrinsics: np.ndarray, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pixels (n, 2) and depths (n,) of points ``xyz`` (n, 3) in cameras ``extrinsics`` (n, 3, 4)."""
-    local = np.einsum("nij,nj->ni", extrinsics[:, :, :3], xyz) + extrinsics[:, :, 3]
-    depth = local[:, 2]
-    safe = np.where(np.abs(depth) > 1e-9, depth, 1e-9)
-    pixels = np.stack([camera.fx * local[:, 0] / safe + camera.cx, camera.fy * local[:, 1] / safe + camera.cy], 1)
-    return pixels, depth
 
 
 def triangulate_tracks(tracks: Tracks, feature_xy: np.ndarray, feature_keyframe: np.ndarray, poses: np.ndarray,

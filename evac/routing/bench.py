@@ -16,10 +16,11 @@ from dataclasses import asdict, dataclass
 from enum import Enum
 
 import numpy as np
-from tqdm import tqdm
 
+from evac.core.progress import progress_bar
 from evac.density import kernel_for, node_density
 from evac.floorplan.model import Floorplan
+from evac.routing.grid import BETA
 from evac.routing.planners import Algorithm
 from evac.routing.workers import Mode, WorkerPool
 
@@ -62,7 +63,7 @@ def random_agents(plan: Floorplan, count: int, *, seed: int = 0) -> np.ndarray:
 
 
 def time_update(pool: WorkerPool, xy: np.ndarray, *, algorithm: Algorithm, use_density: bool,
-                beta: float = 0.5, clock: Clock = Clock.WALL) -> float:
+                beta: float = BETA, clock: Clock = Clock.WALL) -> float:
     """Seconds for one update: density map (if on), push to workers, every agent's route."""
     kernel = kernel_for(pool.planner.graph.plan)
     starts = pool.planner.graph.node_at(xy)
@@ -75,12 +76,13 @@ def time_update(pool: WorkerPool, xy: np.ndarray, *, algorithm: Algorithm, use_d
 
 def run_benchmark(plan: Floorplan, *, agents: list[int], workers: list[int], repeats: int = 3,
                   algorithms: list[Algorithm] = list(Algorithm), densities: tuple[bool, ...] = (True, False),
-                  seed: int = 0, clock: Clock = Clock.WALL) -> list[BenchResult]:
-    """Time every (workers, algorithm, density, agents) configuration ``repeats`` times."""
+                  seed: int = 0, clock: Clock = Clock.WALL, progress: bool = True) -> list[BenchResult]:
+    """Time every (workers, algorithm, density, agents) configuration ``repeats`` times
+    (``progress``: a bar on stderr, when it is a terminal)."""
     results: list[BenchResult] = []
     crowd = {n: random_agents(plan, n, seed=seed + n) for n in agents}
     todo = len(workers) * len(algorithms) * len(densities) * len(agents)
-    with tqdm(total=todo, desc="bench routing", unit="config", leave=False) as bar:
+    with progress_bar(total=todo, show=progress, desc="bench routing", unit="config", leave=False) as bar:
         for n_workers in workers:
             with WorkerPool(plan, workers=n_workers) as pool:
                 for algorithm in algorithms:

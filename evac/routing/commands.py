@@ -10,11 +10,14 @@ from pathlib import Path
 
 import numpy as np
 
-from evac.core.arguments import subcommand_group
+from evac.core.arguments import (add_floorplan_argument, add_json_switch, add_plot_argument, add_quiet_argument,
+                                 add_report_argument, add_step_cost_arguments, int_list, positive_int,
+                                 subcommand_group, write_json)
 from evac.core.errors import EvacError
+from evac.density.kernel import GAMMA
 from evac.floorplan.io import load
 from evac.routing.bench import Clock, markdown_table, run_benchmark
-from evac.routing.grid import build_graph
+from evac.routing.grid import BETA, build_graph
 from evac.routing.planners import Algorithm, Planner
 from evac.routing.plot import plot_benchmark
 from evac.routing.route import route_crowd
@@ -26,6 +29,10 @@ class AgentsFileError(EvacError):
 
 class BenchArgumentError(EvacError):
     """A benchmark option that does not make sense."""
+
+
+class RouteArgumentError(EvacError):
+    """``evac route`` options that do not make sense together."""
 
 
 def read_agents(path: str | Path) -> np.ndarray:
@@ -55,41 +62,6 @@ def read_agents(path: str | Path) -> np.ndarray:
     return np.array(rows, dtype=float).reshape(-1, 2)
 
 
-def unit_interval(text: str) -> float:
-    """argparse type: a number in [0, 1] for beta."""
-    value = float(text)
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"must be between 0 and 1, got {text}")
-    return value
-
-
-def non_negative_float(text: str) -> float:
-    """argparse type: a number >= 0 (the density gain)."""
-    value = float(text)
-    if not value >= 0.0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
-    return value
-
-
-def positive_int(text: str) -> int:
-    """argparse type: one integer >= 1."""
-    values = int_list(text)
-    if len(values) != 1:
-        raise argparse.ArgumentTypeError(f"expected one positive integer, got {text!r}")
-    return values[0]
-
-
-def int_list(text: str) -> list[int]:
-    """argparse type: comma-separated positive integers."""
-    try:
-        values = [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
-    if not values or min(values) < 1:
-        raise argparse.ArgumentTypeError(f"expected positive integers, got {text!r}")
-    return values
-
-
 def algorithm_list(text: str) -> list[Algorithm]:
     """argparse type: comma-separated algorithm names."""
     names = [v.strip() for v in text.split(",") if v.strip()]
@@ -101,37 +73,48 @@ def algorithm_list(text: str) -> list[Algorithm]:
 
 
 def run_route(args: argparse.Namespace) -> int:
-    """``evac route``: route every agent of a CSV and write the routes JSON."""
+    """``evac route``: route every agent of a CSV; the routes JSON to ``--out`` and/or stdout (``--json``)."""
+    if args.out is None and not args.json:
+        raise RouteArgumentError("say where the routes go: --out ROUTES.json, --json (stdout), or both")
     plan = load(args.floorplan)
     xy = read_agents(args.agents)
     crowd = route_crowd(Planner(build_graph(plan)), xy, algorithm=args.algorithm, beta=args.beta,
                         gamma=args.gamma, use_density=not args.no_density)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(crowd.to_json()))
+    routes = crowd.to_json()
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(routes))
+    if args.json:
+        print(json.dumps(routes))
     failed = len(crowd.outcomes) - len(crowd.routes)
-    print(f"routed {len(crowd.routes)} of {len(xy)} agents ({failed} with errors) -> {out}", file=sys.stderr)
+    print(f"routed {len(crowd.routes)} of {len(xy)} agents ({failed} with errors)"
+          + (f" -> {args.out}" if args.out is not None else ""), file=sys.stderr)
     return 0
 
 
 def run_bench(args: argparse.Namespace) -> int:
-    """``evac bench routing``: time every planner and write the results JSON (and plot)."""
+    """``evac bench routing``: time every planner; the table (or ``--json``), the ``--report`` file and ``--plot``."""
     clock = Clock(args.clock)
     if clock is Clock.CPU and max(args.workers) > 1:
         raise BenchArgumentError("--clock cpu counts only this process's time: use it with --workers 1")
     plan = load(args.floorplan)
     densities = {"both": (True, False), "on": (True,), "off": (False,)}[args.density]
     results = run_benchmark(plan, agents=args.agents, workers=args.workers, repeats=args.repeats,
-                            algorithms=args.algorithms, densities=densities, clock=clock)
-    out = Path(args.json)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"floorplan": plan.name, "results": [r.to_json() for r in results]}, indent=1))
-    print(f"median ms per update ({clock.value} clock) on '{plan.name}':\n" + markdown_table(results))
+                            algorithms=args.algorithms, densities=densities, clock=clock, progress=not args.quiet)
+    report = {"floorplan": plan.name, "clock": clock.value, "results": [r.to_json() for r in results]}
+    if args.report is not None:
+        write_json(args.report, report)
     if args.plot:
         plot_benchmark(results, args.plot,
                        title=f"routing on '{plan.name}' ({plan.free.sum()} free cells, {clock.value} clock)")
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print(f"median ms per update ({clock.value} clock) on '{plan.name}':\n" + markdown_table(results))
+    if args.plot:
         print(f"plot: {args.plot}")
-    print(f"results: {out}")
+    if args.report is not None:
+        print(f"results: {args.report}")
     return 0
 
 
@@ -139,36 +122,40 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``evac route`` and ``evac bench routing``."""
     route = subparsers.add_parser(
         "route", help="congestion-aware routes for agents on a floorplan",
-        description="Route every agent of AGENTS_CSV (header with columns x,y in world metres) to "
-        "its most time-efficient exit. The density map is built from the agents themselves.")
-    route.add_argument("floorplan", metavar="FLOORPLAN_YAML")
-    route.add_argument("--agents", required=True, metavar="AGENTS_CSV", help="CSV with header x,y (metres)")
+        description="Route every agent of AGENTS.csv (header with columns x,y in world metres) to "
+        "its most time-efficient exit. The density map is built from the agents themselves. The routes "
+        "(JSON) go to --out and/or stdout (--json); a one-line summary goes to stderr.")
+    add_floorplan_argument(route, positional_alias=True)
+    route.add_argument("--agents", required=True, type=Path, metavar="AGENTS.csv",
+                       help="CSV with header x,y (metres)")
     route.add_argument("--algorithm", choices=[a.value for a in Algorithm], default="field",
-                       help="planner (all are exactly optimal; default: field)")
-    route.add_argument("--beta", type=unit_interval, default=0.5,
-                       help="weight of distance against density in the step cost (default 0.5)")
-    route.add_argument("--gamma", type=non_negative_float, default=5.0, help="density gain (default 5)")
+                       help="planner (all are exactly optimal)")
+    add_step_cost_arguments(route, beta=BETA, gamma=GAMMA)
     route.add_argument("--no-density", action="store_true", help="route by distance only")
-    route.add_argument("--out", required=True, metavar="ROUTES_JSON", help="where to write the routes")
+    route.add_argument("--out", type=Path, metavar="ROUTES.json", help="write the routes here")
+    add_json_switch(route, help="print the routes as JSON on stdout")
     route.set_defaults(func=run_route)
 
     bench = subcommand_group(subparsers, "bench", help="benchmarks")
     routing = bench.add_parser(
         "routing", help="run time vs agents for every planner (the paper's Fig. 9)",
         description="Times one density update (density map + every agent's route) for Dijkstra, "
-        "A* per exit, multi-destination A* and the cost-to-go field, with 1..K worker processes.")
-    routing.add_argument("floorplan", metavar="FLOORPLAN_YAML")
-    routing.add_argument("--agents", type=int_list, default=[50, 100, 200, 500, 1000],
-                         help="comma-separated crowd sizes (default 50,100,200,500,1000)")
-    routing.add_argument("--workers", type=int_list, default=[1, 2],
-                         help="comma-separated worker counts; 1 = in-process (default 1,2)")
-    routing.add_argument("--repeats", type=positive_int, default=5, help="timed runs per configuration (default 5)")
-    routing.add_argument("--algorithms", type=algorithm_list, default=list(Algorithm),
+        "A* per exit, multi-destination A* and the cost-to-go field, with 1..K worker processes. "
+        "Prints a Markdown table of median milliseconds (or, with --json, every result as JSON).")
+    add_floorplan_argument(routing, positional_alias=True)
+    routing.add_argument("--agents", type=int_list, default=[50, 100, 200, 500, 1000], metavar="N,N,...",
+                         help="comma-separated crowd sizes")
+    routing.add_argument("--workers", type=int_list, default=[1, 2], metavar="K,K,...",
+                         help="comma-separated worker counts; 1 = in-process")
+    routing.add_argument("--repeats", type=positive_int, default=5, help="timed runs per configuration")
+    routing.add_argument("--algorithms", type=algorithm_list, default=list(Algorithm), metavar="NAME,...",
                          help="comma-separated subset of " + ",".join(a.value for a in Algorithm))
     routing.add_argument("--density", choices=["both", "on", "off"], default="both",
-                         help="time with the density map, without, or both (default)")
+                         help="time with the density map, without, or both")
     routing.add_argument("--clock", choices=[c.value for c in Clock], default="wall",
-                         help="wall time (default) or this process's CPU time (with --workers 1)")
-    routing.add_argument("--json", required=True, metavar="OUT_JSON", help="results file")
-    routing.add_argument("--plot", metavar="OUT_PNG", help="log-scale chart like the paper's Fig. 9")
+                         help="wall time, or this process's CPU time (with --workers 1)")
+    add_report_argument(routing, help="write every result as JSON to this file")
+    add_json_switch(routing, help="print every result as JSON on stdout instead of the table", path_alias=True)
+    add_plot_argument(routing, help="log-scale chart like the paper's Fig. 9")
+    add_quiet_argument(routing)
     routing.set_defaults(func=run_bench)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from evac.routing.grid import GridGraph
+from evac.routing.grid import BETA, GridGraph
 from evac.routing.search import follow_all, reverse_field
 
 
@@ -43,7 +43,7 @@ class CostField:
         return follow_all(self.next_node, np.ascontiguousarray(starts, dtype=np.int64))
 
 
-def compute_field(graph: GridGraph, density: np.ndarray | None = None, *, beta: float = 0.5,
+def compute_field(graph: GridGraph, density: np.ndarray | None = None, *, beta: float = BETA,
                   exits: Sequence[int] | None = None) -> CostField:
     """One reverse multi-source Dijkstra from the exit cells.
 
@@ -66,6 +66,6 @@ def compute_field(graph: GridGraph, density: np.ndarray | None = None, *, beta: 
 
 
 def exit_fields(graph: GridGraph, density: np.ndarray | None = None, *,
-                beta: float = 0.5) -> list[CostField]:
+                beta: float = BETA) -> list[CostField]:
     """One field per exit, in exit order: the cost of every node to each exit (for hysteresis)."""
     return [compute_field(graph, density, beta=beta, exits=[k]) for k in range(len(graph.plan.exits))]

@@ -20,6 +20,11 @@ from evac.floorplan.model import Floorplan
 MOVES = np.array([(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)])
 MIN_STEP_COST = 1e-9
 """Keeps every edge weight positive (scipy drops zero-weight edges)."""
+BETA = 0.5
+"""Default weight ``beta`` of distance against density in the paper's step cost
+``c(p, s) = beta * dist(p, s) + (1 - beta) * rho(s)`` (*Congestion-aware Evacuation Routing using
+Augmented Reality Devices*, ICRA 2020; 1: distance only, 0: density only). Every routing signature
+defaults to it; ``evac route --beta`` and ``evac serve --beta`` change it."""
 
 
 @dataclass(frozen=True)

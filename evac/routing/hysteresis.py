@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from evac.routing.field import exit_fields
-from evac.routing.grid import GridGraph
+from evac.routing.grid import BETA, GridGraph
 from evac.routing.plans import Plans
 
 
@@ -46,7 +46,7 @@ class ExitHysteresis:
 
 
 def sticky_plans(graph: GridGraph, client_ids: list[str], starts: np.ndarray,
-                 density: np.ndarray | None, hysteresis: ExitHysteresis, *, beta: float = 0.5) -> Plans:
+                 density: np.ndarray | None, hysteresis: ExitHysteresis, *, beta: float = BETA) -> Plans:
     """Routes of clients at ``starts`` (valid nodes), each to the exit ``hysteresis`` picks."""
     fields = exit_fields(graph, density, beta=beta)
     starts = np.asarray(starts, dtype=np.int64)

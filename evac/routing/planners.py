@@ -17,7 +17,7 @@ from enum import Enum
 import numpy as np
 
 from evac.routing.field import compute_field
-from evac.routing.grid import GridGraph
+from evac.routing.grid import BETA, GridGraph
 from evac.routing.plans import Plans, pad_walks, plans_from_field
 from evac.routing.search import plan_each
 
@@ -62,7 +62,7 @@ class Planner:
         self._nearest_octile = self._exit_octile.min(axis=0)[None]
 
     def plan(self, starts: np.ndarray, density: np.ndarray | None = None, *,
-             algorithm: Algorithm | str = Algorithm.FIELD, beta: float = 0.5) -> Plans:
+             algorithm: Algorithm | str = Algorithm.FIELD, beta: float = BETA) -> Plans:
         """Optimal routes from ``starts`` (node indices, all valid) for one density map.
 
         Arguments:

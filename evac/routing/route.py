@@ -6,10 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from evac.density import density_grid, people_per_m2
+from evac.density import GAMMA, density_grid, people_per_m2
 from evac.core.errors import EvacError
 from evac.routing.eta import WalkingModel, walk_eta_s
-from evac.routing.grid import GridGraph
+from evac.routing.grid import BETA, GridGraph
 from evac.routing.planners import Planner
 from evac.routing.plans import Plans
 from evac.routing.simplify import simplify_cells
@@ -109,7 +109,7 @@ class CrowdRoutes:
 
 
 def route_crowd(planner: Planner, positions_xy: np.ndarray, *, algorithm: str = "field",
-                beta: float = 0.5, gamma: float = 5.0, use_density: bool = True,
+                beta: float = BETA, gamma: float = GAMMA, use_density: bool = True,
                 model: WalkingModel = WalkingModel()) -> CrowdRoutes:
     """Route everyone at ``positions_xy`` (N, 2), the density map built from the crowd itself.
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from evac.floorplan.model import Floorplan
 from evac.routing.field import CostField, compute_field
-from evac.routing.grid import build_graph
+from evac.routing.grid import BETA, build_graph
 from evac.routing.planners import Algorithm, Planner
 from evac.routing.plans import Plans, concat_plans, plans_from_field
 
@@ -101,7 +101,7 @@ class WorkerPool:
             pipe.send(("density", node_density))
 
     def plan(self, starts: np.ndarray, *, mode: Mode | str = Mode.FIELD,
-             algorithm: Algorithm | str = Algorithm.MDASTAR, beta: float = 0.5) -> Plans:
+             algorithm: Algorithm | str = Algorithm.MDASTAR, beta: float = BETA) -> Plans:
         """Routes of ``starts`` for the pushed density.
 
         Arguments:

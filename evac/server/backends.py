@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from evac.core.camera import Camera
-from evac.localize.localizer import Localizer
+from evac.localize.localizer import LOCALIZER_CONFS, Localizer, LocalizerConfig
 from evac.localize.tracker import Tracker
 from evac.server.localization import Localized
 
@@ -46,6 +46,7 @@ class MapLocalizer:
         self.last_timestamp.pop(client_id, None)
 
 
-def map_localizer(map_dir: str) -> MapLocalizer:
-    """Worker-side factory: load the bundle at ``map_dir`` once."""
-    return MapLocalizer(localizer=Localizer(map_dir))
+def map_localizer(map_dir: str, config: LocalizerConfig | None = None) -> MapLocalizer:
+    """Worker-side factory: load the bundle at ``map_dir`` once, with ``config`` (None: the default preset)."""
+    config = config if config is not None else LOCALIZER_CONFS["default"]
+    return MapLocalizer(localizer=Localizer(map_dir, config=config))

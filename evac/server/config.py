@@ -4,24 +4,34 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+from evac.density.kernel import GAMMA
+from evac.routing.grid import BETA
+
+if TYPE_CHECKING:
+    from evac.localize.localizer import LocalizerConfig
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class ServerConfig:
-    """Everything a server instance is built from.
+    """Everything a server instance is built from (``evac serve`` fills it from its options).
 
     Attributes:
         floorplan: floorplan YAML the routes are planned on.
         map_dir: map bundle for frame localization; None serves poses only.
         workers: localization worker processes.
         queue_per_worker: frames waiting or running per worker before the server answers 503.
-        tick_hz: rate at which density map and cost-to-go field are recomputed.
-        client_ttl_s: a client that has not reported for this long expires.
-        max_image_bytes: larger uploads are refused with 413.
-        beta: distance-versus-density weight of the step cost.
-        gamma: density kernel strength.
-        retry_after_s: the Retry-After a client is told when the server is overloaded.
-        alignment_interval_s: a device's frame alignment is refitted at most this often (a robust refit
+        tick_hz: rate (Hz) at which density map and cost-to-go field are recomputed.
+        client_ttl_s: a client that has not reported for this long (s) expires.
+        max_image_bytes: larger uploads (bytes) are refused with 413.
+        beta: distance-versus-density weight of the step cost, in [0, 1] (the paper's value,
+            :data:`evac.routing.grid.BETA`; ``evac serve --beta``).
+        gamma: density kernel gain (the paper's value, :data:`evac.density.kernel.GAMMA`; ``evac serve --gamma``).
+        localizer: the workers' localizer settings (``evac serve --conf/--config``, a preset of
+            :data:`evac.localize.localizer.LOCALIZER_CONFS` with overrides); None: the ``default`` preset.
+        retry_after_s: the Retry-After (s) a client is told when the server is overloaded.
+        alignment_interval_s: a device's frame alignment is refitted at most this often (s; a robust refit
             costs tens of milliseconds of the master's time; device drift is slow).
     """
 
@@ -32,7 +42,8 @@ class ServerConfig:
     tick_hz: float = 5.0
     client_ttl_s: float = 10.0
     max_image_bytes: int = 4 * 1024 * 1024
-    beta: float = 0.5
-    gamma: float = 5.0
+    beta: float = BETA
+    gamma: float = GAMMA
+    localizer: LocalizerConfig | None = None
     retry_after_s: int = 1
     alignment_interval_s: float = 1.0

@@ -7,6 +7,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -30,7 +31,7 @@ def build_service(config: ServerConfig, *, backend: BackendFactory | None = None
     Arguments:
         config: server settings.
         backend: picklable factory of the workers' frame backend; default: the map bundle's localizer.
-        backend_args: its arguments; default ``(config.map_dir,)``.
+        backend_args: its arguments; default ``(config.map_dir, config.localizer)``.
     """
     pool = None
     if backend is None and config.map_dir is not None:
@@ -38,8 +39,8 @@ def build_service(config: ServerConfig, *, backend: BackendFactory | None = None
     if backend is not None or config.map_dir is not None:
         from evac.server.backends import map_localizer
 
-        pool = LocalizationPool(factory=backend or map_localizer, args=backend_args or (str(config.map_dir),),
-                                workers=config.workers, queue_per_worker=config.queue_per_worker,
+        pool = LocalizationPool(factory=backend or map_localizer,
+                                args=backend_args or (str(config.map_dir), config.localizer), workers=config.workers, queue_per_worker=config.queue_per_worker,
                                 retry_after_s=config.retry_after_s)
     return EvacService(config=config, pool=pool)
 
@@ -119,11 +120,22 @@ class ServerProcess:
         return f"http://{self.host}:{self.port}"
 
     def command(self) -> list[str]:
-        """The ``evac serve`` command line of the config."""
-        command = [sys.executable, "-m", "evac.cli", "serve", "--floorplan", str(self.config.floorplan),
-                   "--workers", str(self.config.workers), "--host", self.host, "--port", str(self.port),
-                   "--tick-hz", str(self.config.tick_hz), "--client-ttl", str(self.config.client_ttl_s)]
-        return command + (["--map", str(self.config.map_dir)] if self.config.map_dir is not None else [])
+        """The ``evac serve`` command line of the config (a localizer config travels as a JSON file
+        next to the log, or in the temporary folder)."""
+        config = self.config
+        command = [sys.executable, "-m", "evac.cli", "serve", "--floorplan", str(config.floorplan),
+                   "--workers", str(config.workers), "--host", self.host, "--port", str(self.port),
+                   "--tick-hz", str(config.tick_hz), "--client-ttl", str(config.client_ttl_s),
+                   "--beta", repr(config.beta), "--gamma", repr(config.gamma)]
+        if config.map_dir is not None:
+            command += ["--map", str(config.map_dir)]
+        if config.localizer is not None:
+            from evac.core.arguments import write_json
+            from evac.core.confs import to_dict
+
+            folder = self.log.parent if self.log is not None else Path(tempfile.gettempdir())
+            command += ["--config", str(write_json(folder / f"localizer-{self.port}.json", to_dict(config.localizer)))]
+        return command
 
     def __enter__(self) -> str:
         self._output = open(self.log, "w") if self.log is not None else subprocess.DEVNULL

@@ -7,16 +7,16 @@ per field version and shared by all clients, ETAs one table), so a request costs
 from __future__ import annotations
 
 import asyncio
-import math
 import time
 
 import numpy as np
 from scipy import ndimage
 
-from evac.density import DensityMap, people_per_m2
+from evac.core.geometry import cell_of
+from evac.density import GAMMA, DensityMap, people_per_m2
 from evac.floorplan.model import Floorplan
 from evac.routing.field import CostField, compute_field
-from evac.routing.grid import GridGraph, build_graph
+from evac.routing.grid import BETA, GridGraph, build_graph
 from evac.server.errors import OutOfMap
 from evac.server.instructions import route_instructions
 from evac.server.routetable import RoutePlan, RouteTable, step_times
@@ -37,7 +37,7 @@ class Navigator:
         snap_m: positions in a wall within this distance of walkable floor are moved onto it.
     """
 
-    def __init__(self, plan: Floorplan, *, beta: float = 0.5, gamma: float = 5.0, max_age_s: float = 10.0,
+    def __init__(self, plan: Floorplan, *, beta: float = BETA, gamma: float = GAMMA, max_age_s: float = 10.0,
                  snap_m: float = 1.0) -> None:
         self.plan = plan
         self.beta, self.gamma = beta, gamma
@@ -105,7 +105,7 @@ class Navigator:
     def cell_of(self, x: float, y: float) -> tuple[int, int]:
         """(row, col) of a world point, as :meth:`Floorplan.world_to_cell` but for one point in plain Python."""
         (x0, y0), resolution = self.plan.origin, self.plan.resolution
-        return self.plan.shape[0] - 1 - math.floor((y - y0) / resolution), math.floor((x - x0) / resolution)
+        return cell_of(x, y, x0, y0, resolution, self.plan.shape[0])
 
     def node_at(self, xy: np.ndarray) -> int:
         """Graph node under a position, snapping from walls within ``snap_m``; OutOfMap otherwise."""

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from evac import floorplan
-from evac.localize.errors import AlignmentError
+from evac.core.errors import AlignmentError
 from evac.server.config import ServerConfig
 from evac.server.errors import BadImage, InvalidInput, NoMap, NotAligned, OutOfMap, Overloaded
 from evac.server.localization import FrameJob, LocalizationPool, check_image_bytes

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from evac import floorplan
+from evac.core.arguments import add_floorplan_argument, add_json_switch, add_quiet_argument, print_result
 from evac.core.errors import EvacError
 from evac.routing.grid import build_graph
 from evac.sim.experiment import Engine, Experiment, paired, remaining_curve, run_experiment, trial_starts
@@ -28,22 +29,27 @@ def register(subparsers) -> None:
     names = "|".join(s.value for s in StrategyName)
     parser = subparsers.add_parser(
         "simulate", help="simulate an evacuation (own simulator or JuPedSim), one point or a density sweep",
-        description="Simulate evacuations of FLOORPLAN_YAML. One point: writes DIR/summary.json, "
+        description="Simulate evacuations of the floorplan. One point: writes DIR/summary.json, "
         "DIR/remaining.csv, DIR/remaining.png, DIR/details.json. With --sweep D1,D2,...: every strategy "
         "(comma list) and engine (comma list) at every density, writing DIR/sweep.csv, DIR/sweep.json, "
         "egress_vs_density_<engine>.png, remaining_d<D>_<engine>.png and one point's files per "
         "DIR/<engine>/d<D>/<strategy>/; sweep.json compares every point trial by trial with the first "
-        "strategy of the list (paired t-test). 'best' is the recommended strategy.")
-    parser.add_argument("floorplan", metavar="FLOORPLAN_YAML")
-    parser.add_argument("--strategy", default="best", help=f"{names} (comma list with --sweep)")
+        "strategy of the list (paired t-test). 'best' is the recommended strategy. Prints a summary "
+        "(--json: the point's summary and details, or the sweep's records, as JSON).")
+    add_floorplan_argument(parser, positional_alias=True)
+    parser.add_argument("--strategy", default="best", metavar="NAME[,NAME...]",
+                        help=f"{names} (comma list with --sweep)")
     size = parser.add_mutually_exclusive_group()
-    size.add_argument("--agents", type=int, help="people per trial")
-    size.add_argument("--density", type=float, help="people per m^2 of free floor (default 0.04)")
-    parser.add_argument("--sweep", help="comma list of densities (people/m^2), e.g. 0.02,0.03,0.04,0.05,0.06")
-    parser.add_argument("--trials", type=int, default=20, help="trials per point (default 20)")
+    size.add_argument("--agents", type=int, help="people per trial (default: from --density)")
+    size.add_argument("--density", type=float, help="people per m^2 of free floor (default: 0.04)")
+    parser.add_argument("--sweep", metavar="D1,D2,...",
+                        help="comma list of densities (people/m^2), e.g. 0.02,0.03,0.04,0.05,0.06")
+    parser.add_argument("--trials", type=int, default=20, help="trials per point")
     parser.add_argument("--seed", type=int, default=0, help="base seed; trial k uses seed + k")
-    parser.add_argument("--engine", default="own", help="own|jupedsim (comma list with --sweep)")
-    parser.add_argument("--out", required=True, type=Path, metavar="DIR")
+    parser.add_argument("--engine", default="own", metavar="own|jupedsim", help="simulator (comma list with --sweep)")
+    parser.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder")
+    add_json_switch(parser, help="print the result as JSON on stdout")
+    add_quiet_argument(parser)
     parser.set_defaults(func=simulate)
 
 
@@ -109,8 +115,13 @@ def simulate(args: argparse.Namespace) -> int:
         agents = args.agents if args.agents is not None else agents_for_density(plan, args.density or 0.04)
         bounds = _bounds(plan, network, agents, args)
         result = run_experiment(graph, network, strategies[0], engine=engines[0], agents=agents,
-                                trials=args.trials, seed=args.seed, bounds=bounds)
-        print(json.dumps(_write_point(result, args.out)))
+                                trials=args.trials, seed=args.seed, bounds=bounds, progress=not args.quiet)
+        point = _write_point(result, args.out)
+        print_result(point, as_json=args.json,
+                     text=f"{point['strategy']} ({point['engine']}): {point['agents']} people, {point['trials']} "
+                     f"trials, mean egress {point['mean_egress_s']} s (98 % CI {point['ci98_s'][0]} to "
+                     f"{point['ci98_s'][1]} s), {point['ratio_to_bound']} x the quickest-flow bound, "
+                     f"{point['ratio_to_free_walk']} x the free walk; files in {args.out}")
         return 0
     _run_sweep(plan, graph, network, strategies, engines, _densities(args.sweep), args)
     return 0
@@ -133,7 +144,8 @@ def _run_sweep(plan, graph, network, strategies: list[str], engines: list[Engine
             curves, done = {}, {}
             for name in strategies:
                 result = done[name] = run_experiment(graph, network, name, engine=engine, agents=agents,
-                                                     trials=args.trials, seed=args.seed, bounds=bounds)
+                                                     trials=args.trials, seed=args.seed, bounds=bounds,
+                                                     progress=not args.quiet)
                 point = _write_point(result, args.out / engine.value / f"d{density:g}" / name)
                 baseline = done.get(strategies[0])
                 points.append({"density": density, **point, "baseline": strategies[0],
@@ -150,9 +162,10 @@ def _run_sweep(plan, graph, network, strategies: list[str], engines: list[Engine
                          if p["strategy"] == name and p["engine"] == engine.value] for name in strategies}
         plot_sweep(series, args.out / f"egress_vs_density_{engine.value}.png",
                    title=f"{plan.name}: egress time vs density ({engine.value}, {args.trials} trials/point)")
-    print(json.dumps([{k: p[k] for k in ("density", "strategy", "engine", "agents", "mean_egress_s", "ci98_s",
-                                         "ratio_to_bound", "ratio_to_free_walk", "vs_baseline_pct", "paired_p")}
-                      for p in points]))
+    records = [{k: p[k] for k in ("density", "strategy", "engine", "agents", "mean_egress_s", "ci98_s",
+                                  "ratio_to_bound", "ratio_to_free_walk", "vs_baseline_pct", "paired_p")}
+               for p in points]
+    print_result(records, as_json=args.json)
 
 
 def _save_sweep(out: Path, rows: list[list], points: list[dict]) -> None:

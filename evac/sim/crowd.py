@@ -25,7 +25,7 @@ from evac.sim.strategies import Strategy
 from evac.sim.walls import WallMap
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class CrowdConfig:
     """Parameters of our simulator.
 

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import stats
-from tqdm import tqdm
 
+from evac.core.progress import progress_bar
 from evac.floorplan.model import Floorplan
 from evac.routing.grid import GridGraph
 from evac.sim.crowd import CrowdSim, EgressRecord
@@ -173,7 +173,7 @@ def run_experiment(graph: GridGraph, network: FloorNetwork, strategy_name: str, 
         engine: which simulator.
         agents, trials, seed: crowd size, number of trials, base seed.
         bounds: per-trial lower bounds already computed for these crowds (else computed here).
-        progress: show a tqdm bar on stderr.
+        progress: a progress bar on stderr (drawn only on a terminal, see :mod:`evac.core.progress`).
     """
     plan = graph.plan
     sim = CrowdSim(graph)
@@ -182,7 +182,7 @@ def run_experiment(graph: GridGraph, network: FloorNetwork, strategy_name: str, 
     started = time.perf_counter()
     crowds = trial_starts(plan, agents, seed, trials)
     label = f"{plan.name} {strategy_name} {engine.value} n={agents}"
-    for starts in tqdm(crowds, desc=label, disable=not progress, leave=False):
+    for starts in progress_bar(crowds, show=progress, desc=label, leave=False):
         record = run_trial(engine, sim, starts, strategy_name, network)
         result.egress_s.append(min(record.egress_s, sim.config.max_time_s))  # capped if someone never got out
         result.exit_times.append(record.exit_time_s)

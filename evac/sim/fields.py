@@ -1,6 +1,6 @@
 """Per-exit cost-to-go fields on the grid graph and the walking direction they give.
 
-Unlike :func:`routing.field.compute_field` (best exit for each cell), these keep
+Unlike :func:`evac.routing.field.compute_field` (best exit for each cell), these keep
 one field per exit so that a person can be sent to an exit that is not the
 cheapest from where they stand; for the cheapest exit both agree.
 """
@@ -10,8 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import csgraph
 
+from evac.routing.field import exit_fields
 from evac.routing.grid import GridGraph
 
 
@@ -68,25 +68,21 @@ def _lookahead(graph: GridGraph, step: np.ndarray, steps: int) -> np.ndarray:
     return target
 
 
-def exit_fields(graph: GridGraph, step_costs: np.ndarray) -> ExitFields:
-    """One reverse Dijkstra per exit over the given edge costs.
+def walking_fields(graph: GridGraph, density: np.ndarray | None = None, *, beta: float = 1.0) -> ExitFields:
+    """Per-exit cost-to-go (:func:`evac.routing.field.exit_fields`) with each node's aim down its path.
 
     Arguments:
         graph: the floorplan's grid graph.
-        step_costs: (edges,) cost of every edge, e.g. ``graph.step_costs(density, beta)``.
+        density: (rows, cols) or per-node density, or None for walking distance only.
+        beta: weight of distance against density in the step cost (1: distance only, cost in metres).
     """
-    reverse = graph.adjacency(step_costs, reverse=True)
-    exits = int(graph.exit_of_node.max()) + 1
     steps = max(1, int(round(LOOKAHEAD_M / graph.plan.resolution)))
-    costs, targets = [], []
-    for index in range(exits):
-        cost, predecessor, _ = csgraph.dijkstra(reverse, directed=True, indices=graph.exit_nodes(index),
-                                                min_only=True, return_predecessors=True)
-        costs.append(cost)
-        targets.append(_lookahead(graph, np.where(predecessor >= 0, predecessor, np.arange(len(cost))), steps))
-    return ExitFields(cost=np.stack(costs), target=np.stack(targets))
+    fields = exit_fields(graph, density, beta=beta)
+    nodes = np.arange(graph.nodes)
+    targets = [_lookahead(graph, np.where(f.next_node >= 0, f.next_node, nodes), steps) for f in fields]
+    return ExitFields(cost=np.stack([f.cost for f in fields]), target=np.stack(targets))
 
 
 def distance_fields(graph: GridGraph) -> ExitFields:
     """Walking distance (m) to every exit."""
-    return exit_fields(graph, graph.length_m)
+    return walking_fields(graph)

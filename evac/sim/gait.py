@@ -68,3 +68,10 @@ class Weidmann:
         """Maximum of ``rho v(rho)`` in persons/m/s (the capacity of a unit width)."""
         rho = np.linspace(0.05, self.jam_density, 2000)
         return float((rho * self.speed(rho)).max())
+
+
+MAX_WALK_SPEED_MPS = SlipGait().max_speed_mps
+"""The free walking speed bound of the default SLIP gait (1.28 m/s)."""
+SPECIFIC_FLOW = 1.3
+"""Capacity of a unit width of door or corridor, persons per metre per second: the upper end of the
+1.2-1.3 range above (Weidmann's peak is 1.22), so the network bound does not undercut a faster door."""

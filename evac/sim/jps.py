@@ -24,7 +24,7 @@ class JupedsimError(EvacError):
     """JuPedSim is missing or rejected the scenario."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class JupedsimConfig:
     """JuPedSim run parameters.
 

@@ -23,11 +23,8 @@ from skimage.feature import peak_local_max
 from skimage.segmentation import watershed
 
 from evac.floorplan.model import Floorplan
+from evac.sim.gait import MAX_WALK_SPEED_MPS, SPECIFIC_FLOW
 
-SPECIFIC_FLOW = 1.3
-"""Capacity of a unit width of door or corridor, persons per metre per second."""
-WALK_SPEED = 1.28
-"""Free walking speed on the network, m/s (the SLIP gait bound of sim.gait)."""
 STEP_S = 1.0
 """Time step of the time-expanded network, seconds."""
 REGION_SPACING_M = 4.0
@@ -111,7 +108,7 @@ def _borders(plan: Floorplan, labels: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return unique, counts * plan.resolution, mid
 
 
-def build_network(plan: Floorplan, *, specific_flow: float = SPECIFIC_FLOW, speed: float = WALK_SPEED) -> FloorNetwork:
+def build_network(plan: Floorplan, *, specific_flow: float = SPECIFIC_FLOW, speed: float = MAX_WALK_SPEED_MPS) -> FloorNetwork:
     """The region network of a floorplan.
 
     Arguments:
@@ -323,7 +320,7 @@ def _within_predicted_egress(net: FloorNetwork, flows: list[Flow], exit_cost: np
     when nothing queues nobody is sent on a detour longer than the walk that ends the evacuation."""
     free_flow = free_flow_s(net)
     queueing_s = max(f.arrival_s for f in flows) - max(free_flow[f.source] for f in flows)
-    longest_m = exit_cost.min(axis=0).max() + max(queueing_s, 0.0) * WALK_SPEED
+    longest_m = exit_cost.min(axis=0).max() + max(queueing_s, 0.0) * MAX_WALK_SPEED_MPS
     too_far = exit_cost[exits, np.arange(len(exits))] > longest_m + 1e-9
     return np.where(too_far, exit_cost.argmin(axis=0), exits)
 

@@ -26,8 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from evac.core.errors import EvacError
-from evac.routing.grid import GridGraph
-from evac.sim.fields import ExitFields, distance_fields, exit_fields
+from evac.density.kernel import GAMMA
+from evac.routing.grid import BETA, GridGraph
+from evac.sim.fields import ExitFields, distance_fields, walking_fields
 from evac.sim.network import FloorNetwork, build_network, ccrp_exits
 
 
@@ -108,7 +109,7 @@ class Paper(Strategy):
         hysteresis: a person switches only if the new exit is this fraction cheaper.
     """
 
-    def __init__(self, graph: GridGraph, *, beta: float = 0.5, gamma: float = 5.0,
+    def __init__(self, graph: GridGraph, *, beta: float = BETA, gamma: float = GAMMA,
                  replan_every_s: float | None = None, hysteresis: float = 0.1) -> None:
         super().__init__(graph)
         self.beta, self.gamma, self.hysteresis = beta, gamma, hysteresis
@@ -117,7 +118,7 @@ class Paper(Strategy):
 
     def plan(self, xy: np.ndarray, current: np.ndarray | None) -> RoutePlan:
         density = live_density(self.graph, xy, gamma=self.gamma)
-        fields = exit_fields(self.graph, self.graph.step_costs(density, self.beta))
+        fields = walking_fields(self.graph, density, beta=self.beta)
         nodes = self.graph.node_at(xy)
         best = fields.best_exit(nodes)
         if current is None:

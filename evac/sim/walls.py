@@ -43,14 +43,15 @@ class WallMap:
     def _nearest_points(self, xy: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Closest points (N, K, 2) of the squares at ``offsets`` (K, 2) from each point's cell, and
         whether each square is solid (N, K)."""
-        res, (x0, y0), rows = self.plan.resolution, self.plan.origin, self.plan.shape[0]
+        res = self.plan.resolution
         row, col = self.plan.world_to_cell(xy)
         row = row[:, None] + offsets[None, :, 0]
         col = col[:, None] + offsets[None, :, 1]
         limit = np.array(self._solid.shape) - 1
         solid = self._solid[np.minimum(np.maximum(row + self._pad, 0), limit[0]),
                             np.minimum(np.maximum(col + self._pad, 0), limit[1])]
-        left, bottom = x0 + col * res, y0 + (rows - 1 - row) * res
+        corner = self.plan.cell_corner(row, col)
+        left, bottom = corner[..., 0], corner[..., 1]
         nearest = np.stack([np.minimum(np.maximum(xy[:, None, 0], left), left + res),
                             np.minimum(np.maximum(xy[:, None, 1], bottom), bottom + res)], axis=-1)
         return nearest, solid

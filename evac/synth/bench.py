@@ -12,9 +12,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from evac.core.camera import Camera
+from evac.core.geometry import epipolar_inliers
+from evac.core.progress import progress_bar
 from evac.floorplan.io import load
 from evac.synth.building import build_building
 from evac.synth.renderer import Renderer
@@ -44,12 +45,9 @@ def orb_matches(a: np.ndarray, b: np.ndarray, *, features: int = 1500) -> tuple[
     return pa, pb, len(ka)
 
 
-def verified_matches(pa: np.ndarray, pb: np.ndarray, *, threshold: float = 1.5) -> int:
-    """Matches consistent with one fundamental matrix (RANSAC, ``threshold`` px)."""
-    if len(pa) < 8:
-        return 0
-    _, mask = cv2.findFundamentalMat(pa, pb, cv2.FM_RANSAC, threshold, 0.999)
-    return 0 if mask is None else int(mask.sum())
+def verified_count(pa: np.ndarray, pb: np.ndarray, *, threshold_px: float = 1.5) -> int:
+    """Matches consistent with one fundamental matrix (:func:`evac.core.geometry.epipolar_inliers`)."""
+    return int(epipolar_inliers(pa, pb, threshold_px=threshold_px).sum())
 
 
 @dataclass(frozen=True)
@@ -77,7 +75,7 @@ def bench(floorplan_yaml: str | Path, *, frames: int = 60, seed: int = 0, fps: f
     renderer.render(walk.poses[0])  # warm-up: pictures of the first wall items
     wall, cpu, keypoints, verified = [], [], [], []
     previous = None
-    for pose in tqdm(walk.poses[:frames], desc="bench", unit="frame", disable=not progress):
+    for pose in progress_bar(walk.poses[:frames], show=progress, desc="bench", unit="frame"):
         started, started_cpu = time.perf_counter(), time.process_time()
         image = renderer.render(pose).image
         wall.append(time.perf_counter() - started)
@@ -86,7 +84,7 @@ def bench(floorplan_yaml: str | Path, *, frames: int = 60, seed: int = 0, fps: f
         if previous is not None:
             pa, pb, count = orb_matches(previous, current)
             keypoints.append(count)
-            verified.append(verified_matches(pa, pb))
+            verified.append(verified_count(pa, pb))
         previous = current
     return SynthBench(floorplan=str(floorplan_yaml), frames=len(wall),
                       ms_per_frame_median=float(np.median(wall) * 1000),

@@ -18,7 +18,7 @@ import numpy as np
 from matplotlib.path import Path as PolygonPath
 from scipy import ndimage
 
-from evac.floorplan.model import Floorplan
+from evac.floorplan.model import Floorplan, room_labels
 from evac.synth.noise import hash_u32
 
 
@@ -32,9 +32,14 @@ class SurfaceKind(IntEnum):
     CEILING = 4
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class BuildingConfig:
-    """Heights of the extruded building (m)."""
+    """Heights of the extruded building.
+
+    Attributes:
+        wall_height: wall and ceiling height (m).
+        door_height: height of the lintel over doors and exits (m).
+    """
 
     wall_height: float = 2.8
     door_height: float = 2.1
@@ -131,12 +136,6 @@ def opening_mask(plan: Floorplan) -> np.ndarray:
     return mask.reshape(rows, cols) & plan.free
 
 
-def room_labels(plan: Floorplan, openings: np.ndarray) -> np.ndarray:
-    """Connected free areas once the openings are closed (4-connected); -1 elsewhere."""
-    labels, _ = ndimage.label(plan.free & ~openings)
-    return labels.astype(np.int32) - 1
-
-
 def corridor_rooms(building: Building) -> set[int]:
     """Room labels that reach an exit: the corridors (and halls) people leave through."""
     near_exit = ndimage.binary_dilation(building.plan.exit_mask() >= 0, iterations=2)
@@ -202,16 +201,12 @@ def _run_ends(plan: Floorplan, runs: dict[str, np.ndarray]) -> tuple[np.ndarray,
     Returns:
         (a, b, step): (n, 2) ends at ``along_lo`` and past ``along_hi``; (n, 2) drow, dcol.
     """
-    res, (ox, oy), nrows = plan.resolution, plan.origin, plan.shape[0]
     step = np.array([s[0] for s in _SIDES])[runs["side"]]
     horizontal = step[:, 1] != 0  # faces normal to x: the line is a column boundary
     line, lo, hi = runs["line"], runs["along_lo"], runs["along_hi"]
-    x_line = ox + (line + (step[:, 1] > 0)) * res
-    y_line = oy + (nrows - line - (step[:, 0] > 0)) * res
-    a = np.column_stack([np.where(horizontal, x_line, ox + lo * res),
-                         np.where(horizontal, oy + (nrows - lo) * res, y_line)])
-    b = np.column_stack([np.where(horizontal, x_line, ox + (hi + 1) * res),
-                         np.where(horizontal, oy + (nrows - 1 - hi) * res, y_line)])
+    col_line, row_line = line + (step[:, 1] > 0), line + (step[:, 0] > 0)
+    a = plan.cell_corner(np.where(horizontal, lo, row_line) - 1, np.where(horizontal, col_line, lo))
+    b = plan.cell_corner(np.where(horizontal, hi + 1, row_line) - 1, np.where(horizontal, col_line, hi + 1))
     return a, b, step
 
 

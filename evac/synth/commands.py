@@ -6,9 +6,11 @@ import argparse
 import json
 from dataclasses import asdict
 
-from evac.core.arguments import subcommand_group
+from evac.core.arguments import (add_floorplan_argument, add_json_switch, add_quiet_argument, print_result,
+                                 subcommand_group)
 from evac.synth.bench import bench
-from evac.synth.footage import FootageError, render_walk
+from evac.core.errors import FootageError
+from evac.synth.footage import render_walk
 from evac.synth.walk import WalkKind
 
 
@@ -26,39 +28,43 @@ def parse_distortion(text: str) -> tuple[float, float, float, float]:
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``synth`` subcommand."""
     p = subparsers.add_parser("synth", help="render a synthetic headset walkthrough with exact ground truth",
-                              description="Render a walk through FLOORPLAN_YAML: frames/, groundtruth.txt, "
+                              description="Render a walk through the floorplan: frames/, groundtruth.txt, "
                               "device_poses.txt, camera.yaml, meta.json (and depth/, video.mp4 on request). "
-                              "Prints a JSON summary.")
-    p.add_argument("floorplan", metavar="FLOORPLAN_YAML")
-    p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--walk", choices=[k.value for k in WalkKind], default=WalkKind.MAPPING.value)
+                              "Prints a summary (--json: meta.json's content).")
+    add_floorplan_argument(p, positional_alias=True)
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--walk", choices=[k.value for k in WalkKind], default=WalkKind.MAPPING.value,
+                   help="mapping: a tour of every room, corridor and exit; query: from a seeded spot to the "
+                   "nearest exit")
     p.add_argument("--seconds", type=float, default=None, help="clip length cap (default: the whole walk)")
-    p.add_argument("--fps", type=float, default=10.0)
+    p.add_argument("--fps", type=float, default=10.0, help="frames per second")
     p.add_argument("--seed", type=int, default=0, help="walk seed (route, pace, head motion, drift, noise)")
     p.add_argument("--scene-seed", type=int, default=0,
                    help="building appearance seed; keep it equal for the mapping and the query walks")
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--width", type=int, default=640, help="image width (px)")
+    p.add_argument("--height", type=int, default=480, help="image height (px)")
     p.add_argument("--hfov", type=float, default=65.0, help="horizontal field of view (deg)")
     p.add_argument("--distortion", default="0,0,0,0", metavar="K1,K2,P1,P2",
                    help="OpenCV distortion; write --distortion=-0.3,0.1,0,0 when K1 is negative")
     p.add_argument("--noise", action="store_true", help="sensor noise")
     p.add_argument("--blur", action="store_true", help="motion blur")
     p.add_argument("--exposure-drift", action="store_true", help="slowly drifting exposure")
-    p.add_argument("--jpeg-quality", type=int, default=95)
+    p.add_argument("--jpeg-quality", type=int, default=95, help="JPEG quality of the frames (1-100)")
     p.add_argument("--depth", action="store_true", help="also write depth/ (uint16 PNG, millimetres)")
     p.add_argument("--video", action="store_true", help="also write video.mp4 (mp4v)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_json_switch(p, help="print the footage summary (meta.json) as JSON on stdout")
+    add_quiet_argument(p)
     p.set_defaults(func=run)
     b = subcommand_group(subparsers, "bench", help="benchmarks").add_parser(
         "synth", help="render time, ORB keypoints and verified neighbour matches of synthetic footage",
         description="Render consecutive frames of the mapping walk (640x480, 65 deg, 10 fps) and print "
-        "JSON: ms_per_frame_median, cpu_ms_per_frame_median, orb_keypoints_median, "
+        "(as JSON with --json) ms_per_frame_median, cpu_ms_per_frame_median, orb_keypoints_median, "
         "verified_matches_neighbours_median, load_average_1min.")
-    b.add_argument("floorplan", metavar="FLOORPLAN_YAML")
-    b.add_argument("--frames", type=int, default=60)
-    b.add_argument("--seed", type=int, default=0)
-    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_floorplan_argument(b, positional_alias=True)
+    b.add_argument("--frames", type=int, default=60, help="frames rendered and matched (>= 2)")
+    b.add_argument("--seed", type=int, default=0, help="walk seed")
+    add_json_switch(b, help="print the figures as JSON on stdout")
+    add_quiet_argument(b)
     b.set_defaults(func=run_bench)
 
 
@@ -72,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
     meta_path = out / "meta.json"
     if not meta_path.is_file():
         raise FootageError(f"rendering finished without writing {meta_path}")
-    print(json.dumps({"out": str(out), **json.loads(meta_path.read_text())}, indent=2))
+    meta = {"out": str(out), **json.loads(meta_path.read_text())}
+    print_result(meta, as_json=args.json)
     return 0
 
 
@@ -80,6 +87,6 @@ def run_bench(args: argparse.Namespace) -> int:
     """Measure and print the figures as JSON."""
     if args.frames < 2:
         raise FootageError(f"--frames must be at least 2, got {args.frames}")
-    print(json.dumps(asdict(bench(args.floorplan, frames=args.frames, seed=args.seed, progress=not args.quiet)),
-                     indent=2))
+    print_result(asdict(bench(args.floorplan, frames=args.frames, seed=args.seed, progress=not args.quiet)),
+                 as_json=args.json)
     return 0

@@ -16,7 +16,7 @@ import numpy as np
 from evac.core.trajectory import Trajectory
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class DriftConfig:
     """Drift of the simulated tracker.
 

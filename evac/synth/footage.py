@@ -23,11 +23,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from evac.core.cache import cache_dir
 from evac.core.camera import Camera, write_camera
-from evac.core.errors import EvacError
+from evac.core.errors import FootageError
+from evac.core.progress import progress_bar
 from evac.core.trajectory import Trajectory, write_tum
 from evac.floorplan.io import load
 from evac.floorplan.model import Floorplan
@@ -43,10 +43,6 @@ BLUR_VERSION = 2
 """Bump when motion blur changes (keys only blurred footage, so other cached footage stays valid)."""
 DEPTH_SCALE = 1000.0
 """Depth PNG units per metre."""
-
-
-class FootageError(EvacError):
-    """Footage parameters that make no sense."""
 
 
 @dataclass(frozen=True)
@@ -221,7 +217,7 @@ def _render_frames(renderer: Renderer, truth: Trajectory, spec: FootageSpec, out
     effects = spec.effects()
     timings = []
     try:
-        for index in tqdm(range(len(truth)), desc="render", unit="frame", disable=not progress):
+        for index in progress_bar(range(len(truth)), show=progress, desc="render", unit="frame"):
             started = time.perf_counter()
             image, depth = _frame(renderer, truth, index, spec, effects)
             timings.append(time.perf_counter() - started)

@@ -21,7 +21,7 @@ SIM_DT = 0.01
 """Time step (s) of the motion before sampling at the frame rate."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class MotionConfig:
     """How the person moves (defaults: an adult recording calmly).
 

@@ -19,7 +19,7 @@ class RouteError(EvacError):
     """No walkable route between the points asked for."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class RouteConfig:
     """How routes keep away from walls.
 

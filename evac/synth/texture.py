@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from evac.core.geometry import cell_of
 from evac.synth.building import Building, SurfaceKind
 from evac.synth.materials import ROOM_STRIDE, Materials, RoomColour, SharedColour
 from evac.synth.noise import (OCTAVE_SALT, edge_coverage, fractal, hash_at, octave_angle, octave_at, octave_fade,
@@ -195,8 +196,7 @@ _TURNS = np.array([[np.cos(octave_angle(k)), np.sin(octave_angle(k))] for k in r
 def _grid_room(x, y, room_of_cell, x0, y0, resolution):
     """(room index = label + 1, row, col) under a world point; (0, -1, -1) off the map."""
     rows, cols = room_of_cell.shape
-    col = int(np.floor((x - x0) / resolution))
-    row = rows - 1 - int(np.floor((y - y0) / resolution))
+    row, col = cell_of(x, y, x0, y0, resolution, rows)
     if row < 0 or row >= rows or col < 0 or col >= cols:
         return 0, -1, -1
     return room_of_cell[row, col] + 1, row, col

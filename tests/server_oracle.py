@@ -1,4 +1,4 @@
-"""Shared pieces of the server tests: an oracle frame backend, footage, servers on loopback.
+"""Shared pieces of the server tests: an oracle frame backend and servers on loopback.
 
 The oracle stands in for the map localizer where the server's own behaviour is under test: it
 answers each rendered frame with its ground-truth pose (looked up by the image's digest), takes a
@@ -13,18 +13,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pytest
-
 from evac.core.camera import Camera
 from evac.core.trajectory import read_tum
-from evac.floorplan.bundled import path as bundled_path
 from evac.server.config import ServerConfig
 from evac.server.launch import BackgroundServer, build_service
 from evac.server.localization import Localized
-
-FOOTAGE_SECONDS = 3.0
-FOOTAGE_FPS = 5.0
-
 
 def digest(data: bytes) -> str:
     """Identity of an encoded image."""
@@ -64,20 +57,6 @@ def decoded_digests(footage: Path) -> dict[str, np.ndarray]:
         grey = cv2.imdecode(np.frombuffer(frame.read_bytes(), np.uint8), cv2.IMREAD_GRAYSCALE)
         poses[digest(grey.tobytes())] = pose
     return poses
-
-
-@pytest.fixture(scope="session")
-def small_yaml() -> Path:
-    """The bundled small floor's YAML."""
-    return bundled_path("small")
-
-
-@pytest.fixture(scope="session")
-def query_footage(small_yaml) -> Path:
-    """A short rendered query walk of the small floor (cached by synth)."""
-    from evac.synth.footage import cached_walk
-
-    return cached_walk(small_yaml, walk="query", seconds=FOOTAGE_SECONDS, fps=FOOTAGE_FPS, seed=11, progress=False)
 
 
 def oracle_server(floorplan: Path, footage: Path, *, delay_s: float, **config) -> BackgroundServer:
