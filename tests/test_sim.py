@@ -14,10 +14,10 @@ from evac.floorplan.model import Floorplan, Region
 from evac.routing.grid import build_graph
 from evac.sim.crowd import CrowdConfig, CrowdSim
 from evac.sim.experiment import free_walk_s, mean_ci, remaining_curve
-from evac.sim.gait import SlipGait, Weidmann
-from evac.sim.network import build_network, quickest_egress_s
+from evac.routing.gait import SlipGait, Weidmann
+from evac.routing.network import build_network, quickest_egress_s
 from evac.sim.spawn import SpawnError, candidate_positions, sample_starts
-from evac.sim.strategies import StrategyError, make_strategy
+from evac.routing.policy import PolicyError, make_policy
 from evac.sim.walls import WallMap
 
 SUMMARY_KEYS = {"floorplan", "strategy", "engine", "agents", "trials", "egress_s", "mean_egress_s", "ci98_s",
@@ -50,7 +50,7 @@ def door_flow(width_m: float, people: int = 80, *, config: CrowdConfig | None = 
         for person in np.flatnonzero(xy[:, 0] > 10.0 + plan.resolution / 2):
             crossed.setdefault(int(person), t)
 
-    record = CrowdSim(graph, config or CrowdConfig()).run(starts, make_strategy("nearest", graph), observer=watch)
+    record = CrowdSim(graph, config or CrowdConfig()).run(starts, make_policy("nearest", graph), observer=watch)
     assert np.isfinite(record.egress_s)
     times = np.sort(list(crossed.values()))
     a, b = int(0.1 * len(times)), int(0.9 * len(times))
@@ -75,7 +75,7 @@ def test_lone_walker_takes_the_free_walk_time(small_plan):
     start = np.array([[12.0, 7.0]])
     walk = free_walk_s(graph, start, speed_mps=CrowdConfig().max_speed_mps)
     assert walk == pytest.approx(11.5 / CrowdConfig().max_speed_mps, rel=0.1)  # about 11.5 m to either side
-    record = CrowdSim(graph).run(start, make_strategy("nearest", graph))
+    record = CrowdSim(graph).run(start, make_policy("nearest", graph))
     assert walk / 1.09 <= record.egress_s <= walk * 1.1
 
 
@@ -113,7 +113,7 @@ def test_no_agent_in_walls_or_overlapping(small_plan):
             dist, _ = cKDTree(inside).query(inside, k=2)
             worst["gap"] = min(worst["gap"], dist[:, 1].min())
 
-    record = sim.run(starts, make_strategy("nearest", graph), observer=watch)
+    record = sim.run(starts, make_policy("nearest", graph), observer=watch)
     assert np.isfinite(record.egress_s)
     assert worst["wall"] >= 0.2 - 0.01, "a body overlaps a wall"
     assert worst["gap"] >= 0.4 - 0.08, "two bodies overlap beyond tolerance"
@@ -123,7 +123,7 @@ def test_no_agent_in_walls_or_overlapping(small_plan):
 def test_everyone_evacuates_small_floor(small_plan, strategy):
     graph = build_graph(small_plan)
     starts = sample_starts(small_plan, 50, np.random.default_rng(5))
-    record = CrowdSim(graph, CrowdConfig(max_time_s=300)).run(starts, make_strategy(strategy, graph))
+    record = CrowdSim(graph, CrowdConfig(max_time_s=300)).run(starts, make_policy(strategy, graph))
     assert np.isfinite(record.exit_time_s).all()
     assert set(np.unique(record.exit_used)) <= {0, 1}
     far = np.min(np.abs(starts[:, 0][:, None] - np.array([0.0, 24.0])[None, :]), axis=1).max()
@@ -157,8 +157,8 @@ def test_statistics_known_values():
 
 
 def test_unknown_strategy_is_a_user_error(small_plan):
-    with pytest.raises(StrategyError):
-        make_strategy("fastest", build_graph(small_plan))
+    with pytest.raises(PolicyError):
+        make_policy("fastest", build_graph(small_plan))
 
 
 def test_cli_contract_and_determinism(tmp_path):
@@ -205,7 +205,7 @@ def test_tiny_jupedsim_run(small_plan):
 
     graph = build_graph(small_plan)
     starts = sample_starts(small_plan, 12, np.random.default_rng(2))
-    record = run_jupedsim(small_plan, starts, make_strategy("paper-replan", graph))
+    record = run_jupedsim(small_plan, starts, make_policy("paper-replan", graph))
     assert np.isfinite(record.exit_time_s).all()
     far = np.min(np.abs(starts[:, 0][:, None] - np.array([0.0, 24.0])[None, :]), axis=1).max()
     assert far / 1.4 <= record.egress_s <= 120
@@ -234,10 +234,10 @@ def test_reserve_splits_a_crowd_at_a_narrow_door():
     room = room[(room[:, 0] > 2.5) & (room[:, 0] < 11.0)]
     sim = CrowdSim(graph, CrowdConfig(max_time_s=400))
     crowd = room[np.random.default_rng(0).choice(len(room), 70, replace=False)]
-    near = sim.run(crowd, make_strategy("nearest", graph))
-    ours = sim.run(crowd, make_strategy("reserve", graph))
+    near = sim.run(crowd, make_policy("nearest", graph))
+    ours = sim.run(crowd, make_policy("reserve", graph))
     assert (near.exit_used == 0).all()  # everyone is nearer the west door
     assert (ours.exit_used == 1).sum() >= 20
     assert ours.egress_s <= 0.8 * near.egress_s
     few = crowd[:3]
-    assert (sim.run(few, make_strategy("reserve", graph)).exit_used == 0).all()
+    assert (sim.run(few, make_policy("reserve", graph)).exit_used == 0).all()

@@ -14,10 +14,10 @@ from evac.core.arguments import add_floorplan_argument, add_json_switch, add_qui
 from evac.core.errors import EvacError
 from evac.routing.grid import build_graph
 from evac.sim.experiment import Engine, Experiment, paired, remaining_curve, run_experiment, trial_starts
-from evac.sim.network import build_network, quickest_egress_s
+from evac.routing.network import build_network, quickest_egress_s
+from evac.routing.policy import PolicyName, resolve
 from evac.sim.plots import plot_remaining, plot_sweep
 from evac.sim.spawn import agents_for_density
-from evac.sim.strategies import StrategyName, resolve
 
 
 class SimulateError(EvacError):
@@ -26,7 +26,7 @@ class SimulateError(EvacError):
 
 def register(subparsers) -> None:
     """Add the ``simulate`` subcommand."""
-    names = "|".join(s.value for s in StrategyName)
+    names = "|".join(s.value for s in PolicyName)
     parser = subparsers.add_parser(
         "simulate", help="simulate an evacuation (own simulator or JuPedSim), one point or a density sweep",
         description="Simulate evacuations of the floorplan. One point: writes DIR/summary.json, "

@@ -7,8 +7,8 @@ Each tick of ``dt`` every person
    (people per walkable m^2), never faster than the SLIP gait bound,
 3. is separated from overlapping neighbours (cKDTree pairs, equal shares),
 4. is pushed out of every wall square it overlaps (walls win over neighbours),
-and leaves the building on entering an exit cell. The router re-plans every
-``Strategy.replan_every_s`` seconds from the live positions (closed loop).
+and leaves the building on entering the cell of an open exit. The advice policy re-plans
+from the live positions (closed loop, :class:`evac.sim.advising.Adviser`).
 """
 
 from __future__ import annotations
@@ -18,10 +18,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from evac.routing.field import ExitFields
+from evac.routing.gait import SlipGait, Weidmann
 from evac.routing.grid import GridGraph
-from evac.sim.fields import ExitFields
-from evac.sim.gait import SlipGait, Weidmann
-from evac.sim.strategies import Strategy
+from evac.routing.hazards import HazardBook
+from evac.routing.policy import Policy
+from evac.sim.advising import Adviser
 from evac.sim.walls import WallMap
 
 
@@ -241,12 +243,14 @@ class CrowdSim:
         moved[stuck] = xy[stuck]
         return moved
 
-    def run(self, starts: np.ndarray, strategy: Strategy, *, observer=None) -> EgressRecord:
-        """Evacuate everyone from ``starts`` (N, 2) following ``strategy``.
+    def run(self, starts: np.ndarray, policy: Policy, *, hazards: HazardBook | None = None,
+            observer=None) -> EgressRecord:
+        """Evacuate everyone from ``starts`` (N, 2) following ``policy``.
 
         Arguments:
             starts: start positions on free floor.
-            strategy: the router; re-planned every ``strategy.replan_every_s``.
+            policy: the advice policy; re-planned every ``policy.replan_every_s``.
+            hazards: the scenario's hazards with their start times, or None.
             observer: optional callable ``(t, xy, active)`` called every tick (tests use it).
         Returns:
             The evacuation record.
@@ -257,24 +261,19 @@ class CrowdSim:
         exit_time = np.full(n, np.inf)
         exit_used = np.full(n, -1)
         active = np.ones(n, dtype=bool)
-        plan = strategy.plan(xy, None)
-        exits, fields, switches = plan.exits, plan.fields, 0
-        next_replan = strategy.replan_every_s or np.inf
+        adviser = Adviser(policy, n, hazards=hazards)
+        exits = adviser.start(xy)
         t = 0.0
         while active.any() and t < cfg.max_time_s:
-            if t >= next_replan:
-                idx = np.flatnonzero(active)
-                plan = strategy.plan(xy[idx], exits[idx])
-                switches += int(np.count_nonzero(plan.exits != exits[idx]))
-                exits[idx], fields = plan.exits, plan.fields
-                next_replan += strategy.replan_every_s
             idx = np.flatnonzero(active)
-            xy[idx] = self.step(xy[idx], exits[idx], fields)
+            adviser.update(t, idx, xy[idx])
+            xy[idx] = self.step(xy[idx], exits[idx], adviser.fields)
             t += cfg.dt_s
             out = self.graph.exit_of_node[self.graph.node_at(xy[idx])]
+            out[(out >= 0) & adviser.closed_exits(t)[np.maximum(out, 0)]] = -1
             left = idx[out >= 0]
             exit_time[left], exit_used[left] = t, out[out >= 0]
             active[left] = False
             if observer is not None:
                 observer(t, xy, active)
-        return EgressRecord(exit_time_s=exit_time, exit_used=exit_used, switches=switches)
+        return EgressRecord(exit_time_s=exit_time, exit_used=exit_used, switches=adviser.switches)

@@ -17,10 +17,10 @@ from evac.core.progress import progress_bar
 from evac.floorplan.model import Floorplan
 from evac.routing.grid import GridGraph
 from evac.sim.crowd import CrowdSim, EgressRecord
-from evac.sim.fields import distance_fields
-from evac.sim.network import FloorNetwork, quickest_egress_s
+from evac.routing.field import walking_fields
+from evac.routing.network import FloorNetwork, quickest_egress_s
+from evac.routing.policy import make_policy
 from evac.sim.spawn import sample_starts
-from evac.sim.strategies import make_strategy
 
 CONFIDENCE = 0.98
 CURVE_STEP_S = 1.0
@@ -140,12 +140,12 @@ def remaining_curve(exit_times: list[np.ndarray], *, confidence: float = CONFIDE
 def run_trial(engine: Engine, sim: CrowdSim, starts: np.ndarray, strategy_name: str,
               network: FloorNetwork) -> EgressRecord:
     """One evacuation of the crowd at ``starts`` by ``engine``."""
-    strategy = make_strategy(strategy_name, sim.graph, network=network)
+    policy = make_policy(strategy_name, sim.graph, network=network)
     if engine is Engine.JUPEDSIM:
         from evac.sim.jps import run_jupedsim
 
-        return run_jupedsim(sim.graph.plan, starts, strategy, crowd=sim.config)
-    return sim.run(starts, strategy)
+        return run_jupedsim(sim.graph.plan, starts, policy, crowd=sim.config)
+    return sim.run(starts, policy)
 
 
 def free_walk_s(graph: GridGraph, starts: np.ndarray, *, speed_mps: float) -> float:
@@ -154,7 +154,7 @@ def free_walk_s(graph: GridGraph, starts: np.ndarray, *, speed_mps: float) -> fl
     No strategy gets everyone out sooner (up to the 8-connected grid path being at most
     8 % longer than the straight-line shortest path).
     """
-    return float(distance_fields(graph).cost[:, graph.node_at(starts)].min(axis=0).max() / speed_mps)
+    return float(walking_fields(graph).cost[:, graph.node_at(starts)].min(axis=0).max() / speed_mps)
 
 
 def trial_starts(plan: Floorplan, agents: int, seed: int, trials: int) -> list[np.ndarray]:
@@ -169,7 +169,7 @@ def run_experiment(graph: GridGraph, network: FloorNetwork, strategy_name: str, 
 
     Arguments:
         graph, network: the floor's grid graph and network model.
-        strategy_name: a :class:`sim.strategies.StrategyName` value.
+        strategy_name: a :class:`evac.routing.policy.PolicyName` value.
         engine: which simulator.
         agents, trials, seed: crowd size, number of trials, base seed.
         bounds: per-trial lower bounds already computed for these crowds (else computed here).

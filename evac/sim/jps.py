@@ -17,7 +17,9 @@ from evac.core.errors import EvacError
 from evac.floorplan.model import Floorplan
 from evac.sim.crowd import CrowdConfig, EgressRecord
 from evac.sim.polygon import largest_part, region_polygon, walkable_polygon
-from evac.sim.strategies import Strategy
+from evac.routing.hazards import HazardBook
+from evac.routing.policy import Policy
+from evac.sim.advising import Adviser
 
 
 class JupedsimError(EvacError):
@@ -52,17 +54,21 @@ def _import_jupedsim():
     return jupedsim
 
 
-def run_jupedsim(plan: Floorplan, starts: np.ndarray, strategy: Strategy, *,
+def run_jupedsim(plan: Floorplan, starts: np.ndarray, policy: Policy, *,
                  crowd: CrowdConfig | None = None, config: JupedsimConfig | None = None,
-                 observer=None) -> EgressRecord:
-    """Evacuate people from ``starts`` in JuPedSim, exits chosen (and re-chosen) by ``strategy``.
+                 hazards: HazardBook | None = None, observer=None) -> EgressRecord:
+    """Evacuate people from ``starts`` in JuPedSim, exits chosen (and re-chosen) by ``policy``.
+
+    Closed exits are not removed from the geometry: nobody is sent to them once they know, and
+    people still heading to one are turned away within sight of it (:class:`sim.advising.Adviser`).
 
     Arguments:
         plan: the floorplan.
         starts: (N, 2) start positions (>= 0.2 m from walls, >= 0.4 m apart).
-        strategy: the router.
+        policy: the advice policy.
         crowd: body radius, free speed and time limit are taken from it.
         config: JuPedSim parameters.
+        hazards: the scenario's hazards with their start times, or None.
         observer: optional callable ``(t, xy, active)`` called every ``check_every_s`` (as in
             :meth:`sim.crowd.CrowdSim.run`; people who left keep their last position).
     Returns:
@@ -77,7 +83,8 @@ def run_jupedsim(plan: Floorplan, starts: np.ndarray, strategy: Strategy, *,
         stage = sim.add_exit_stage(region_polygon(region).intersection(area))
         stages.append(stage)
         journeys.append(sim.add_journey(jps.JourneyDescription([stage])))
-    exits = strategy.plan(starts, None).exits.copy()
+    adviser = Adviser(policy, len(starts), hazards=hazards)
+    exits = adviser.start(np.asarray(starts, dtype=float)).copy()
     person_of: dict[int, int] = {}
     try:
         for person, (xy, exit_index) in enumerate(zip(starts, exits)):
@@ -89,9 +96,7 @@ def run_jupedsim(plan: Floorplan, starts: np.ndarray, strategy: Strategy, *,
         raise JupedsimError(f"JuPedSim rejected a start position: {err}") from None
     exit_time = np.full(len(starts), np.inf)
     exit_used = np.full(len(starts), -1)
-    switches = 0
     per_check = max(1, int(round(config.check_every_s / config.dt_s)))
-    next_replan = strategy.replan_every_s or np.inf
     last_exit = 0.0
     xy_now = np.array(starts, dtype=float)
     while (sim.agent_count() > 0 and sim.elapsed_time() < crowd.max_time_s
@@ -102,28 +107,26 @@ def run_jupedsim(plan: Floorplan, starts: np.ndarray, strategy: Strategy, *,
                 person = person_of[agent]
                 exit_time[person], exit_used[person] = sim.elapsed_time(), exits[person]
                 last_exit = sim.elapsed_time()
-        if sim.elapsed_time() >= next_replan and sim.agent_count() > 0:
-            switches += _replan(sim, strategy, person_of, exits, stages, journeys)
-            next_replan += strategy.replan_every_s
+        if sim.agent_count() > 0:
+            _replan(sim, adviser, person_of, exits, stages, journeys)
         if observer is not None:
             for agent in sim.agents():
                 xy_now[person_of[agent.id]] = agent.position
             observer(sim.elapsed_time(), xy_now, ~np.isfinite(exit_time))
-    return EgressRecord(exit_time_s=exit_time, exit_used=exit_used, switches=switches)
+    return EgressRecord(exit_time_s=exit_time, exit_used=exit_used, switches=adviser.switches)
 
 
-def _replan(sim, strategy: Strategy, person_of: dict[int, int], exits: np.ndarray,
-            stages: list[int], journeys: list[int]) -> int:
-    """Re-plan the people still inside and switch the journeys that changed; returns how many."""
+def _replan(sim, adviser: Adviser, person_of: dict[int, int], exits: np.ndarray,
+            stages: list[int], journeys: list[int]) -> None:
+    """Update the advice of the people still inside and switch the journeys that changed."""
     agents = list(sim.agents())
     ids = [a.id for a in agents]
     people = np.array([person_of[i] for i in ids])
     xy = np.array([a.position for a in agents], dtype=float)
-    inside = strategy.graph.node_at(xy) >= 0
-    advice = exits[people].copy()
-    advice[inside] = strategy.plan(xy[inside], exits[people][inside]).exits
-    changed = np.flatnonzero(advice != exits[people])
+    inside = adviser.policy.graph.node_at(xy) >= 0
+    adviser.update(sim.elapsed_time(), people[inside], xy[inside])
+    changed = np.flatnonzero(adviser.exits[people] != exits[people])
     for k in changed:
-        sim.switch_agent_journey(ids[k], journeys[advice[k]], stages[advice[k]])
-    exits[people] = advice
-    return len(changed)
+        advice = adviser.exits[people[k]]
+        sim.switch_agent_journey(ids[k], journeys[advice], stages[advice])
+    exits[people] = adviser.exits[people]

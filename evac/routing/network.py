@@ -8,7 +8,9 @@ per metre per second; walking between region centres takes ``distance / speed``.
 On this network, :func:`quickest_egress_s` computes the quickest-flow
 (earliest-arrival flow) evacuation time by time-expanded max-flow with a binary
 search over the horizon, and :func:`ccrp_exits` routes everyone by capacity
-reservation over time (CCRP) — the core of the ``reserve`` strategy.
+reservation over time (CCRP) — the core of the ``reserve`` policy. Hazards close
+links: a closed exit leaves the network, and no link leads into a region that is
+mostly a closed area (people inside can still leave it).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from skimage.feature import peak_local_max
 from skimage.segmentation import watershed
 
 from evac.floorplan.model import Floorplan
-from evac.sim.gait import MAX_WALK_SPEED_MPS, SPECIFIC_FLOW
+from evac.routing.gait import MAX_WALK_SPEED_MPS, SPECIFIC_FLOW
 
 STEP_S = 1.0
 """Time step of the time-expanded network, seconds."""
@@ -160,13 +162,42 @@ class Flow:
     arrival_s: float
 
 
-def _links_by_region(net: FloorNetwork) -> list[list[int]]:
-    """Outgoing link indices of every region; exits are links ``L + e`` into the sink."""
+@dataclass(frozen=True)
+class Closed:
+    """What hazards take out of the network.
+
+    Attributes:
+        exits: (E,) True for closed exits.
+        regions: (K,) True for regions that are mostly a closed area (nothing enters them).
+    """
+
+    exits: np.ndarray
+    regions: np.ndarray
+
+
+def closed_parts(net: FloorNetwork, closed_exits: np.ndarray, blocked_cells: np.ndarray) -> Closed:
+    """The network's share of a closure: closed exits, and regions with most of their cells blocked.
+
+    Arguments:
+        net: the floor network.
+        closed_exits: (E,) True for closed exits.
+        blocked_cells: (rows, cols) True in closed areas.
+    """
+    inside = net.labels >= 0
+    blocked = np.bincount(net.labels[inside], blocked_cells[inside].astype(float), minlength=net.regions)
+    cells = np.bincount(net.labels[inside], minlength=net.regions)
+    return Closed(exits=np.asarray(closed_exits, dtype=bool), regions=blocked > 0.5 * cells)
+
+
+def _links_by_region(net: FloorNetwork, closed: Closed | None) -> list[list[int]]:
+    """Outgoing link indices of every region that are open; exits are links ``L + e`` into the sink."""
     out: list[list[int]] = [[] for _ in range(net.regions)]
-    for link, region in enumerate(net.src):
-        out[region].append(link)
+    for link, (region, into) in enumerate(zip(net.src, net.dst)):
+        if closed is None or not closed.regions[into]:
+            out[region].append(link)
     for index, region in enumerate(net.exit_region):
-        out[region].append(len(net.src) + index)
+        if closed is None or not closed.exits[index]:
+            out[region].append(len(net.src) + index)
     return out
 
 
@@ -202,12 +233,13 @@ class _Reservations:
             self.full[link][t] = t + 1
 
 
-def ccrp(net: FloorNetwork, supply: np.ndarray) -> list[Flow]:
+def ccrp(net: FloorNetwork, supply: np.ndarray, *, closed: Closed | None = None) -> list[Flow]:
     """Capacity-constrained route planning: repeatedly the earliest-arriving path, reserved over time.
 
     Arguments:
         net: the floor network.
         supply: (K,) people waiting in each region at t = 0.
+        closed: links that hazards close, or None.
     Returns:
         The routed groups, in routing order.
     """
@@ -216,7 +248,7 @@ def ccrp(net: FloorNetwork, supply: np.ndarray) -> list[Flow]:
     tail = np.concatenate([net.src, net.exit_region]).tolist()
     steps = np.concatenate([net.steps, net.exit_steps]).tolist()
     table = _Reservations(np.concatenate([net.capacity, net.exit_capacity]))
-    out = _links_by_region(net)
+    out = _links_by_region(net, closed)
     left = np.asarray(supply, dtype=float).copy()
     flows: list[Flow] = []
     sink = net.regions
@@ -238,6 +270,8 @@ def ccrp(net: FloorNetwork, supply: np.ndarray) -> list[Flow]:
                     arrival[v] = reach
                     via[v] = (link, depart)
                     heapq.heappush(heap, (reach, v))
+        if sink not in arrival:  # the rest cannot get out on open links (walled in by closed areas)
+            break
         path, node = [], sink
         while node in via:
             link, depart = via[node]
@@ -274,7 +308,7 @@ def _quotas(people: int, shares: dict[int, float]) -> dict[int, int]:
 
 
 def ccrp_exits(net: FloorNetwork, xy: np.ndarray, exit_cost: np.ndarray, *,
-               current: np.ndarray | None = None) -> np.ndarray:
+               current: np.ndarray | None = None, closed: Closed | None = None) -> np.ndarray:
     """An exit for each person from a CCRP plan of the crowd at ``xy``.
 
     Each region's people are split over exits as CCRP's groups are; within a
@@ -286,13 +320,14 @@ def ccrp_exits(net: FloorNetwork, xy: np.ndarray, exit_cost: np.ndarray, *,
         net: the floor network.
         xy: (N, 2) positions.
         exit_cost: (E, N) walking distance from each person to each exit.
-        current: (N,) exits people are heading to now, or None.
+        current: (N,) exits people are heading to now (-1: none yet), or None.
+        closed: links that hazards close, or None.
     Returns:
         (N,) exit index per person.
     """
     region = net.region_of(xy)
     shares: dict[int, dict[int, float]] = {}
-    flows = ccrp(net, net.supply(xy))
+    flows = ccrp(net, net.supply(xy), closed=closed)
     for flow in flows:
         shares.setdefault(flow.source, {}).setdefault(flow.exit, 0.0)
         shares[flow.source][flow.exit] += flow.people
@@ -309,7 +344,9 @@ def ccrp_exits(net: FloorNetwork, xy: np.ndarray, exit_cost: np.ndarray, *,
             free = members[exits[members] < 0]
             chosen = free[np.argsort(exit_cost[exit_index, free])[: quota[exit_index]]]
             exits[chosen] = exit_index
-    return _within_predicted_egress(net, flows, exit_cost, exits)
+    unplanned = exits < 0  # people CCRP could not route, in a region walled in by closed areas
+    exits[unplanned] = exit_cost[:, unplanned].argmin(axis=0)
+    return _within_predicted_egress(net, flows, exit_cost, exits) if flows else exits
 
 
 def _within_predicted_egress(net: FloorNetwork, flows: list[Flow], exit_cost: np.ndarray,

@@ -1,0 +1,91 @@
+"""A policy at work during a simulated evacuation, the same way for both engines.
+
+The :class:`Adviser` asks the policy (:mod:`evac.routing.policy`) for everyone's exit at the start,
+again every ``policy.replan_every_s``, and at once when a hazard its people know of comes into force.
+People of an informed policy (served advice, ``nearest-informed``) know every hazard in force; the
+others (``nearest``) learn that an exit is closed only when they come within :data:`SIGHT_M` of it,
+and then turn to their nearest exit not known to be closed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from evac.routing.field import ExitFields
+from evac.routing.hazards import Closure, HazardBook
+from evac.routing.policy import LiveState, Policy
+
+SIGHT_M = 5.0
+"""Walking distance from which a person without the system sees that an exit is closed."""
+
+
+class Adviser:
+    """Everyone's exit under a policy and a schedule of hazards.
+
+    Arguments:
+        policy: the advice policy.
+        people: crowd size.
+        hazards: the scenario's hazards with their start times, or None.
+    """
+
+    def __init__(self, policy: Policy, people: int, *, hazards: HazardBook | None = None) -> None:
+        self.policy, self.hazards = policy, hazards
+        self.exits = np.full(people, -1)
+        self.switches = 0
+        self.fields: ExitFields = policy.distance(None)
+        self._known = np.zeros((people, len(policy.graph.plan.exits)), dtype=bool)
+        self._closure: Closure | None = None
+        self._next_replan = policy.replan_every_s or np.inf
+
+    def closure(self, time_s: float) -> Closure | None:
+        """The hazards in force at ``time_s`` (cached while the same ones are)."""
+        if self.hazards is None:
+            return None
+        ids = tuple(h.id for h in self.hazards.in_force(time_s))
+        if self._closure is None or self._closure.key != ids:
+            self._closure = self.hazards.closure(time_s)
+        return self._closure
+
+    def closed_exits(self, time_s: float) -> np.ndarray:
+        """(exits,) True for the exits closed at ``time_s`` (nobody leaves by them)."""
+        closure = self.closure(time_s)
+        return np.zeros(self.fields.exits, dtype=bool) if closure is None else closure.closed_exits
+
+    def start(self, xy: np.ndarray) -> np.ndarray:
+        """Everyone's exit at t = 0."""
+        self._plan(np.arange(len(xy)), xy, 0.0, first=True)
+        return self.exits
+
+    def update(self, time_s: float, people: np.ndarray, xy: np.ndarray) -> None:
+        """Re-plan ``people`` (indices, at ``xy``) if due, and let uninformed people see closed exits."""
+        known_before = None if self._closure is None else self._closure.key
+        closure = self.closure(time_s)
+        onset = closure is not None and closure.key != known_before and self.policy.informed
+        if onset or time_s >= self._next_replan:
+            self._plan(people, xy, time_s)
+            while self._next_replan <= time_s:
+                self._next_replan += self.policy.replan_every_s or np.inf
+        if closure is not None and not self.policy.informed and closure.closed_exits.any():
+            self._discover(people, xy, closure)
+
+    def _plan(self, people: np.ndarray, xy: np.ndarray, time_s: float, *, first: bool = False) -> None:
+        """Ask the policy for ``people``'s exits."""
+        closure = self.closure(time_s) if self.policy.informed else None
+        advice = self.policy.plan(LiveState(xy=xy, current=None if first else self.exits[people],
+                                            closure=closure, time_s=time_s))
+        if not first:
+            self.switches += int(np.count_nonzero(advice.exits != self.exits[people]))
+        self.exits[people], self.fields = advice.exits, advice.fields
+
+    def _discover(self, people: np.ndarray, xy: np.ndarray, closure: Closure) -> None:
+        """People within sight of a closed exit learn it; those heading there turn to their nearest
+        exit not known to be closed."""
+        nodes = self.policy.graph.node_at(xy)
+        cost = self.fields.cost[:, nodes]
+        for exit_index in np.flatnonzero(closure.closed_exits):
+            self._known[people[cost[exit_index] <= SIGHT_M], exit_index] = True
+        turning = self._known[people, self.exits[people]]
+        if turning.any():
+            options = np.where(self._known[people[turning]].T, np.inf, cost[:, turning])
+            self.exits[people[turning]] = options.argmin(axis=0)
+            self.switches += int(turning.sum())
