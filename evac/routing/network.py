@@ -15,9 +15,9 @@ mostly a closed area (people inside can still leave it).
 
 from __future__ import annotations
 
-import heapq
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy import ndimage, sparse
 from scipy.sparse.csgraph import dijkstra, maximum_flow
@@ -201,40 +201,109 @@ def _links_by_region(net: FloorNetwork, closed: Closed | None) -> list[list[int]
     return out
 
 
-class _Reservations:
-    """Residual capacity of every link over time, stored sparsely (only touched steps).
+@numba.njit(cache=True, nogil=True)
+def _first_free(skip: np.ndarray, link: int, t: int) -> int:
+    """The first step >= t at which ``link`` has capacity left (``skip[t, link]`` points past full
+    steps; the jumps taken are compressed)."""
+    free = t
+    while skip[free, link] != free:
+        free = skip[free, link]
+    while skip[t, link] != free:
+        ahead = skip[t, link]
+        skip[t, link] = free
+        t = ahead
+    return free
 
-    ``first_free(link, t)`` jumps over full steps with path-compressed pointers.
+
+@numba.njit(cache=True, nogil=True)
+def _ccrp_kernel(ptr, out_links, head, tail, steps, capacity, supply, sink, horizon):
+    """CCRP on the region network: (source, link into the sink, amount, arrival step) per group, and
+    whether ``horizon`` steps sufficed (if not, the caller retries with more).
+
+    ``ptr``/``out_links`` list each region's open outgoing links (CSR); links into the sink have
+    ``head == sink``. Each search is a multi-source Dijkstra on whole steps with a bucket queue.
     """
-
-    def __init__(self, capacity: np.ndarray) -> None:
-        self.capacity = capacity.tolist()
-        self.used: list[dict[int, float]] = [{} for _ in self.capacity]
-        self.full: list[dict[int, int]] = [{} for _ in self.capacity]
-
-    def first_free(self, link: int, t: int) -> int:
-        """The first step >= t at which ``link`` has capacity left."""
-        full = self.full[link]
-        start = t
-        while t in full:
-            t = full[t]
-        while start in full and full[start] != t:  # compress the jumps just taken
-            full[start], start = t, full[start]
-        return t
-
-    def residual(self, link: int, t: int) -> float:
-        """Capacity left on ``link`` at step t."""
-        return self.capacity[link] - self.used[link].get(t, 0.0)
-
-    def reserve(self, link: int, t: int, amount: float) -> None:
-        """Use ``amount`` of ``link`` at step t."""
-        used = self.used[link][t] = self.used[link].get(t, 0.0) + amount
-        if used >= self.capacity[link] - 1e-9:
-            self.full[link][t] = t + 1
+    links = len(capacity)
+    used = np.zeros((horizon + 1, links))  # time-major: a search touches the links of one step together
+    skip = np.empty((horizon + 1, links), dtype=np.int64)
+    for t in range(horizon + 1):
+        skip[t, :] = t
+    bucket = np.full(horizon + 1, -1, dtype=np.int64)
+    left = supply.copy()
+    never = np.iinfo(np.int64).max
+    arrival = np.empty(sink + 1, dtype=np.int64)
+    via_link = np.empty(sink + 1, dtype=np.int64)
+    via_depart = np.empty(sink + 1, dtype=np.int64)
+    done = np.zeros(sink + 1, dtype=np.bool_)
+    entry_node = np.empty(len(out_links) + sink + 1, dtype=np.int64)
+    entry_next = np.empty(len(out_links) + sink + 1, dtype=np.int64)
+    out_source, out_link, out_amount, out_arrival = [0], [0], [0.0], [0]
+    out_source.pop(); out_link.pop(); out_amount.pop(); out_arrival.pop()
+    remaining = left.sum()
+    while remaining > 1e-6:
+        arrival[:] = never
+        via_link[:] = -1
+        done[:] = False
+        entries, latest = 0, 0
+        for region in range(sink - 1, -1, -1):
+            if left[region] > 1e-6:
+                arrival[region] = 0
+                entry_node[entries], entry_next[entries] = region, bucket[0]
+                bucket[0] = entries
+                entries += 1
+        t = 0
+        while t <= latest and not done[sink]:
+            while bucket[t] >= 0 and not done[sink]:
+                entry = bucket[t]
+                bucket[t] = entry_next[entry]
+                u = entry_node[entry]
+                if done[u] or arrival[u] != t:
+                    continue
+                done[u] = True
+                if u == sink:
+                    break
+                for k in range(ptr[u], ptr[u + 1]):
+                    link = out_links[k]
+                    depart = _first_free(skip, link, t)
+                    reach, v = depart + steps[link], head[link]
+                    if reach >= horizon:
+                        return out_source, out_link, out_amount, out_arrival, False
+                    if reach < arrival[v]:
+                        arrival[v] = reach
+                        via_link[v] = link
+                        via_depart[v] = depart
+                        entry_node[entries], entry_next[entries] = v, bucket[reach]
+                        bucket[reach] = entries
+                        entries += 1
+                        latest = max(latest, reach)
+            t += 1
+        bucket[:latest + 1] = -1
+        if not done[sink]:  # the rest cannot get out on open links (walled in by closed areas)
+            break
+        amount, node = np.inf, sink
+        while via_link[node] >= 0:
+            link = via_link[node]
+            amount = min(amount, capacity[link] - used[via_depart[node], link])
+            node = tail[link]
+        amount = min(amount, left[node])
+        source, node = node, sink
+        exit_link = via_link[sink]
+        while via_link[node] >= 0:
+            link, depart = via_link[node], via_depart[node]
+            used[depart, link] += amount
+            if used[depart, link] >= capacity[link] - 1e-9:
+                skip[depart, link] = depart + 1
+            node = tail[link]
+        left[source] -= amount
+        remaining -= amount
+        out_source.append(source); out_link.append(exit_link)
+        out_amount.append(amount); out_arrival.append(arrival[sink])
+    return out_source, out_link, out_amount, out_arrival, True
 
 
 def ccrp(net: FloorNetwork, supply: np.ndarray, *, closed: Closed | None = None) -> list[Flow]:
-    """Capacity-constrained route planning: repeatedly the earliest-arriving path, reserved over time.
+    """Capacity-constrained route planning: repeatedly the earliest-arriving path, reserved over time
+    (compiled).
 
     Arguments:
         net: the floor network.
@@ -244,46 +313,22 @@ def ccrp(net: FloorNetwork, supply: np.ndarray, *, closed: Closed | None = None)
         The routed groups, in routing order.
     """
     links = len(net.src)
-    head = np.concatenate([net.dst, np.full(len(net.exit_region), net.regions)]).tolist()
-    tail = np.concatenate([net.src, net.exit_region]).tolist()
-    steps = np.concatenate([net.steps, net.exit_steps]).tolist()
-    table = _Reservations(np.concatenate([net.capacity, net.exit_capacity]))
+    head = np.concatenate([net.dst, np.full(len(net.exit_region), net.regions)]).astype(np.int64)
+    tail = np.concatenate([net.src, net.exit_region]).astype(np.int64)
+    steps = np.concatenate([net.steps, net.exit_steps]).astype(np.int64)
+    capacity = np.concatenate([net.capacity, net.exit_capacity]).astype(float)
     out = _links_by_region(net, closed)
-    left = np.asarray(supply, dtype=float).copy()
-    flows: list[Flow] = []
-    sink = net.regions
-    while left.sum() > 1e-6:
-        sources = np.flatnonzero(left > 1e-6).tolist()
-        arrival = dict.fromkeys(sources, 0)
-        via: dict[int, tuple[int, int]] = {}
-        heap = [(0, s) for s in sources]
-        while heap:
-            t, u = heapq.heappop(heap)
-            if u == sink:
-                break
-            if t > arrival[u]:
-                continue
-            for link in out[u]:
-                depart = table.first_free(link, t)
-                reach, v = depart + steps[link], head[link]
-                if reach < arrival.get(v, np.inf):
-                    arrival[v] = reach
-                    via[v] = (link, depart)
-                    heapq.heappush(heap, (reach, v))
-        if sink not in arrival:  # the rest cannot get out on open links (walled in by closed areas)
+    ptr = np.concatenate([[0], np.cumsum([len(o) for o in out])]).astype(np.int64)
+    out_links = np.array([link for o in out for link in o], dtype=np.int64)
+    horizon = 256
+    while True:
+        sources, exit_links, amounts, arrivals, complete = _ccrp_kernel(
+            ptr, out_links, head, tail, steps, capacity, np.asarray(supply, dtype=float), net.regions, horizon)
+        if complete:
             break
-        path, node = [], sink
-        while node in via:
-            link, depart = via[node]
-            path.append((link, depart))
-            node = tail[link]
-        amount = min(left[node], min(table.residual(link, depart) for link, depart in path))
-        for link, depart in path:
-            table.reserve(link, depart, amount)
-        left[node] -= amount
-        flows.append(Flow(source=node, exit=path[0][0] - links, people=float(amount),
-                          arrival_s=float(arrival[sink]) * STEP_S))
-    return flows
+        horizon *= 4
+    return [Flow(source=int(s), exit=int(e) - links, people=float(a), arrival_s=float(t) * STEP_S)
+            for s, e, a, t in zip(sources, exit_links, amounts, arrivals)]
 
 
 def free_flow_s(net: FloorNetwork) -> np.ndarray:
