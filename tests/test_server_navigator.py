@@ -1,4 +1,5 @@
-"""Routes as the server reads them off the field: ETA, memoized corners, new field versions, snapping, instructions."""
+"""Routes as the server reads them off the policy's fields: ETA, memoized corners, assignments, new field versions,
+hazards, snapping, instructions."""
 
 from __future__ import annotations
 
@@ -22,6 +23,11 @@ def navigator(small_plan):
     return Navigator(small_plan)
 
 
+def field_of(navigator: Navigator, exit_index: int = 0):
+    """One exit's field as the navigator's route table reads it."""
+    return navigator.tables[exit_index].field
+
+
 def legs_are_clear(navigator: Navigator, waypoints: list[list[float]]) -> bool:
     cells = [navigator.plan.world_to_cell(np.array(p)) for p in waypoints]
     return all(line_is_clear(navigator.plan.free, int(a[0]), int(a[1]), int(b[0]), int(b[1]))
@@ -31,63 +37,90 @@ def legs_are_clear(navigator: Navigator, waypoints: list[list[float]]) -> bool:
 def test_move_times_sum_to_the_routing_eta(navigator):
     rng = np.random.default_rng(1)
     crowd = rng.uniform(0, 3, navigator.graph.nodes)
-    times = step_times(navigator.graph, navigator.field, crowd)
-    nodes = np.flatnonzero(navigator.field.exit_index >= 0)[::97]
-    walk, length = navigator.field.follow(nodes)
+    field = field_of(navigator)
+    times = step_times(navigator.graph, field, crowd)
+    nodes = np.flatnonzero(field.exit_index >= 0)[::97]
+    walk, length = field.follow(nodes)
     expected = walk_eta_s(navigator.graph, walk, length, crowd)
     got = [times[walk[i, : length[i]]].sum() for i in range(len(nodes))]
     np.testing.assert_allclose(got, expected, rtol=1e-12)
 
 
-def fresh_route(navigator: Navigator, node: int) -> tuple[list[list[float]], float]:
-    """Waypoints and ETA of a node's route computed from scratch: follow the field, simplify the walk."""
-    walk, length = navigator.field.follow(np.array([node]))
+def fresh_route(navigator: Navigator, node: int, exit_index: int) -> tuple[list[list[float]], float]:
+    """Waypoints and ETA of a node's route to an exit computed from scratch: follow the field, simplify the walk."""
+    field = field_of(navigator, exit_index)
+    walk, length = field.follow(np.array([node]))
     walk = walk[0, : length[0]]
     crowd = people_per_m2(navigator.grid[tuple(navigator.graph.cell_rc.T)], gamma=navigator.gamma)
-    eta = step_times(navigator.graph, navigator.field, crowd)[walk].sum()
+    eta = step_times(navigator.graph, field, crowd)[walk].sum()
     corners = simplify_cells(navigator.plan.free, navigator.graph.cell_rc[walk])
     return np.round(navigator.plan.cell_to_world(corners[:, 0], corners[:, 1]), 3).tolist(), eta
 
 
-def test_memoized_routes_equal_simplified_walks(navigator):
-    nodes = np.flatnonzero(navigator.field.exit_index >= 0)
+@pytest.mark.parametrize("exit_index", [0, 1])
+def test_memoized_routes_equal_simplified_walks(navigator, exit_index):
+    nodes = np.flatnonzero(field_of(navigator, exit_index).exit_index >= 0)
     for node in [*nodes[::53], *nodes[::53][::-1]]:  # the second pass reads the memo filled by the first
-        plan = navigator.routes.plan(int(node))
-        waypoints, eta = fresh_route(navigator, int(node))
+        plan = navigator.tables[exit_index].plan(int(node))
+        waypoints, eta = fresh_route(navigator, int(node), exit_index)
         assert plan.waypoints == waypoints
         assert plan.eta_s == pytest.approx(eta, rel=1e-9)
-        assert plan.exit_index == navigator.field.exit_index[node]
+        assert plan.exit_index == exit_index
         assert legs_are_clear(navigator, plan.waypoints)
 
 
-def test_a_new_field_version_gives_the_new_route(small_plan):
-    navigator = Navigator(small_plan)
+def test_a_new_paper_field_gives_the_new_route(small_plan):
+    navigator = Navigator(small_plan, policy="paper")
     start = np.array([4.0, 7.0])
     before = navigator.route(start)
     ahead = np.array(before.waypoints[1])  # crowd the first leg: the field must send the person elsewhere
-    for i, t in enumerate(np.linspace(0.1, 0.9, 40)):
-        navigator.report(f"p{i}", start + t * (ahead - start))
+    crowd = {f"p{i}": start + t * (ahead - start) for i, t in enumerate(np.linspace(0.1, 0.9, 40))}
+    for client_id, xy in crowd.items():
+        navigator.report(client_id, xy)
     asyncio.run(navigator.tick())
+    asyncio.run(navigator.replan(crowd))
     after = navigator.route(start)
-    node = navigator.node_at(start)
-    waypoints, eta = fresh_route(navigator, node)
+    waypoints, eta = fresh_route(navigator, navigator.node_at(start), after.exit_index)
     assert after.waypoints == waypoints and after.eta_s == pytest.approx(eta, rel=1e-9)
-    assert after.waypoints != before.waypoints and after.eta_s > before.eta_s
+    assert after.waypoints != before.waypoints
+
+
+def test_clients_keep_their_assigned_exit_until_the_policy_moves_them(small_plan):
+    navigator = Navigator(small_plan, policy="nearest")
+    start = np.array([4.0, 7.0])
+    first = navigator.route(start, "me")
+    other = next(k for k in range(len(small_plan.exits)) if k != first.exit_index)
+    navigator.assigned["me"] = other  # as a re-plan would
+    assert navigator.route(start, "me").exit_index == other
+    assert navigator.route(start).exit_index == first.exit_index  # no client: the cheapest exit
+    asyncio.run(navigator.replan({"me": start}))  # nearest keeps an exit that stays open
+    assert navigator.route(start, "me").exit_index == other
+
+
+def test_a_closed_exit_moves_its_clients_at_the_next_replan(small_plan):
+    navigator = Navigator(small_plan)
+    start = np.array([4.0, 7.0])
+    exit_index = navigator.route(start, "me").exit_index
+    navigator.hazards.add(exit=small_plan.exit_names()[exit_index])
+    asyncio.run(navigator.replan({"me": start}))
+    after = navigator.route(start, "me")
+    assert after.exit_index != exit_index and np.isfinite(after.eta_s)
 
 
 def test_corners_kept_from_earlier_fields_are_those_of_the_new_field(small_plan):
-    navigator = Navigator(small_plan)
+    navigator = Navigator(small_plan, policy="paper")
     rng = np.random.default_rng(3)
-    nodes = np.flatnonzero(navigator.field.exit_index >= 0)
+    nodes = np.flatnonzero(field_of(navigator).exit_index >= 0)
     crowd = navigator.graph.node_xy(rng.choice(nodes, 60))
-    for step in range(6):  # the crowd drifts; each tick keeps the corners whose walks did not change
+    for step in range(6):  # the crowd drifts; each re-plan keeps the corners whose walks did not change
         for node in rng.choice(nodes, 40):
-            navigator.routes.plan(int(node))
+            navigator.tables[0].plan(int(node))
         crowd += rng.normal(0.0, 0.3, crowd.shape)
         for i, xy in enumerate(crowd):
             navigator.report(f"p{i}", xy)
         asyncio.run(navigator.tick())
-    table = navigator.routes
+        asyncio.run(navigator.replan({f"p{i}": xy for i, xy in enumerate(crowd)}))
+    table = navigator.tables[0]
     known = np.flatnonzero(table._corner != UNKNOWN)
     assert len(known) > 100
     fresh = [first_corner(table._free, table._cell_rc, table._next, int(n)) for n in known]

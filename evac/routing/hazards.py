@@ -111,9 +111,6 @@ def check_polygon(points, *, extent: tuple[float, float, float, float]) -> np.nd
         x, y = poly[np.argmax(outside)]
         raise HazardError(f"polygon vertex ({x:.2f}, {y:.2f}) is outside the map "
                           f"(x {x0:.2f}..{x1:.2f}, y {y0:.2f}..{y1:.2f})")
-    area = 0.5 * abs(np.dot(poly[:, 0], np.roll(poly[:, 1], -1)) - np.dot(poly[:, 1], np.roll(poly[:, 0], -1)))
-    if area < 1e-6:
-        raise HazardError("polygon has no area")
     edges = len(poly)
     for i in range(edges):
         for j in range(i + 1, edges):
@@ -121,6 +118,9 @@ def check_polygon(points, *, extent: tuple[float, float, float, float]) -> np.nd
                 continue
             if _segments_cross(poly[i], poly[(i + 1) % edges], poly[j], poly[(j + 1) % edges]):
                 raise HazardError(f"polygon is self-intersecting: edge {i} crosses edge {j}")
+    area = 0.5 * abs(np.dot(poly[:, 0], np.roll(poly[:, 1], -1)) - np.dot(poly[:, 1], np.roll(poly[:, 0], -1)))
+    if area < 1e-6:
+        raise HazardError("polygon has no area")
     return poly
 
 

@@ -240,8 +240,10 @@ def resolve(name: str) -> PolicyName:
     return RECOMMENDED if chosen is PolicyName.BEST else chosen
 
 
-def make_policy(name: str, graph: GridGraph, *, network: FloorNetwork | None = None) -> Policy:
-    """The policy called ``name`` (see :class:`PolicyName`) on ``graph``.
+def make_policy(name: str, graph: GridGraph, *, network: FloorNetwork | None = None, beta: float = BETA,
+                gamma: float = GAMMA) -> Policy:
+    """The policy called ``name`` (see :class:`PolicyName`) on ``graph``; ``beta`` and ``gamma`` set the
+    paper's step cost.
 
     Raises:
         PolicyError: for an unknown name.
@@ -250,7 +252,7 @@ def make_policy(name: str, graph: GridGraph, *, network: FloorNetwork | None = N
     if chosen in (PolicyName.NEAREST, PolicyName.NEAREST_INFORMED):
         return Nearest(graph, informed=chosen is PolicyName.NEAREST_INFORMED)
     if chosen is PolicyName.PAPER:
-        return Paper(graph)
+        return Paper(graph, beta=beta, gamma=gamma)
     if chosen is PolicyName.PAPER_REPLAN:
-        return Paper(graph, replan_every_s=REPLAN_EVERY_S)
+        return Paper(graph, beta=beta, gamma=gamma, replan_every_s=REPLAN_EVERY_S)
     return Reserve(graph, network=network)

@@ -13,6 +13,7 @@ from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, Res
 from fastapi.staticfiles import StaticFiles
 
 from evac.server.errors import ImageTooLarge, RequestError
+from evac.server.hazards import hazard_router
 from evac.server.messages import parse_frame_upload, parse_pose_report
 from evac.server.poses import finite_vector
 from evac.server.registry import Client
@@ -122,6 +123,7 @@ def create_app(service: EvacService) -> FastAPI:
         return json_response(service.handle_pose(client, parse_pose_report(body.model_dump())))
 
     app.add_api_websocket_route("/v1/stream", stream_endpoint(service))
+    app.include_router(hazard_router(service))  # operator actions: an operator guard goes in its dependencies
 
     @app.get("/v1/route", response_model=RouteReply, tags=["routes"])
     async def get_route(x: float = Query(..., description="world x, metres"),

@@ -10,6 +10,7 @@ from evac.core.arguments import (add_conf_arguments, add_floorplan_argument, add
 from evac.density.kernel import GAMMA
 from evac.localize.localizer import LOCALIZER_CONFS
 from evac.routing.grid import BETA
+from evac.routing.policy import RECOMMENDED, PolicyName, resolve
 from evac.server.config import ServerConfig
 
 
@@ -26,8 +27,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--workers", type=int, default=2, help="localization worker processes")
     serve.add_argument("--host", default="127.0.0.1", help="address to listen on")
     serve.add_argument("--port", type=int, default=8000, help="TCP port to listen on")
+    serve.add_argument("--policy", default="best", metavar="NAME",
+                       help=f"advice policy: {', '.join(p.value for p in PolicyName)} (default: best, which is "
+                       f"{RECOMMENDED.value}: capacity reservation over time)")
     serve.add_argument("--tick-hz", type=positive_float, default=5.0,
-                       help="density map and cost-to-go field recomputations per second")
+                       help="density map and ETA recomputations per second")
+    serve.add_argument("--replan-hz", type=positive_float, default=1.0,
+                       help="re-plans of every client's exit per second (and at once on a hazard change)")
     serve.add_argument("--client-ttl", type=positive_float, default=10.0,
                        help="seconds until a silent client expires")
     add_step_cost_arguments(serve, beta=BETA, gamma=GAMMA)
@@ -39,8 +45,9 @@ def run_serve(args: argparse.Namespace) -> int:
     """Serve until interrupted."""
     from evac.server.launch import build_service, serve
 
-    config = ServerConfig(floorplan=args.floorplan, map_dir=args.map, workers=args.workers,
-                          tick_hz=args.tick_hz, client_ttl_s=args.client_ttl, beta=args.beta, gamma=args.gamma,
+    resolve(args.policy)
+    config = ServerConfig(floorplan=args.floorplan, map_dir=args.map, workers=args.workers, policy=args.policy,
+                          tick_hz=args.tick_hz, replan_hz=args.replan_hz, client_ttl_s=args.client_ttl, beta=args.beta, gamma=args.gamma,
                           localizer=resolve_conf(args, LOCALIZER_CONFS))
     serve(build_service(config), host=args.host, port=args.port)
     return 0

@@ -22,7 +22,10 @@ class ServerConfig:
         map_dir: map bundle for frame localization; None serves poses only.
         workers: localization worker processes.
         queue_per_worker: frames waiting or running per worker before the server answers 503.
-        tick_hz: rate (Hz) at which density map and cost-to-go field are recomputed.
+        policy: the advice policy (:class:`evac.routing.policy.PolicyName`; ``best`` is the recommended one).
+        tick_hz: rate (Hz) at which the density map and the routes' ETAs are recomputed.
+        replan_hz: rate (Hz) at which the policy re-plans every client's exit (and at once on a hazard change);
+            a re-plan of 2,000 people on the bundled school takes tens of milliseconds (``evac bench advice``).
         client_ttl_s: a client that has not reported for this long (s) expires.
         max_image_bytes: larger uploads (bytes) are refused with 413.
         beta: distance-versus-density weight of the step cost, in [0, 1] (the paper's value,
@@ -39,7 +42,9 @@ class ServerConfig:
     map_dir: Path | None = None
     workers: int = 2
     queue_per_worker: int = 4
+    policy: str = "best"
     tick_hz: float = 5.0
+    replan_hz: float = 1.0
     client_ttl_s: float = 10.0
     max_image_bytes: int = 4 * 1024 * 1024
     beta: float = BETA

@@ -64,3 +64,21 @@ class Overloaded(RequestError):
         super().__init__(message)
         self.retry_after_s = retry_after_s
         self.headers = {"Retry-After": str(retry_after_s)}
+
+
+class BadHazard(RequestError):
+    """A hazard that cannot be placed: unknown exit, bad polygon."""
+
+    status = 422
+
+
+class NoExitWouldRemain(RequestError):
+    """A hazard that would close every exit."""
+
+    status = 409
+
+
+class NotFound(RequestError):
+    """A hazard id that is not in force."""
+
+    status = 404

@@ -125,7 +125,8 @@ class ServerProcess:
         config = self.config
         command = [sys.executable, "-m", "evac.cli", "serve", "--floorplan", str(config.floorplan),
                    "--workers", str(config.workers), "--host", self.host, "--port", str(self.port),
-                   "--tick-hz", str(config.tick_hz), "--client-ttl", str(config.client_ttl_s),
+                   "--policy", config.policy, "--tick-hz", str(config.tick_hz),
+                   "--replan-hz", str(config.replan_hz), "--client-ttl", str(config.client_ttl_s),
                    "--beta", repr(config.beta), "--gamma", repr(config.gamma)]
         if config.map_dir is not None:
             command += ["--map", str(config.map_dir)]

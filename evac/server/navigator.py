@@ -1,13 +1,20 @@
-"""The master's routing state: live density map, cost-to-go field on a fixed tick, routes per position.
+"""The master's routing state: the advice policy's assignment of every client, the live hazards, the
+density map and one route table per exit.
 
-Routes are read off the latest field's :class:`server.routetable.RouteTable` (first corners memoized
-per field version and shared by all clients, ETAs one table), so a request costs table look-ups.
+Every client is assigned an exit by the advice policy (:mod:`evac.routing.policy`, ``evac serve
+--policy``), re-planned off the event loop on its own cadence (:meth:`Navigator.replan`); a client
+seen for the first time gets the cheapest exit on the policy's fields until the next re-plan. A
+reply is the route of the client's own exit, read off that exit's :class:`server.routetable.RouteTable`
+(first corners memoized per field version and shared by all clients heading there, ETAs one table),
+so a request costs table look-ups. The tick (:meth:`Navigator.tick`) refreshes the density map and
+the tables' ETAs.
 """
 
 from __future__ import annotations
 
 import asyncio
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
@@ -15,40 +22,65 @@ from scipy import ndimage
 from evac.core.geometry import cell_of
 from evac.density import GAMMA, DensityMap, people_per_m2
 from evac.floorplan.model import Floorplan
-from evac.routing.field import CostField, compute_field
+from evac.routing.field import ExitFields
 from evac.routing.grid import BETA, GridGraph, build_graph
+from evac.routing.hazards import Closure, HazardBook
+from evac.routing.policy import LiveState, make_policy
 from evac.server.errors import OutOfMap
 from evac.server.instructions import route_instructions
 from evac.server.routetable import RoutePlan, RouteTable, step_times
 
 
-class Navigator:
-    """Density map, cost-to-go field and routes of one floorplan.
+@dataclass(frozen=True)
+class Replan:
+    """The outcome of one re-plan, computed in a worker thread.
 
-    Positions are reported as they arrive; :meth:`tick` (called at the server's tick rate)
-    recomputes density, field and its route table (move times, ETAs, corners warmed at the clients' positions)
-    off the event loop and swaps them in.
+    Attributes:
+        ids: the clients planned.
+        exits: (N,) their exits.
+        fields: the policy's per-exit fields.
+        tables: one route table per exit for those fields.
+        seconds: computing time.
+    """
+
+    ids: list[str]
+    exits: np.ndarray
+    fields: ExitFields
+    tables: list[RouteTable]
+    seconds: float
+
+
+class Navigator:
+    """Assignments, hazards, density map and route tables of one floorplan.
 
     Arguments:
         plan: the floorplan.
-        beta: distance-versus-density weight.
+        policy: the advice policy's name (:class:`evac.routing.policy.PolicyName`).
+        beta: distance-versus-density weight (the ``paper`` policies).
         gamma: density gain.
         max_age_s: a position report fades out and expires after this long.
         snap_m: positions in a wall within this distance of walkable floor are moved onto it.
     """
 
-    def __init__(self, plan: Floorplan, *, beta: float = BETA, gamma: float = GAMMA, max_age_s: float = 10.0,
-                 snap_m: float = 1.0) -> None:
+    def __init__(self, plan: Floorplan, *, policy: str = "best", beta: float = BETA, gamma: float = GAMMA,
+                 max_age_s: float = 10.0, snap_m: float = 1.0) -> None:
         self.plan = plan
         self.beta, self.gamma = beta, gamma
         self.graph: GridGraph = build_graph(plan)
+        self.policy = make_policy(policy, self.graph, beta=beta, gamma=gamma)
+        self.hazards = HazardBook(self.graph)
         self.density = DensityMap(plan, gamma=gamma, max_age_s=max_age_s)
         self.grid = np.zeros(plan.shape)
         self.node_world: list[list[float]] = np.round(self.graph.node_xy(np.arange(self.graph.nodes)), 3).tolist()
-        self.routes = self._route_table(compute_field(self.graph, None, beta=beta), np.zeros(self.graph.nodes))
+        self.fields = self.policy.distance(None)
+        self.tables = self._tables(self.fields, np.zeros(self.graph.nodes), previous=None)
+        self.assigned: dict[str, int] = {}
         self.density_version = 0
         self.ticks = 0
+        self.replans = 0
         self.field_seconds = 0.0
+        self.replan_seconds = 0.0
+        self.started = time.monotonic()
         self.computed_at = time.monotonic()
         self.snap_cells = snap_m / plan.resolution
         self._snap_distance, nearest = ndimage.distance_transform_edt(~plan.free, return_indices=True)
@@ -60,47 +92,81 @@ class Navigator:
         self.density.report(client_id, xy, time.monotonic())
 
     def remove(self, client_id: str) -> None:
-        """A client left: it no longer adds to the density."""
+        """A client left: it no longer adds to the density and has no exit."""
         self.density.remove(client_id)
-
-    @property
-    def field(self) -> CostField:
-        """The latest cost-to-go field."""
-        return self.routes.field
+        self.assigned.pop(client_id, None)
 
     async def tick(self) -> None:
-        """Recompute density, field and route table in a thread, then swap them in."""
-        version = self.density.version
+        """Recompute the density grid and the route tables' ETAs in a thread, then swap them in."""
+        version, fields = self.density.version, self.fields
         start = time.perf_counter()
-        self.grid, self.routes = await asyncio.to_thread(self._compute, time.monotonic())
+        self.grid, tables = await asyncio.to_thread(self._refresh, time.monotonic(), fields, self.tables)
+        if self.fields is fields:  # a re-plan that swapped in new fields meanwhile keeps its own tables
+            self.tables = tables
         self.density_version = version
         self.field_seconds = time.perf_counter() - start
         self.computed_at = time.monotonic()
         self.ticks += 1
 
-    def _compute(self, now: float) -> tuple[np.ndarray, RouteTable]:
-        """Density grid at ``now`` and the route table of its field, warmed at the clients' last positions
-        (runs in a worker thread)."""
+    def _refresh(self, now: float, fields: ExitFields, tables: list[RouteTable]) -> tuple[np.ndarray, list[RouteTable]]:
+        """Density grid at ``now`` and the tables of ``fields`` with its ETAs (runs in a worker thread)."""
         grid = self.density.grid(now)
-        crowd = people_per_m2(grid[self.graph.cell_rc[:, 0], self.graph.cell_rc[:, 1]], gamma=self.gamma)
-        routes = self._route_table(compute_field(self.graph, grid, beta=self.beta), crowd, previous=self.routes)
-        nodes = self.nodes_at(self.density.weights(now)[1])
-        routes.warm(nodes[routes.field.exit_index[nodes] >= 0])
-        return grid, routes
+        return grid, self._tables(fields, self._crowd(grid), previous=tables)
 
-    def nodes_at(self, xy: np.ndarray) -> np.ndarray:
-        """Graph nodes under (N, 2) positions after snapping, leaving out those off the map or in walls."""
+    def _crowd(self, grid: np.ndarray) -> np.ndarray:
+        """Per-node people/m^2 of a density grid."""
+        return people_per_m2(grid[self.graph.cell_rc[:, 0], self.graph.cell_rc[:, 1]], gamma=self.gamma)
+
+    def _tables(self, fields: ExitFields, crowd: np.ndarray, *, previous: list[RouteTable] | None) -> list[RouteTable]:
+        """One route table per exit of ``fields`` under per-node crowd densities (people/m^2), keeping what
+        still holds of ``previous``."""
+        tables = []
+        for exit_index in range(fields.exits):
+            field = fields.field(exit_index)
+            tables.append(RouteTable(field, step_times(self.graph, field, crowd), free=self.plan.free,
+                                     node_world=self.node_world, exit_names=self.plan.exit_names(),
+                                     previous=None if previous is None else previous[exit_index]))
+        return tables
+
+    async def replan(self, positions: dict[str, np.ndarray]) -> Replan:
+        """Re-plan the clients at ``positions`` (id -> world xy) with the hazards in force, in a thread,
+        and swap the new assignment in (clients that left meanwhile are dropped)."""
+        ids = list(positions)
+        nodes = self._nodes_or_none(np.array([positions[i] for i in ids]).reshape(-1, 2))
+        keep = nodes >= 0
+        ids = [i for i, k in zip(ids, keep) if k]
+        current = np.array([self.assigned.get(i, -1) for i in ids], dtype=int)
+        result = await asyncio.to_thread(self._replan, ids, nodes[keep], current, self.hazards.closure(),
+                                         self.tables)
+        self.fields, self.tables = result.fields, result.tables
+        for client_id, exit_index in zip(result.ids, result.exits.tolist()):
+            if client_id in self.assigned or client_id in positions:
+                self.assigned[client_id] = exit_index
+        self.replans += 1
+        self.replan_seconds = result.seconds
+        return result
+
+    def _replan(self, ids: list[str], nodes: np.ndarray, current: np.ndarray, closure: Closure,
+                tables: list[RouteTable]) -> Replan:
+        """The policy's advice for clients at ``nodes`` and the route tables of its fields (worker thread)."""
+        start = time.perf_counter()
+        state = LiveState(xy=self.graph.node_xy(nodes), current=current, closure=closure,
+                          time_s=time.monotonic() - self.started)
+        advice = self.policy.plan(state)
+        if advice.fields is not self.fields:
+            tables = self._tables(advice.fields, self._crowd(self.grid), previous=tables)
+        for exit_index, table in enumerate(tables):
+            table.warm(nodes[advice.exits == exit_index])
+        return Replan(ids=ids, exits=advice.exits, fields=advice.fields, tables=tables,
+                      seconds=time.perf_counter() - start)
+
+    def _nodes_or_none(self, xy: np.ndarray) -> np.ndarray:
+        """Graph nodes under (N, 2) positions after snapping; -1 off the map or in walls."""
         rows, cols = self.plan.world_to_cell(np.asarray(xy, dtype=float).reshape(-1, 2))
         inside = self.plan.in_bounds(rows, cols)
-        nodes = self._snapped_node[rows[inside], cols[inside]]
-        return nodes[nodes >= 0]
-
-    def _route_table(self, field: CostField, crowd: np.ndarray, *, previous: RouteTable | None = None) -> RouteTable:
-        """The routes of a field under per-node crowd densities (people/m^2), keeping what still holds of
-        ``previous``."""
-        return RouteTable(field, step_times(self.graph, field, crowd), free=self.plan.free,
-                          node_world=self.node_world, exit_names=self.plan.exit_names(),
-                          previous=previous)
+        nodes = np.full(len(rows), -1)
+        nodes[inside] = self._snapped_node[rows[inside], cols[inside]]
+        return nodes
 
     def cell_of(self, x: float, y: float) -> tuple[int, int]:
         """(row, col) of a world point, as :meth:`Floorplan.world_to_cell` but for one point in plain Python."""
@@ -116,17 +182,25 @@ class Navigator:
         if node < 0:
             raise OutOfMap(f"position ({xy[0]:.2f}, {xy[1]:.2f}) is inside a wall, "
                            f"{self._snap_distance[row, col] * self.plan.resolution:.1f} m from walkable floor")
-        if self.field.exit_index[node] < 0:
-            raise OutOfMap(f"no exit can be reached from ({xy[0]:.2f}, {xy[1]:.2f})")
+        if not np.isfinite(self.fields.cost[:, node]).any():
+            raise OutOfMap(f"no open exit can be reached from ({xy[0]:.2f}, {xy[1]:.2f})")
         return node
 
-    def route(self, xy: np.ndarray) -> RoutePlan:
-        """The optimal route from a position in the latest field."""
-        return self.routes.plan(self.node_at(xy))
+    def route(self, xy: np.ndarray, client_id: str | None = None) -> RoutePlan:
+        """The route from a position: to the client's assigned exit (assigning the cheapest open exit to a
+        client not planned yet), or for no client the cheapest exit."""
+        node = self.node_at(xy)
+        exit_index = self.assigned.get(client_id, -1) if client_id is not None else -1
+        if exit_index < 0 or not np.isfinite(self.fields.cost[exit_index, node]):
+            exit_index = int(np.argmin(self.fields.cost[:, node]))
+            if client_id is not None:
+                self.assigned[client_id] = exit_index
+        return self.tables[exit_index].plan(node)
 
-    def route_json(self, xy: np.ndarray, *, heading_deg: float | None) -> tuple[dict, RoutePlan]:
-        """The reply's ``route`` object for a position, and the plan behind it."""
-        plan = self.route(xy)
+    def route_json(self, xy: np.ndarray, *, heading_deg: float | None,
+                   client_id: str | None = None) -> tuple[dict, RoutePlan]:
+        """The reply's ``route`` object for a position (and client), and the plan behind it."""
+        plan = self.route(xy, client_id)
         waypoints = [[round(float(xy[0]), 3), round(float(xy[1]), 3)], *plan.waypoints[1:]]
         return {
             "exit": plan.exit_name,

@@ -13,7 +13,9 @@ import numpy as np
 from evac import floorplan
 from evac.core.errors import AlignmentError
 from evac.server.config import ServerConfig
-from evac.server.errors import BadImage, InvalidInput, NoMap, NotAligned, OutOfMap, Overloaded
+from evac.routing.hazards import HazardError, NoExitLeft
+from evac.server.errors import (BadHazard, BadImage, InvalidInput, NoExitWouldRemain, NoMap, NotAligned, NotFound,
+                                OutOfMap, Overloaded)
 from evac.server.localization import FrameJob, LocalizationPool, check_image_bytes
 from evac.server.messages import FrameUpload, PoseFrame, PoseReport
 from evac.server.metrics import Metrics, probe_loop_lag, server_rss_bytes
@@ -41,10 +43,11 @@ class EvacService:
 
     def __post_init__(self) -> None:
         self.plan = floorplan.load(self.config.floorplan)
-        self.navigator = Navigator(self.plan, beta=self.config.beta, gamma=self.config.gamma,
-                                   max_age_s=self.config.client_ttl_s)
+        self.navigator = Navigator(self.plan, policy=self.config.policy, beta=self.config.beta,
+                                   gamma=self.config.gamma, max_age_s=self.config.client_ttl_s)
         self.registry = Registry(workers=self.config.workers)
         self._tasks: list[asyncio.Task] = []
+        self._replan_now = asyncio.Event()
 
     async def start(self) -> None:
         """Start the workers (waiting for their maps to load), the tick loop and the loop-lag probe.
@@ -56,9 +59,11 @@ class EvacService:
         if self.pool is not None:
             await self.pool.start()
         await self.navigator.tick()
+        await self.navigator.replan(self.positions())
         gc.collect()
         gc.freeze()
-        self._tasks = [asyncio.create_task(self._tick_forever()), asyncio.create_task(probe_loop_lag(self.metrics.loop_lag.observe))]
+        self._tasks = [asyncio.create_task(self._tick_forever()), asyncio.create_task(self._replan_forever()),
+                       asyncio.create_task(probe_loop_lag(self.metrics.loop_lag.observe))]
 
     async def stop(self) -> None:
         """Stop the tick loop, the probe and the workers."""
@@ -82,12 +87,60 @@ class EvacService:
             await self.navigator.tick()
             await asyncio.sleep(max(0.0, period - (time.monotonic() - started)))
 
+    def positions(self) -> dict:
+        """Every client's last floor position (id -> world xy)."""
+        return {c.id: c.pose.xy for c in self.registry.clients.values() if c.pose is not None}
+
+    async def _replan_forever(self) -> None:
+        """Every 1/replan_hz, or at once when the hazards change: re-plan every client's exit."""
+        period = 1.0 / self.config.replan_hz
+        while True:
+            started = time.monotonic()
+            await self.navigator.replan(self.positions())
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(self._replan_now.wait(), max(0.0, period - (time.monotonic() - started)))
+            self._replan_now.clear()
+
+    def hazards_json(self) -> dict:
+        """``GET /v1/hazards``: the hazards in force."""
+        return {"hazards": [h.to_json() for h in self.navigator.hazards.in_force()],
+                "version": self.navigator.hazards.version}
+
+    def add_hazard(self, *, exit: str | None, polygon: list | None) -> dict:
+        """``POST /v1/hazards``: close an exit or an area; the re-plan starts at once."""
+        try:
+            hazard = self.navigator.hazards.add(exit=exit, polygon=polygon)
+        except NoExitLeft as err:
+            raise NoExitWouldRemain(str(err)) from None
+        except HazardError as err:
+            raise BadHazard(str(err)) from None
+        self._replan_now.set()
+        return hazard.to_json()
+
+    def remove_hazard(self, hazard_id: str) -> dict:
+        """``DELETE /v1/hazards/{id}``: lift a hazard; the re-plan starts at once."""
+        try:
+            hazard = self.navigator.hazards.remove(hazard_id)
+        except HazardError as err:
+            raise NotFound(str(err)) from None
+        self._replan_now.set()
+        return hazard.to_json()
+
+    def route_changes(self) -> dict:
+        """Route changes (exit reassignments) per connected client: total, median, 95th percentile, max."""
+        changes = np.array([c.route_changes for c in self.registry.clients.values()], dtype=float)
+        if not len(changes):
+            return {"total": 0, "median": 0.0, "p95": 0.0, "max": 0}
+        return {"total": int(changes.sum()), "median": float(np.median(changes)),
+                "p95": float(np.percentile(changes, 95)), "max": int(changes.max())}
+
     def reply(self, client: Client, *, success: bool, frame_ts: float) -> dict:
         """The answer to a frame or pose: this result's pose and the client's route from the latest field."""
         route = None
         if client.pose is not None:
             try:
-                route, plan = self.navigator.route_json(client.pose.xy, heading_deg=heading_deg(client.pose))
+                route, plan = self.navigator.route_json(client.pose.xy, heading_deg=heading_deg(client.pose),
+                                                        client_id=client.id)
             except OutOfMap:
                 client.route = None  # off the walkable floor: no route until it is back
             else:
@@ -162,7 +215,10 @@ class EvacService:
             clients.append(entry)
         exits = [{"name": region.name, "centre": np.round(region.centre, 2).tolist(), "assigned": int(n)}
                  for region, n in zip(self.plan.exits, assigned)]
-        return {"clients": clients, "exits": exits, "density_version": self.navigator.density_version,
+        return {"clients": clients, "exits": exits, "policy": self.navigator.policy.name,
+                "route_changes": self.route_changes(), "hazards": self.hazards_json()["hazards"],
+                "replan_s": round(self.navigator.replan_seconds, 4),
+                "density_version": self.navigator.density_version,
                 "field_age_s": round(now - self.navigator.computed_at, 3),
                 "frames_per_s": self.metrics.frames_per_second(),
                 "localized_fraction": self.metrics.localized_fraction(),
@@ -176,6 +232,10 @@ class EvacService:
             "density_version": self.navigator.density_version,
             "field_compute_seconds": self.navigator.field_seconds,
             "ticks_total": self.navigator.ticks,
+            "replans_total": self.navigator.replans,
+            "replan_seconds": self.navigator.replan_seconds,
+            "hazards": len(self.navigator.hazards.hazards),
+            **{f"route_changes_{k}": v for k, v in self.route_changes().items()},
             "rss_bytes": server_rss_bytes(),
             "master_cpu_seconds": time.process_time(),
         })
