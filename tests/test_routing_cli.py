@@ -171,3 +171,15 @@ def test_bench_json_switch_prints_the_results_and_old_spellings_warn(tmp_path, c
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(line.startswith("evac: warning:") and "is deprecated; use" in line for line in err)
     assert "--report" in err[1] and len(json.loads((tmp_path / "old.json").read_text())["results"]) == 1
+
+
+def test_bench_advice_times_stable_replans(tmp_path, capsys):
+    report = tmp_path / "advice.json"
+    assert main(["bench", "advice", "--floorplan", str(bundled_path("small")), "--policies", "best,nearest",
+                 "--agents", "30", "--repeats", "2", "--report", str(report), "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed == json.loads(report.read_text())
+    assert [(r["policy"], r["agents"]) for r in printed["results"]] == [("best", 30), ("nearest", 30)]
+    assert all(r["changed"] == 0 and 0 <= r["seconds_median"] <= r["seconds_max"] for r in printed["results"])
+    assert main(["bench", "advice", "--floorplan", str(bundled_path("small")), "--policies", "fastest"]) == 2
+    assert "unknown policy 'fastest'" in capsys.readouterr().err

@@ -112,3 +112,51 @@ def markdown_table(results: list[BenchResult]) -> str:
         shown = [f"{v * 1e3:.1f}" if v is not None else "" for v in values]
         lines.append(f"| {algorithm} | {'on' if density else 'off'} | {workers} | " + " | ".join(shown) + " |")
     return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class ReplanResult:
+    """Timing of one advice policy's re-plan, seconds (the process's CPU time: one core).
+
+    Attributes:
+        policy: the policy's name.
+        agents: crowd size.
+        seconds_median, seconds_max: over the timed re-plans.
+        changed: exits changed by the timed re-plans (the crowd does not move: 0 for a stable policy).
+    """
+
+    policy: str
+    agents: int
+    seconds_median: float
+    seconds_max: float
+    changed: int
+
+    def to_json(self) -> dict:
+        """The result as a JSON-ready dict."""
+        return asdict(self)
+
+
+def time_replans(plan: Floorplan, *, policies: list[str], agents: list[int], repeats: int = 5,
+                 seed: int = 0) -> list[ReplanResult]:
+    """CPU time of a re-plan (:meth:`routing.policy.Policy.plan` with everyone's current exit, as the
+    server calls it) for crowds on random free cells, after one untimed first plan (compiles, caches fields)."""
+    from evac.routing.grid import build_graph
+    from evac.routing.policy import LiveState, make_policy
+
+    graph = build_graph(plan)
+    rng = np.random.default_rng(seed)
+    results = []
+    for name in policies:
+        policy = make_policy(name, graph)
+        for count in agents:
+            xy = graph.node_xy(rng.choice(graph.nodes, size=count, replace=False))
+            exits = policy.plan(LiveState(xy=xy)).exits
+            seconds, changed = [], 0
+            for _ in range(repeats):
+                start = Clock.CPU.now()
+                advice = policy.plan(LiveState(xy=xy, current=exits))
+                seconds.append(Clock.CPU.now() - start)
+                changed += int(np.count_nonzero(advice.exits != exits))
+            results.append(ReplanResult(policy=name, agents=count, seconds_median=float(np.median(seconds)),
+                                        seconds_max=float(np.max(seconds)), changed=changed))
+    return results

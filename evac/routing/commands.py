@@ -1,4 +1,4 @@
-"""``evac route`` and ``evac bench routing``."""
+"""``evac route``, ``evac bench routing`` and ``evac bench advice``."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from evac.core.arguments import (add_floorplan_argument, add_json_switch, add_pl
 from evac.core.errors import EvacError
 from evac.density.kernel import GAMMA
 from evac.floorplan.io import load
-from evac.routing.bench import Clock, markdown_table, run_benchmark
+from evac.routing.bench import Clock, markdown_table, run_benchmark, time_replans
 from evac.routing.grid import BETA, build_graph
 from evac.routing.planners import Algorithm, Planner
 from evac.routing.plot import plot_benchmark
@@ -118,8 +118,29 @@ def run_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_bench_advice(args: argparse.Namespace) -> int:
+    """``evac bench advice``: CPU time of one re-plan per policy and crowd size."""
+    from evac.routing.policy import resolve
+
+    for name in args.policies:
+        resolve(name)
+    plan = load(args.floorplan)
+    results = time_replans(plan, policies=args.policies, agents=args.agents, repeats=args.repeats)
+    report = {"floorplan": plan.name, "clock": Clock.CPU.value, "results": [r.to_json() for r in results]}
+    if args.report is not None:
+        write_json(args.report, report)
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    lines = ["| policy | agents | median ms | max ms | exits changed |", "|---|---:|---:|---:|---:|"]
+    lines += [f"| {r.policy} | {r.agents} | {1000 * r.seconds_median:.1f} | {1000 * r.seconds_max:.1f} | {r.changed} |"
+              for r in results]
+    print(f"re-plan CPU time on '{plan.name}' (one core):\n" + "\n".join(lines))
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``evac route`` and ``evac bench routing``."""
+    """Add ``evac route``, ``evac bench routing`` and ``evac bench advice``."""
     route = subparsers.add_parser(
         "route", help="congestion-aware routes for agents on a floorplan",
         description="Route every agent of AGENTS.csv (header with columns x,y in world metres) to "
@@ -159,3 +180,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_plot_argument(routing, help="log-scale chart like the paper's Fig. 9")
     add_quiet_argument(routing)
     routing.set_defaults(func=run_bench)
+
+    advice = bench.add_parser(
+        "advice", help="CPU time of an advice policy's re-plan (what evac serve does every --replan-hz)",
+        description="Times one re-plan of every person's exit (with everyone's current exit, as the server "
+        "re-plans) per policy and crowd size, on this process's CPU time (one core). Prints a Markdown table "
+        "(or, with --json, every result as JSON).")
+    add_floorplan_argument(advice, positional_alias=True)
+    advice.add_argument("--policies", type=lambda t: [v.strip() for v in t.split(",") if v.strip()],
+                        default=["best", "nearest", "paper"], metavar="NAME,...",
+                        help="comma-separated policies (default: best,nearest,paper)")
+    advice.add_argument("--agents", type=int_list, default=[500, 1000, 2000], metavar="N,N,...",
+                        help="comma-separated crowd sizes (default: 500,1000,2000)")
+    advice.add_argument("--repeats", type=positive_int, default=5, help="timed re-plans per configuration")
+    add_report_argument(advice, help="write every result as JSON to this file")
+    add_json_switch(advice, help="print every result as JSON on stdout instead of the table")
+    advice.set_defaults(func=run_bench_advice)
