@@ -20,7 +20,7 @@ from evac.sim.spawn import SpawnError, candidate_positions, sample_starts
 from evac.routing.policy import PolicyError, make_policy
 from evac.sim.walls import WallMap
 
-SUMMARY_KEYS = {"floorplan", "strategy", "engine", "agents", "trials", "egress_s", "mean_egress_s", "ci98_s",
+SUMMARY_KEYS = {"floorplan", "scenario", "strategy", "engine", "agents", "trials", "egress_s", "mean_egress_s", "ci98_s",
                 "wall_seconds"}
 
 

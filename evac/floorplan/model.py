@@ -176,6 +176,21 @@ def room_labels(plan: Floorplan, closed: np.ndarray) -> np.ndarray:
     return labels.astype(np.int32) - 1
 
 
+def room_areas(plan: Floorplan) -> tuple[np.ndarray, np.ndarray]:
+    """Label the rooms: free components that do not touch an exit once door cells are closed.
+
+    Returns:
+        ``(labels, room_ids)``: the (rows, cols) component labels and the ids that are rooms.
+    """
+    doors = np.zeros(plan.shape, dtype=bool)
+    for door in plan.doors:
+        doors |= plan.region_cells(door)
+    labels = room_labels(plan, doors) + 1
+    with_exit = np.unique(labels[plan.exit_mask() >= 0])
+    rooms = np.setdiff1d(np.arange(1, labels.max() + 1), with_exit)
+    return labels, rooms
+
+
 def _is_axis_aligned_rect(polygon: np.ndarray) -> bool:
     """True for a 4-vertex polygon whose edges are parallel to the axes."""
     if len(polygon) != 4:

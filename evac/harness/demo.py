@@ -22,25 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from evac.floorplan.bundled import bundled
-from evac.floorplan.model import Floorplan, room_labels
+from evac.floorplan.model import Floorplan, room_areas
 from evac.routing import Planner, build_graph
 from evac.routing.plot import render_png
 from evac.routing.route import route_crowd
-
-
-def room_areas(plan: Floorplan) -> tuple[np.ndarray, np.ndarray]:
-    """Label the rooms: free components that do not touch an exit once door cells are closed.
-
-    Returns:
-        ``(labels, room_ids)``: the (rows, cols) component labels and the ids that are rooms.
-    """
-    doors = np.zeros(plan.shape, dtype=bool)
-    for door in plan.doors:
-        doors |= plan.region_cells(door)
-    labels = room_labels(plan, doors) + 1
-    with_exit = np.unique(labels[plan.exit_mask() >= 0])
-    rooms = np.setdiff1d(np.arange(1, labels.max() + 1), with_exit)
-    return labels, rooms
 
 
 def sample_crowd(plan: Floorplan, *, people: int = 300, crowded_rooms: int = 6,

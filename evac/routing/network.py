@@ -407,7 +407,8 @@ def _within_predicted_egress(net: FloorNetwork, flows: list[Flow], exit_cost: np
     return np.where(too_far, exit_cost.argmin(axis=0), exits)
 
 
-def _time_expanded_max_flow(net: FloorNetwork, supply: np.ndarray, horizon: int, scale: float) -> int:
+def _time_expanded_max_flow(net: FloorNetwork, supply: np.ndarray, horizon: int, scale: float,
+                            closed: Closed | None) -> int:
     """Max flow (scaled persons) out of the building within ``horizon`` steps."""
     K, T = net.regions, horizon + 1
     source, sink = K * T, K * T + 1
@@ -422,10 +423,14 @@ def _time_expanded_max_flow(net: FloorNetwork, supply: np.ndarray, horizon: int,
     rows.append(node(regions[:, None], t).ravel()); cols.append(node(regions[:, None], t + 1).ravel())
     caps.append(np.full(K * (T - 1), big, dtype=np.int64))
     for a, b, cap, tau in zip(net.src, net.dst, net.capacity, net.steps):
+        if closed is not None and closed.regions[b]:
+            continue
         t = np.arange(0, T - tau)
         rows.append(node(a, t)); cols.append(node(b, t + tau))
         caps.append(np.full(len(t), int(cap * scale), dtype=np.int64))
-    for region, cap, tau in zip(net.exit_region, net.exit_capacity, net.exit_steps):
+    for index, (region, cap, tau) in enumerate(zip(net.exit_region, net.exit_capacity, net.exit_steps)):
+        if closed is not None and closed.exits[index]:
+            continue
         t = np.arange(0, T - tau)
         rows.append(node(region, t)); cols.append(np.full(len(t), sink))
         caps.append(np.full(len(t), int(cap * scale), dtype=np.int64))
@@ -435,19 +440,21 @@ def _time_expanded_max_flow(net: FloorNetwork, supply: np.ndarray, horizon: int,
     return int(maximum_flow(graph.astype(np.int64), source, sink).flow_value)
 
 
-def quickest_egress_s(net: FloorNetwork, xy: np.ndarray, *, scale: float = 100.0) -> float:
+def quickest_egress_s(net: FloorNetwork, xy: np.ndarray, *, scale: float = 100.0,
+                      closed: Closed | None = None) -> float:
     """Quickest-flow egress time of the crowd at ``xy`` on the network (a lower bound for context).
 
     Binary search for the shortest horizon in which the time-expanded network
-    carries everyone out; people start at their region's centre at t = 0.
+    carries everyone out; people start at their region's centre at t = 0. ``closed``: links that
+    hazards close.
     """
     supply = net.supply(xy)
     need = int(np.round(supply[supply > 0] * scale).sum())
-    upper = int(np.ceil(max(f.arrival_s for f in ccrp(net, supply)) / STEP_S))
+    upper = int(np.ceil(max(f.arrival_s for f in ccrp(net, supply, closed=closed)) / STEP_S))
     lower = 0
     while lower < upper:
         middle = (lower + upper) // 2
-        if _time_expanded_max_flow(net, supply, middle, scale) >= need:
+        if _time_expanded_max_flow(net, supply, middle, scale, closed) >= need:
             upper = middle
         else:
             lower = middle + 1

@@ -13,10 +13,12 @@ from evac import floorplan
 from evac.core.arguments import add_floorplan_argument, add_json_switch, add_quiet_argument, print_result
 from evac.core.errors import EvacError
 from evac.routing.grid import build_graph
-from evac.sim.experiment import Engine, Experiment, paired, remaining_curve, run_experiment, trial_starts
-from evac.routing.network import build_network, quickest_egress_s
+from evac.sim.experiment import (Engine, Experiment, lower_bound_s, paired, remaining_curve, run_experiment,
+                                 trial_starts)
+from evac.routing.network import build_network
 from evac.routing.policy import PolicyName, resolve
 from evac.sim.plots import plot_remaining, plot_sweep
+from evac.sim.scenario import ScenarioName, load_scenario
 from evac.sim.spawn import agents_for_density
 
 
@@ -44,6 +46,9 @@ def register(subparsers) -> None:
     size.add_argument("--density", type=float, help="people per m^2 of free floor (default: 0.04)")
     parser.add_argument("--sweep", metavar="D1,D2,...",
                         help="comma list of densities (people/m^2), e.g. 0.02,0.03,0.04,0.05,0.06")
+    parser.add_argument("--scenario", default="uniform", metavar="NAME|FILE.yaml",
+                        help=f"{'|'.join(s.value for s in ScenarioName)}, or a YAML file with crowd shares per "
+                        "rectangle and hazards with start times (see evac.sim.scenario; default: uniform)")
     parser.add_argument("--trials", type=int, default=20, help="trials per point")
     parser.add_argument("--seed", type=int, default=0, help="base seed; trial k uses seed + k")
     parser.add_argument("--engine", default="own", metavar="own|jupedsim", help="simulator (comma list with --sweep)")
@@ -104,6 +109,7 @@ def simulate(args: argparse.Namespace) -> int:
     if args.trials < 1:
         raise SimulateError(f"--trials must be >= 1, got {args.trials}")
     plan = floorplan.load(args.floorplan)
+    args.scenario = load_scenario(args.scenario)
     sweep = args.sweep is not None
     strategies = _split(args.strategy, "strategy", sweep)
     engines = _engines(args.engine, sweep)
@@ -113,9 +119,10 @@ def simulate(args: argparse.Namespace) -> int:
     network = build_network(plan)
     if not sweep:
         agents = args.agents if args.agents is not None else agents_for_density(plan, args.density or 0.04)
-        bounds = _bounds(plan, network, agents, args)
+        bounds = _bounds(graph, network, agents, args)
         result = run_experiment(graph, network, strategies[0], engine=engines[0], agents=agents,
-                                trials=args.trials, seed=args.seed, bounds=bounds, progress=not args.quiet)
+                                trials=args.trials, seed=args.seed, bounds=bounds, scenario=args.scenario,
+                                progress=not args.quiet)
         point = _write_point(result, args.out)
         print_result(point, as_json=args.json,
                      text=f"{point['strategy']} ({point['engine']}): {point['agents']} people, {point['trials']} "
@@ -127,9 +134,10 @@ def simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _bounds(plan, network, agents: int, args: argparse.Namespace) -> list[float]:
+def _bounds(graph, network, agents: int, args: argparse.Namespace) -> list[float]:
     """Quickest-flow lower bound of every trial's crowd."""
-    return [quickest_egress_s(network, s) for s in trial_starts(plan, agents, args.seed, args.trials)]
+    crowds = trial_starts(graph.plan, agents, args.seed, args.trials, args.scenario)
+    return [lower_bound_s(network, graph, s, args.scenario.hazard_book(graph, s)) for s in crowds]
 
 
 def _run_sweep(plan, graph, network, strategies: list[str], engines: list[Engine], densities: list[float],
@@ -139,19 +147,19 @@ def _run_sweep(plan, graph, network, strategies: list[str], engines: list[Engine
     rows, points = [], []
     for density in densities:
         agents = agents_for_density(plan, density)
-        bounds = _bounds(plan, network, agents, args)
+        bounds = _bounds(graph, network, agents, args)
         for engine in engines:
             curves, done = {}, {}
             for name in strategies:
                 result = done[name] = run_experiment(graph, network, name, engine=engine, agents=agents,
                                                      trials=args.trials, seed=args.seed, bounds=bounds,
-                                                     progress=not args.quiet)
+                                                     scenario=args.scenario, progress=not args.quiet)
                 point = _write_point(result, args.out / engine.value / f"d{density:g}" / name)
                 baseline = done.get(strategies[0])
                 points.append({"density": density, **point, "baseline": strategies[0],
                                **paired(result, baseline).record()})
                 curves[name] = remaining_curve(result.exit_times)
-                rows += [[density, agents, name, engine.value, k, e, b, w]
+                rows += [[density, agents, args.scenario.name, name, engine.value, k, e, b, w]
                          for k, (e, b, w) in enumerate(zip(result.egress_s, bounds, result.free_walk_s))]
                 _save_sweep(args.out, rows, points)
             plot_remaining(curves, args.out / f"remaining_d{density:g}_{engine.value}.png",
@@ -162,7 +170,7 @@ def _run_sweep(plan, graph, network, strategies: list[str], engines: list[Engine
                          if p["strategy"] == name and p["engine"] == engine.value] for name in strategies}
         plot_sweep(series, args.out / f"egress_vs_density_{engine.value}.png",
                    title=f"{plan.name}: egress time vs density ({engine.value}, {args.trials} trials/point)")
-    records = [{k: p[k] for k in ("density", "strategy", "engine", "agents", "mean_egress_s", "ci98_s",
+    records = [{k: p[k] for k in ("density", "scenario", "strategy", "engine", "agents", "mean_egress_s", "ci98_s",
                                   "ratio_to_bound", "ratio_to_free_walk", "vs_baseline_pct", "paired_p")}
                for p in points]
     print_result(records, as_json=args.json)
@@ -172,7 +180,7 @@ def _save_sweep(out: Path, rows: list[list], points: list[dict]) -> None:
     """Write sweep.csv (one row per trial) and sweep.json (one record per point) so far."""
     with open(out / "sweep.csv", "w", newline="") as handle:
         writer = csv.writer(handle)
-        writer.writerow(["density", "agents", "strategy", "engine", "trial", "egress_s", "lower_bound_s",
+        writer.writerow(["density", "agents", "scenario", "strategy", "engine", "trial", "egress_s", "lower_bound_s",
                          "free_walk_s"])
         writer.writerows(rows)
     (out / "sweep.json").write_text(json.dumps(points, indent=1) + "\n")

@@ -18,9 +18,10 @@ from evac.floorplan.model import Floorplan
 from evac.routing.grid import GridGraph
 from evac.sim.crowd import CrowdSim, EgressRecord
 from evac.routing.field import walking_fields
-from evac.routing.network import FloorNetwork, quickest_egress_s
+from evac.routing.hazards import HazardBook
+from evac.routing.network import FloorNetwork, closed_parts, quickest_egress_s
 from evac.routing.policy import make_policy
-from evac.sim.spawn import sample_starts
+from evac.sim.scenario import BUILT_IN, Scenario, ScenarioName
 
 CONFIDENCE = 0.98
 CURVE_STEP_S = 1.0
@@ -40,6 +41,7 @@ class Experiment:
     Attributes:
         floorplan, strategy, engine: what was run.
         agents: people per trial.
+        scenario: the scenario's name (:mod:`evac.sim.scenario`).
         egress_s: total egress time of each trial.
         exit_times: (trials, agents) each person's exit time.
         lower_bound_s: quickest-flow egress time of each trial's crowd on the network model.
@@ -51,6 +53,7 @@ class Experiment:
     strategy: str
     engine: str
     agents: int
+    scenario: str = ScenarioName.UNIFORM.value
     egress_s: list[float] = field(default_factory=list)
     exit_times: list[np.ndarray] = field(default_factory=list)
     lower_bound_s: list[float] = field(default_factory=list)
@@ -70,8 +73,8 @@ class Experiment:
     def summary(self) -> dict:
         """The issue's ``summary.json`` record."""
         mean, (lo, hi) = mean_ci(self.egress_s)
-        return {"floorplan": self.floorplan, "strategy": self.strategy, "engine": self.engine,
-                "agents": self.agents, "trials": self.trials, "egress_s": [round(e, 2) for e in self.egress_s],
+        return {"floorplan": self.floorplan, "scenario": self.scenario, "strategy": self.strategy,
+                "engine": self.engine, "agents": self.agents, "trials": self.trials, "egress_s": [round(e, 2) for e in self.egress_s],
                 "mean_egress_s": round(mean, 2), "ci98_s": [round(lo, 2), round(hi, 2)],
                 "wall_seconds": round(self.wall_seconds, 2)}
 
@@ -138,14 +141,14 @@ def remaining_curve(exit_times: list[np.ndarray], *, confidence: float = CONFIDE
 
 
 def run_trial(engine: Engine, sim: CrowdSim, starts: np.ndarray, strategy_name: str,
-              network: FloorNetwork) -> EgressRecord:
-    """One evacuation of the crowd at ``starts`` by ``engine``."""
+              network: FloorNetwork, *, hazards: HazardBook | None = None) -> EgressRecord:
+    """One evacuation of the crowd at ``starts`` by ``engine`` under the scenario's ``hazards``."""
     policy = make_policy(strategy_name, sim.graph, network=network)
     if engine is Engine.JUPEDSIM:
         from evac.sim.jps import run_jupedsim
 
-        return run_jupedsim(sim.graph.plan, starts, policy, crowd=sim.config)
-    return sim.run(starts, policy)
+        return run_jupedsim(sim.graph.plan, starts, policy, crowd=sim.config, hazards=hazards)
+    return sim.run(starts, policy, hazards=hazards)
 
 
 def free_walk_s(graph: GridGraph, starts: np.ndarray, *, speed_mps: float) -> float:
@@ -157,14 +160,26 @@ def free_walk_s(graph: GridGraph, starts: np.ndarray, *, speed_mps: float) -> fl
     return float(walking_fields(graph).cost[:, graph.node_at(starts)].min(axis=0).max() / speed_mps)
 
 
-def trial_starts(plan: Floorplan, agents: int, seed: int, trials: int) -> list[np.ndarray]:
+def trial_starts(plan: Floorplan, agents: int, seed: int, trials: int,
+                 scenario: Scenario = BUILT_IN[ScenarioName.UNIFORM]) -> list[np.ndarray]:
     """Start positions of every trial (seed + k for trial k)."""
-    return [sample_starts(plan, agents, np.random.default_rng(seed + k)) for k in range(trials)]
+    return [scenario.starts(plan, agents, np.random.default_rng(seed + k)) for k in range(trials)]
+
+
+def lower_bound_s(network: FloorNetwork, graph: GridGraph, starts: np.ndarray, hazards: HazardBook | None) -> float:
+    """The network's quickest-flow egress time of a crowd, without the exits and areas closed from t = 0."""
+    closed = None
+    if hazards is not None:
+        closure = hazards.closure(0.0)
+        blocked = np.zeros(graph.plan.shape, dtype=bool)
+        blocked[graph.cell_rc[:, 0], graph.cell_rc[:, 1]] = closure.blocked
+        closed = closed_parts(network, closure.closed_exits, blocked)
+    return quickest_egress_s(network, starts, closed=closed)
 
 
 def run_experiment(graph: GridGraph, network: FloorNetwork, strategy_name: str, *, engine: Engine,
                    agents: int, trials: int, seed: int, bounds: list[float] | None = None,
-                   progress: bool = True) -> Experiment:
+                   scenario: Scenario = BUILT_IN[ScenarioName.UNIFORM], progress: bool = True) -> Experiment:
     """All trials of one strategy.
 
     Arguments:
@@ -173,20 +188,23 @@ def run_experiment(graph: GridGraph, network: FloorNetwork, strategy_name: str, 
         engine: which simulator.
         agents, trials, seed: crowd size, number of trials, base seed.
         bounds: per-trial lower bounds already computed for these crowds (else computed here).
+        scenario: where the crowd starts and which hazards start when.
         progress: a progress bar on stderr (drawn only on a terminal, see :mod:`evac.core.progress`).
     """
     plan = graph.plan
     sim = CrowdSim(graph)
     result = Experiment(floorplan=str(plan.source or plan.name), strategy=strategy_name, engine=engine.value,
-                        agents=agents)
+                        agents=agents, scenario=scenario.name)
     started = time.perf_counter()
-    crowds = trial_starts(plan, agents, seed, trials)
-    label = f"{plan.name} {strategy_name} {engine.value} n={agents}"
-    for starts in progress_bar(crowds, show=progress, desc=label, leave=False):
-        record = run_trial(engine, sim, starts, strategy_name, network)
+    crowds = trial_starts(plan, agents, seed, trials, scenario)
+    books = [scenario.hazard_book(graph, starts) for starts in crowds]
+    label = f"{plan.name} {scenario.name} {strategy_name} {engine.value} n={agents}"
+    for starts, book in progress_bar(list(zip(crowds, books)), show=progress, desc=label, leave=False):
+        record = run_trial(engine, sim, starts, strategy_name, network, hazards=book)
         result.egress_s.append(min(record.egress_s, sim.config.max_time_s))  # capped if someone never got out
         result.exit_times.append(record.exit_time_s)
     result.wall_seconds = time.perf_counter() - started
-    result.lower_bound_s = bounds if bounds is not None else [quickest_egress_s(network, s) for s in crowds]
+    result.lower_bound_s = bounds if bounds is not None else [lower_bound_s(network, graph, s, b)
+                                                              for s, b in zip(crowds, books)]
     result.free_walk_s = [round(free_walk_s(graph, s, speed_mps=sim.config.max_speed_mps), 2) for s in crowds]
     return result

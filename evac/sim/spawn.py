@@ -55,3 +55,39 @@ def agents_for_density(plan: Floorplan, density_per_m2: float) -> int:
     if not 0.0 < density_per_m2 <= 1.0:
         raise SpawnError(f"density must be in (0, 1] persons/m2, got {density_per_m2}")
     return max(1, int(round(density_per_m2 * plan.free_area_m2)))
+
+
+def sample_weighted(plan: Floorplan, agents: int, rng: np.random.Generator, *,
+                    parts: list[tuple[np.ndarray, float]], spacing_m: float = 0.7,
+                    wall_clearance_m: float = 0.35) -> np.ndarray:
+    """Start positions with a share of the people in given areas and the rest uniformly over the floor.
+
+    Arguments:
+        plan: the floorplan.
+        agents: crowd size.
+        rng: random numbers.
+        parts: ((rows, cols) cell mask, share) per area; ``round(share * agents)`` start in each.
+    Raises:
+        SpawnError: when an area or the floor has too few lattice points.
+    """
+    candidates = candidate_positions(plan, spacing_m=spacing_m, wall_clearance_m=wall_clearance_m)
+    if agents < 1:
+        raise SpawnError(f"need at least one agent, got {agents}")
+    row, col = plan.world_to_cell(candidates)
+    taken = np.zeros(len(candidates), dtype=bool)
+    chosen = []
+    for mask, share in parts:
+        want = int(round(share * agents))
+        pool = np.flatnonzero(mask[row, col] & ~taken)
+        if want > len(pool):
+            raise SpawnError(f"{want} agents do not fit in an area of {plan.name} holding {len(pool)}")
+        pick = rng.choice(pool, size=want, replace=False)
+        taken[pick] = True
+        chosen.append(pick)
+    rest = agents - sum(len(c) for c in chosen)
+    pool = np.flatnonzero(~taken)
+    if rest > len(pool):
+        raise SpawnError(f"{agents} agents do not fit on {plan.name}")
+    chosen.append(rng.choice(pool, size=rest, replace=False))
+    points = candidates[np.concatenate(chosen)]
+    return points + rng.uniform(-0.1, 0.1, size=points.shape)
