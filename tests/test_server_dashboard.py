@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 
+import httpx
 import pytest
 
 from evac.core.cache import cache_dir
@@ -26,6 +27,7 @@ def test_dashboard_draws_every_streaming_client_with_its_route():
     school = bundled_path("school")
     walks = pose_walks(school, count=4, seed=21)
     with BackgroundServer(build_service(ServerConfig(floorplan=school))) as url:
+        assert httpx.post(f"{url}/v1/hazards", json={"exit": "C"}).status_code == 201
         reports = []
         streaming = threading.Thread(target=lambda: reports.append(replay(ReplayConfig(
             server=url, footage=walks, clients=CLIENTS, rate_hz=2, mode="poses", seconds=12.0))))
@@ -37,7 +39,7 @@ def test_dashboard_draws_every_streaming_client_with_its_route():
             streaming.join()
     assert state["clientsDrawn"] == CLIENTS and state["canvasMarkers"] == CLIENTS
     assert state["routesDrawn"] == CLIENTS
-    assert state["exitsDrawn"] == 5 and state["lastError"] is None
+    assert state["exitsDrawn"] == 5 and state["hazardsDrawn"] == 1 and state["lastError"] is None
     assigned = [int(line.split()[-1]) for line in state["exitTable"].splitlines()[1:]]
     assert sum(assigned) == CLIENTS
     assert shot.stat().st_size > 20_000

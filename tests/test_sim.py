@@ -15,7 +15,9 @@ from evac.routing.grid import build_graph
 from evac.sim.crowd import CrowdConfig, CrowdSim
 from evac.sim.experiment import free_walk_s, mean_ci, remaining_curve
 from evac.routing.gait import SlipGait, Weidmann
-from evac.routing.network import build_network, quickest_egress_s
+from evac.routing.bound import exit_flow_bound_s, lower_bound_s
+from evac.routing.gait import MAX_SPECIFIC_FLOW
+from evac.routing.network import build_network
 from evac.sim.spawn import SpawnError, candidate_positions, sample_starts
 from evac.routing.policy import PolicyError, make_policy
 from evac.sim.walls import WallMap
@@ -130,13 +132,23 @@ def test_everyone_evacuates_small_floor(small_plan, strategy):
     assert record.egress_s >= far / CrowdConfig().max_speed_mps  # nobody outruns the gait bound
 
 
-def test_quickest_flow_bound_on_one_door():
+def test_exit_flow_bound_known_values():
+    width = np.array([1.0 / MAX_SPECIFIC_FLOW])  # one person per second
+    assert exit_flow_bound_s(np.zeros((1, 10)), width) == 9.0  # the 10th passes in the 10th second
+    assert exit_flow_bound_s(np.full((1, 10), 5.5), width) == 14.0
+    assert exit_flow_bound_s(np.array([[0.0, 0.0, 30.0]]), width) == 30.0  # the far walker ends it
+    two = np.array([[0.0] * 6, [0.0] * 6])
+    assert exit_flow_bound_s(two, np.repeat(width, 2)) == 2.0  # split over two exits
+
+
+def test_lower_bound_on_one_door_is_not_beaten(small_plan):
     plan = door_plan(1.0)
-    net = build_network(plan)
+    graph = build_graph(plan)
     room = candidate_positions(plan)
     xy = room[room[:, 0] < 9.0][:60]
-    bound = quickest_egress_s(net, xy)
-    assert 60 / 1.3 <= bound <= 60 / 1.3 + 20  # the 1 m door passes 1.3 persons/s, plus walking
+    bound = lower_bound_s(graph, build_network(plan), xy)
+    assert 60 / MAX_SPECIFIC_FLOW - 1 <= bound <= 60 / MAX_SPECIFIC_FLOW + 20  # door capacity, plus walking
+    assert CrowdSim(graph).run(xy, make_policy("nearest", graph)).egress_s >= bound
 
 
 def test_spawn_without_replacement_and_spacing(small_plan):

@@ -75,3 +75,8 @@ MAX_WALK_SPEED_MPS = SlipGait().max_speed_mps
 SPECIFIC_FLOW = 1.3
 """Capacity of a unit width of door or corridor, persons per metre per second: the upper end of the
 1.2-1.3 range above (Weidmann's peak is 1.22), so the network bound does not undercut a faster door."""
+MAX_SPECIFIC_FLOW = 1.7
+"""The highest flow per metre of opening either engine reaches, persons per metre per second, rounded up:
+the own simulator passes 1.64 through a 1 m opening (1.50 through 2 m, 1.27 through 4 m; the door-flow
+measurement of docs/results/simulation.md), JuPedSim 1.2-1.5 at busy 2 m exits. The lower bound
+(:mod:`evac.routing.bound`) uses it so that neither engine can beat the bound."""

@@ -5,9 +5,7 @@ nearest wall), so region borders fall on the necks: doors and corridor
 narrowings. The width of a border gives its capacity, ``specific_flow`` persons
 per metre per second; walking between region centres takes ``distance / speed``.
 
-On this network, :func:`quickest_egress_s` computes the quickest-flow
-(earliest-arrival flow) evacuation time by time-expanded max-flow with a binary
-search over the horizon, and :func:`ccrp_exits` routes everyone by capacity
+On this network :func:`ccrp_exits` routes everyone by capacity
 reservation over time (CCRP) — the core of the ``reserve`` policy. Hazards close
 links: a closed exit leaves the network, and no link leads into a region that is
 mostly a closed area (people inside can still leave it).
@@ -20,7 +18,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 from scipy import ndimage, sparse
-from scipy.sparse.csgraph import dijkstra, maximum_flow
+from scipy.sparse.csgraph import dijkstra
 from skimage.feature import peak_local_max
 from skimage.segmentation import watershed
 
@@ -405,57 +403,3 @@ def _within_predicted_egress(net: FloorNetwork, flows: list[Flow], exit_cost: np
     longest_m = exit_cost.min(axis=0).max() + max(queueing_s, 0.0) * MAX_WALK_SPEED_MPS
     too_far = exit_cost[exits, np.arange(len(exits))] > longest_m + 1e-9
     return np.where(too_far, exit_cost.argmin(axis=0), exits)
-
-
-def _time_expanded_max_flow(net: FloorNetwork, supply: np.ndarray, horizon: int, scale: float,
-                            closed: Closed | None) -> int:
-    """Max flow (scaled persons) out of the building within ``horizon`` steps."""
-    K, T = net.regions, horizon + 1
-    source, sink = K * T, K * T + 1
-    big = int(scale * supply.sum()) + 1
-    node = lambda region, t: region * T + t  # noqa: E731
-    rows, cols, caps = [], [], []
-    starts = np.flatnonzero(supply > 0)
-    rows.append(np.full(len(starts), source)); cols.append(node(starts, 0))
-    caps.append(np.round(supply[starts] * scale).astype(np.int64))
-    t = np.arange(T - 1)
-    regions = np.arange(K)
-    rows.append(node(regions[:, None], t).ravel()); cols.append(node(regions[:, None], t + 1).ravel())
-    caps.append(np.full(K * (T - 1), big, dtype=np.int64))
-    for a, b, cap, tau in zip(net.src, net.dst, net.capacity, net.steps):
-        if closed is not None and closed.regions[b]:
-            continue
-        t = np.arange(0, T - tau)
-        rows.append(node(a, t)); cols.append(node(b, t + tau))
-        caps.append(np.full(len(t), int(cap * scale), dtype=np.int64))
-    for index, (region, cap, tau) in enumerate(zip(net.exit_region, net.exit_capacity, net.exit_steps)):
-        if closed is not None and closed.exits[index]:
-            continue
-        t = np.arange(0, T - tau)
-        rows.append(node(region, t)); cols.append(np.full(len(t), sink))
-        caps.append(np.full(len(t), int(cap * scale), dtype=np.int64))
-    rows, cols, caps = np.concatenate(rows), np.concatenate(cols), np.concatenate(caps)
-    graph = sparse.coo_matrix((caps, (rows, cols)), shape=(K * T + 2, K * T + 2)).tocsr()
-    graph.sum_duplicates()
-    return int(maximum_flow(graph.astype(np.int64), source, sink).flow_value)
-
-
-def quickest_egress_s(net: FloorNetwork, xy: np.ndarray, *, scale: float = 100.0,
-                      closed: Closed | None = None) -> float:
-    """Quickest-flow egress time of the crowd at ``xy`` on the network (a lower bound for context).
-
-    Binary search for the shortest horizon in which the time-expanded network
-    carries everyone out; people start at their region's centre at t = 0. ``closed``: links that
-    hazards close.
-    """
-    supply = net.supply(xy)
-    need = int(np.round(supply[supply > 0] * scale).sum())
-    upper = int(np.ceil(max(f.arrival_s for f in ccrp(net, supply, closed=closed)) / STEP_S))
-    lower = 0
-    while lower < upper:
-        middle = (lower + upper) // 2
-        if _time_expanded_max_flow(net, supply, middle, scale, closed) >= need:
-            upper = middle
-        else:
-            lower = middle + 1
-    return upper * STEP_S

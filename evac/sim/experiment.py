@@ -19,7 +19,8 @@ from evac.routing.grid import GridGraph
 from evac.sim.crowd import CrowdSim, EgressRecord
 from evac.routing.field import walking_fields
 from evac.routing.hazards import HazardBook
-from evac.routing.network import FloorNetwork, closed_parts, quickest_egress_s
+from evac.routing.bound import lower_bound_s as bound_s
+from evac.routing.network import FloorNetwork, closed_parts
 from evac.routing.policy import make_policy
 from evac.sim.scenario import BUILT_IN, Scenario, ScenarioName
 
@@ -44,7 +45,7 @@ class Experiment:
         scenario: the scenario's name (:mod:`evac.sim.scenario`).
         egress_s: total egress time of each trial.
         exit_times: (trials, agents) each person's exit time.
-        lower_bound_s: quickest-flow egress time of each trial's crowd on the network model.
+        lower_bound_s: each trial's lower bound (:func:`evac.routing.bound.lower_bound_s`).
         free_walk_s: each trial's farthest walk to the nearest exit at the gait bound, alone.
         wall_seconds: computing time of all trials.
     """
@@ -167,14 +168,15 @@ def trial_starts(plan: Floorplan, agents: int, seed: int, trials: int,
 
 
 def lower_bound_s(network: FloorNetwork, graph: GridGraph, starts: np.ndarray, hazards: HazardBook | None) -> float:
-    """The network's quickest-flow egress time of a crowd, without the exits and areas closed from t = 0."""
-    closed = None
-    if hazards is not None:
-        closure = hazards.closure(0.0)
-        blocked = np.zeros(graph.plan.shape, dtype=bool)
-        blocked[graph.cell_rc[:, 0], graph.cell_rc[:, 1]] = closure.blocked
-        closed = closed_parts(network, closure.closed_exits, blocked)
-    return quickest_egress_s(network, starts, closed=closed)
+    """The lower bound (:func:`evac.routing.bound.lower_bound_s`) of a crowd, without the exits and areas
+    closed from t = 0."""
+    if hazards is None:
+        return bound_s(graph, network, starts)
+    closure = hazards.closure(0.0)
+    blocked = np.zeros(graph.plan.shape, dtype=bool)
+    blocked[graph.cell_rc[:, 0], graph.cell_rc[:, 1]] = closure.blocked
+    return bound_s(graph, network, starts, closed_exits=closure.closed_exits,
+                   closed=closed_parts(network, closure.closed_exits, blocked))
 
 
 def run_experiment(graph: GridGraph, network: FloorNetwork, strategy_name: str, *, engine: Engine,

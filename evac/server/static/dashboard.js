@@ -1,5 +1,6 @@
-// Live dashboard: floorplan, density heatmap, clients with heading, their routes, exits with counts.
-// Polls /v1/state (clients, exits) and /v1/density (grid); no build step, plain canvas.
+// Live dashboard: floorplan, density heatmap, clients with heading, their routes, exits with counts, hazards.
+// Polls /v1/state (clients, exits, hazards) and /v1/density (grid); closes and reopens exits and areas through
+// /v1/hazards; no build step, plain canvas.
 "use strict";
 
 const STATE_PERIOD_MS = 500;
@@ -10,8 +11,10 @@ const CLIENT_ROWS = 40;
 const canvas = document.getElementById("canvas");
 const ctx = canvas.getContext("2d");
 const dashboard = window.evacDashboard = {
-  clientsDrawn: 0, routesDrawn: 0, exitsDrawn: 0, densityVersion: -1, updates: 0, lastError: null,
+  clientsDrawn: 0, routesDrawn: 0, exitsDrawn: 0, hazardsDrawn: 0, densityVersion: -1, updates: 0, lastError: null,
 };
+const HAZARD_COLOUR = "rgba(255, 59, 48, 0.45)";
+let drawing = null;       // vertices of the closed area being drawn, world metres (null: not drawing)
 
 let plan = null;          // /v1/floorplan
 let floorImage = null;    // /v1/floorplan.png
@@ -98,6 +101,12 @@ function draw() {
   }
   const assigned = Object.fromEntries((state ? state.exits : []).map(e => [e.name, e.assigned]));
   plan.exits.forEach(exit => drawPolygon(exit.polygon, exitColour(exit.name), "#fff"));
+  const hazards = state ? state.hazards : [];
+  for (const hazard of hazards) {
+    const exit = hazard.exit && plan.exits.find(e => e.name === hazard.exit);
+    drawPolygon(exit ? exit.polygon : hazard.polygon, HAZARD_COLOUR, "#ff3b30");
+  }
+  if (drawing && drawing.length) drawPolygon(drawing, "rgba(255, 59, 48, 0.2)", "#ffcc00");
   let routes = 0, markers = 0;
   const clients = state ? state.clients.filter(c => c.position) : [];
   ctx.lineWidth = 1.5;
@@ -125,6 +134,8 @@ function draw() {
   dashboard.clientsDrawn = markers;
   dashboard.routesDrawn = routes;
   dashboard.exitsDrawn = plan.exits.length;
+  dashboard.hazardsDrawn = hazards.length;
+  canvas.dataset.hazards = hazards.length;
   canvas.dataset.clientMarkers = markers;
   canvas.dataset.routes = routes;
   canvas.dataset.exits = plan.exits.length;
@@ -150,15 +161,63 @@ function renderTables() {
   const summary = document.getElementById("summary");
   summary.replaceChildren(
     row(["clients", state.clients.length]),
+    row(["policy", state.policy]),
+    row(["route changes (median / p95)", `${state.route_changes.median} / ${state.route_changes.p95}`]),
     row(["frames/s", state.frames_per_s.toFixed(1)]),
     row(["localized", (100 * state.localized_fraction).toFixed(1) + " %"]),
     row(["density version", state.density_version]),
     row(["field age", state.field_age_s.toFixed(2) + " s"]));
   document.getElementById("exits").replaceChildren(row(["", "exit", "assigned"], true),
     ...state.exits.map(e => row([swatch(exitColour(e.name)), `${e.name}`, e.assigned])));
+  document.getElementById("hazards").replaceChildren(row(["id", "closed", ""], true),
+    ...state.hazards.map(h => row([h.id, h.exit ? `exit ${h.exit}` : `area (${h.polygon.length} corners)`,
+                                   button("reopen", () => removeHazard(h.id))])));
   const clients = [...state.clients].sort((a, b) => a.last_seen_s - b.last_seen_s).slice(0, CLIENT_ROWS);
   document.getElementById("clients").replaceChildren(row(["", "name", "exit", "seen"], true),
     ...clients.map(c => row([swatch(freshnessColour(c)), c.name, c.exit ?? "–", c.last_seen_s.toFixed(1) + " s"])));
+}
+
+function button(label, onClick) {
+  const b = document.createElement("button");
+  b.textContent = label; b.onclick = onClick;
+  return b;
+}
+
+async function hazardRequest(method, path, body) {
+  const message = document.getElementById("hazard-message");
+  const response = await fetch(path, {method, headers: {"Content-Type": "application/json"},
+                                      body: body ? JSON.stringify(body) : undefined});
+  message.textContent = response.ok ? "" : (await response.json()).detail;
+  await pollState();
+  return response.ok;
+}
+
+function removeHazard(id) { return hazardRequest("DELETE", `/v1/hazards/${id}`); }
+
+function toWorld(event) {
+  const box = canvas.getBoundingClientRect();
+  const scale = plan.size_m[0] / box.width;
+  return [plan.origin[0] + (event.clientX - box.left) * scale,
+          plan.origin[1] + (box.bottom - event.clientY) * scale];
+}
+
+function setDrawing(points) {
+  drawing = points;
+  document.getElementById("finish-area").disabled = !points;
+  document.getElementById("cancel-area").disabled = !points;
+  draw();
+}
+
+function setUpHazardControls() {
+  const select = document.getElementById("hazard-exit");
+  select.replaceChildren(...plan.exits.map(e => Object.assign(document.createElement("option"), {textContent: e.name})));
+  document.getElementById("close-exit").onclick = () => hazardRequest("POST", "/v1/hazards", {exit: select.value});
+  document.getElementById("draw-area").onclick = () => setDrawing([]);
+  document.getElementById("cancel-area").onclick = () => setDrawing(null);
+  document.getElementById("finish-area").onclick = async () => {
+    if (await hazardRequest("POST", "/v1/hazards", {polygon: drawing})) setDrawing(null);
+  };
+  canvas.addEventListener("click", event => { if (drawing) setDrawing([...drawing, toWorld(event)]); });
 }
 
 async function pollState() {
@@ -183,6 +242,7 @@ async function pollDensity() {
 
 async function main() {
   await loadPlan();
+  setUpHazardControls();
   await Promise.all([pollDensity(), pollState()]);
   setInterval(pollState, STATE_PERIOD_MS);
   setInterval(pollDensity, DENSITY_PERIOD_MS);

@@ -1,0 +1,141 @@
+"""A true lower bound on egress time: earliest-arrival flow over time through the exits, and the
+capacity of the floor's doors and corridors.
+
+Each person walks from their own start to every exit at the maximum free speed along the
+geodesic (the 8-connected grid distance divided by its worst-case excess over the straight
+line, less one cell), and every exit passes at most ``specific_flow * width`` people per
+second, with ``specific_flow`` the highest that either simulation engine reaches. Inner doors and
+corridors are left unconstrained and everyone may pick any exit, so no strategy in either engine
+can beat the bound: it is the earliest time at which a time-expanded flow (people -> exit at their
+arrival step -> later steps -> out, one step per second) carries everyone out, found by binary search.
+Inner doors and corridors enter separately (:func:`cut_bound_s`: their capacity alone, walking taking
+no time); :func:`lower_bound_s` is the larger of the two.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.csgraph import maximum_flow
+
+from evac.routing.field import walking_fields
+from evac.routing.gait import MAX_SPECIFIC_FLOW, MAX_WALK_SPEED_MPS, SPECIFIC_FLOW
+from evac.routing.grid import GridGraph
+from evac.routing.network import Closed, FloorNetwork
+
+OCTILE_EXCESS = 1.0824
+"""Most by which an 8-connected grid path exceeds the straight line (1 / cos(22.5 deg))."""
+STEP_S = 1.0
+"""Time step of the time-expanded flow, seconds."""
+SCALE = 100
+"""Flow units per person (capacities are rounded up to whole units)."""
+
+
+def arrival_s(graph: GridGraph, starts: np.ndarray, *, speed_mps: float = MAX_WALK_SPEED_MPS,
+              closed: np.ndarray | None = None) -> np.ndarray:
+    """(E, N) earliest time each person can reach each exit (inf for closed exits)."""
+    cost = walking_fields(graph).cost[:, graph.node_at(starts)]
+    seconds = np.maximum(cost / OCTILE_EXCESS - graph.plan.resolution, 0.0) / speed_mps
+    if closed is not None:
+        seconds[np.asarray(closed, dtype=bool)] = np.inf
+    return seconds
+
+
+def exit_widths_m(graph: GridGraph) -> np.ndarray:
+    """(E,) width of each exit: the longer side of its bounding box."""
+    widths = []
+    for region in graph.plan.exits:
+        xmin, ymin, xmax, ymax = region.bounds
+        widths.append(max(xmax - xmin, ymax - ymin))
+    return np.array(widths)
+
+
+def _carries_everyone(slot: np.ndarray, capacity: np.ndarray, slots: int) -> bool:
+    """Whether people arriving at exit e in step ``slot[e, p]`` can all pass within ``slots`` steps."""
+    exits, people = slot.shape
+    source, sink = 0, 1
+    person = 2 + np.arange(people)
+    exit_step = lambda e, k: 2 + people + e * slots + k  # noqa: E731
+    rows, cols, caps = [np.full(people, source)], [person], [np.full(people, SCALE)]
+    for e in range(exits):
+        reach = np.flatnonzero(slot[e] < slots)
+        rows.append(person[reach]); cols.append(exit_step(e, slot[e, reach])); caps.append(np.full(len(reach), SCALE))
+        k = np.arange(slots)
+        rows.append(exit_step(e, k[:-1])); cols.append(exit_step(e, k[1:])); caps.append(np.full(slots - 1, SCALE * people))
+        rows.append(exit_step(e, k)); cols.append(np.full(slots, sink)); caps.append(np.full(slots, capacity[e]))
+    size = 2 + people + exits * slots
+    graph = sparse.coo_matrix((np.concatenate(caps).astype(np.int32),
+                               (np.concatenate(rows), np.concatenate(cols))), shape=(size, size)).tocsr()
+    graph.sum_duplicates()
+    return maximum_flow(graph, source, sink).flow_value >= SCALE * people
+
+
+def exit_flow_bound_s(arrival: np.ndarray, widths_m: np.ndarray, *,
+                      specific_flow: float = MAX_SPECIFIC_FLOW) -> float:
+    """The earliest-arrival flow bound for people arriving at exits at ``arrival`` (E, N) seconds.
+
+    A schedule that gets everyone out by time T passes everyone in steps ``<= floor(T)``, so with
+    ``M`` the fewest steps that carry everyone, ``T >= M - 1``; no one is out before their own walk.
+    """
+    walk = float(np.min(arrival, axis=0).max())
+    slot = np.where(np.isfinite(arrival), np.floor(np.minimum(arrival, 1e7) / STEP_S), np.iinfo(np.int32).max)
+    slot = slot.astype(np.int64)
+    capacity = np.ceil(specific_flow * np.asarray(widths_m) * STEP_S * SCALE).astype(np.int64)
+    open_exits = np.isfinite(arrival).any(axis=1)
+    total = arrival.shape[1] * SCALE
+    lower = int(np.floor(walk / STEP_S)) + 1
+    upper = max(lower, int(np.ceil((walk + total / capacity[open_exits].sum()) / STEP_S)) + 2)
+    while not _carries_everyone(slot, capacity, upper):
+        upper *= 2
+    while lower < upper:
+        middle = (lower + upper) // 2
+        if _carries_everyone(slot, capacity, middle):
+            upper = middle
+        else:
+            lower = middle + 1
+    return max((upper - 1) * STEP_S, walk)
+
+
+def cut_bound_s(net: FloorNetwork, xy: np.ndarray, *, specific_flow: float = MAX_SPECIFIC_FLOW,
+                closed: Closed | None = None) -> float:
+    """The capacity bound of the floor's doors and corridors: the least T for which, with walking taking
+    no time at all, every opening passing ``specific_flow * width * T`` people carries the crowd at ``xy``
+    out (T >= people behind any cut / the cut's capacity), by binary search on static max flows."""
+    supply = np.round(net.supply(xy) * SCALE).astype(np.int64)
+    sink, source = net.regions, net.regions + 1
+    per_second = specific_flow / SPECIFIC_FLOW  # the network's capacities are at SPECIFIC_FLOW per step
+    open_link = np.ones(len(net.src), dtype=bool) if closed is None else ~closed.regions[net.dst]
+    open_exit = np.ones(len(net.exit_region), dtype=bool) if closed is None else ~closed.exits
+
+    def carries(seconds: float) -> bool:
+        rows = np.concatenate([np.full(net.regions, source), net.src[open_link], net.exit_region[open_exit]])
+        cols = np.concatenate([np.arange(net.regions), net.dst[open_link], np.full(open_exit.sum(), sink)])
+        link = np.ceil(np.concatenate([net.capacity[open_link], net.exit_capacity[open_exit]]) / STEP_S
+                       * per_second * seconds * SCALE)
+        caps = np.concatenate([supply, link]).astype(np.int64)
+        graph = sparse.coo_matrix((caps, (rows, cols)), shape=(net.regions + 2, net.regions + 2)).tocsr()
+        graph.sum_duplicates()
+        return maximum_flow(graph.astype(np.int64), source, sink).flow_value >= supply.sum()
+
+    lower, upper = 0.0, 1.0
+    while not carries(upper):
+        upper *= 2
+    while upper - lower > 0.1:
+        middle = (lower + upper) / 2
+        lower, upper = (lower, middle) if carries(middle) else (middle, upper)
+    return lower
+
+
+def lower_bound_s(graph: GridGraph, net: FloorNetwork, starts: np.ndarray, *, closed_exits: np.ndarray | None = None,
+                  closed: Closed | None = None) -> float:
+    """The larger of :func:`exit_flow_bound_s` (walks from each start, exit capacities) and
+    :func:`cut_bound_s` (door and corridor capacities): egress time no strategy in either engine beats.
+
+    Arguments:
+        graph, net: the floor's grid graph and network.
+        starts: (N, 2) start positions.
+        closed_exits: (E,) exits closed from t = 0, or None.
+        closed: the network's share of the hazards in force from t = 0, or None.
+    """
+    arrival = arrival_s(graph, starts, closed=closed_exits)
+    return max(exit_flow_bound_s(arrival, exit_widths_m(graph)), cut_bound_s(net, starts, closed=closed))
