@@ -52,6 +52,10 @@ def register(subparsers) -> None:
     parser.add_argument("--trials", type=int, default=20, help="trials per point")
     parser.add_argument("--seed", type=int, default=0, help="base seed; trial k uses seed + k")
     parser.add_argument("--engine", default="own", metavar="own|jupedsim", help="simulator (comma list with --sweep)")
+    parser.add_argument("--server", metavar="URL",
+                        help="closed loop: every simulated person is a WebSocket pose client of the evac server at "
+                        "URL and walks to the exit it sends, in real time (own engine, one trial of the crowd of "
+                        "--seed); compared with the in-process run of --strategy on the same crowd")
     parser.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder")
     add_json_switch(parser, help="print the result as JSON on stdout")
     add_quiet_argument(parser)
@@ -117,6 +121,8 @@ def simulate(args: argparse.Namespace) -> int:
     for name in strategies:
         resolve(name)
     network = build_network(plan)
+    if args.server is not None:
+        return _closed_loop(graph, network, strategies[0], engines[0], args)
     if not sweep:
         agents = args.agents if args.agents is not None else agents_for_density(plan, args.density or 0.04)
         bounds = _bounds(graph, network, agents, args)
@@ -131,6 +137,39 @@ def simulate(args: argparse.Namespace) -> int:
                      f"{point['ratio_to_free_walk']} x the free walk; files in {args.out}")
         return 0
     _run_sweep(plan, graph, network, strategies, engines, _densities(args.sweep), args)
+    return 0
+
+
+def _closed_loop(graph, network, strategy: str, engine: Engine, args: argparse.Namespace) -> int:
+    """``--server``: one crowd through the server and in-process; DIR/closed_loop.json."""
+    from evac.routing.policy import make_policy
+    from evac.sim.crowd import CrowdSim
+    from evac.sim.served import run_served, server_policy
+
+    if args.sweep is not None or engine is not Engine.OWN or args.trials != 1:
+        raise SimulateError("--server runs one trial (--trials 1) of one point in the own engine, without --sweep")
+    served = server_policy(args.server)
+    if resolve(served) is not resolve(strategy):
+        raise SimulateError(f"the server at {args.server} serves {served!r}, not {strategy!r}: "
+                            f"start it with --policy {strategy} or pass --strategy {served}")
+    agents = args.agents if args.agents is not None else agents_for_density(graph.plan, args.density or 0.04)
+    starts = trial_starts(graph.plan, agents, args.seed, 1, args.scenario)[0]
+    sim = CrowdSim(graph)
+    looped, changes = run_served(sim, starts, make_policy(strategy, graph, network=network), url=args.server)
+    alone = sim.run(starts, make_policy(strategy, graph, network=network))
+    result = {"floorplan": str(graph.plan.source or graph.plan.name), "strategy": strategy, "agents": agents,
+              "seed": args.seed, "served_egress_s": round(looped.egress_s, 2),
+              "in_process_egress_s": round(alone.egress_s, 2),
+              "difference_pct": round(100 * (looped.egress_s - alone.egress_s) / alone.egress_s, 2),
+              "not_evacuated": int(np.isinf(looped.exit_time_s).sum()),
+              "route_changes": {"median": float(np.median(changes)), "p95": float(np.percentile(changes, 95)),
+                                "max": int(changes.max()), "total": int(changes.sum())}}
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "closed_loop.json").write_text(json.dumps(result, indent=2) + "\n")
+    print_result(result, as_json=args.json,
+                 text=f"served {result['served_egress_s']} s, in-process {result['in_process_egress_s']} s "
+                 f"({result['difference_pct']:+} %), route changes per person median {result['route_changes']['median']}"
+                 f" p95 {result['route_changes']['p95']}; {args.out / 'closed_loop.json'}")
     return 0
 
 

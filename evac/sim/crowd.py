@@ -255,16 +255,29 @@ class CrowdSim:
         Returns:
             The evacuation record.
         """
+        return self.evacuate(starts, Adviser(policy, len(starts), hazards=hazards), observer=observer)
+
+    def evacuate(self, starts: np.ndarray, adviser, *, observer=None, pace=None) -> EgressRecord:
+        """Evacuate everyone from ``starts`` with exits from ``adviser`` (an :class:`~evac.sim.advising.Adviser`
+        or an object with its ``start``/``update``/``exits``/``fields``/``closed_exits``/``switches``).
+
+        Arguments:
+            starts: start positions on free floor.
+            adviser: where everyone is sent.
+            observer: optional callable ``(t, xy, active)`` called every tick.
+            pace: optional callable ``(t)`` called before each tick (the closed loop waits for real time).
+        """
         cfg = self.config
         xy = np.array(starts, dtype=float)
         n = len(xy)
         exit_time = np.full(n, np.inf)
         exit_used = np.full(n, -1)
         active = np.ones(n, dtype=bool)
-        adviser = Adviser(policy, n, hazards=hazards)
         exits = adviser.start(xy)
         t = 0.0
         while active.any() and t < cfg.max_time_s:
+            if pace is not None:
+                pace(t)
             idx = np.flatnonzero(active)
             adviser.update(t, idx, xy[idx])
             xy[idx] = self.step(xy[idx], exits[idx], adviser.fields)

@@ -1,0 +1,176 @@
+"""Served advice in the loop: a simulated crowd whose every person is a WebSocket pose client of a server.
+
+The crowd walks in our simulator in real time (one tick of simulated time per tick of wall time, or
+as fast as the machine allows); every person reports their position over ``/v1/stream`` every
+:data:`REPORT_EVERY_S` and walks to the exit of the route the server last sent them, along the
+walking-distance field of that exit (the field the server's ``nearest`` and ``best`` routes are read
+from). The WebSocket protocol is spoken here directly (docs/protocol.md): binary msgpack ``pose``
+messages, one ``reply`` each.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import threading
+import time
+
+import httpx
+import msgpack
+import numpy as np
+from websockets.asyncio.client import connect
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+
+from evac.core.errors import EvacError
+from evac.routing.grid import GridGraph
+from evac.routing.policy import Policy
+from evac.sim.crowd import CrowdSim, EgressRecord
+
+REPORT_EVERY_S = 0.5
+"""How often each simulated person reports their position, seconds of wall time."""
+ORIENTATION = [0.5, -0.5, 0.5, -0.5]
+"""The camera orientation sent with every pose (looking along +x; only the position matters here)."""
+CAMERA_HEIGHT_M = 1.6
+"""Height of the reported camera above the floor."""
+
+
+class ServedError(EvacError):
+    """The server cannot be reached or refuses the simulated clients."""
+
+
+class ServedAdviser:
+    """Exits as a server sends them to the crowd's pose clients (the interface of :class:`sim.advising.Adviser`).
+
+    Arguments:
+        policy: a policy on the floor's graph; only its walking-distance fields are used.
+        people: crowd size.
+    """
+
+    def __init__(self, policy: Policy, people: int) -> None:
+        self.fields = policy.distance(None)
+        self.exits = np.full(people, -1)
+        self.changes = np.zeros(people, dtype=int)
+        self.names = policy.graph.plan.exit_names()
+        self.graph: GridGraph = policy.graph
+        self.xy = np.zeros((people, 2))
+        self.active = np.ones(people, dtype=bool)
+        self.served_once = np.zeros(people, dtype=bool)
+
+    @property
+    def switches(self) -> int:
+        """Exit changes the server made after each person's first route."""
+        return int(self.changes.sum())
+
+    def start(self, xy: np.ndarray) -> np.ndarray:
+        """Everyone's exit at the start: the served one, the nearest for whoever has no reply yet."""
+        self.xy[:] = xy
+        unserved = ~self.served_once
+        self.exits[unserved] = self.fields.best_exit(self.graph.node_at(xy))[unserved]
+        return self.exits
+
+    def update(self, time_s: float, people: np.ndarray, xy: np.ndarray) -> None:
+        """Record where the people still inside are (the clients report it)."""
+        self.active[:] = False
+        self.active[people] = True
+        self.xy[people] = xy
+
+    def closed_exits(self, time_s: float) -> np.ndarray:
+        """No exit is physically closed in the closed loop (hazards are the server's)."""
+        return np.zeros(len(self.names), dtype=bool)
+
+    def served(self, person: int, exit_name: str) -> None:
+        """A reply's route for ``person``."""
+        exit_index = self.names.index(exit_name)
+        if self.exits[person] != exit_index:
+            self.changes[person] += int(self.served_once[person])
+            self.exits[person] = exit_index
+        self.served_once[person] = True
+
+
+async def _client(url: str, token: str, person: int, adviser: ServedAdviser, done: threading.Event,
+                  errors: list[str]) -> None:
+    """One person's WebSocket: report the position every REPORT_EVERY_S until out, apply each reply's exit."""
+    ws_url = url.replace("http", "ws", 1) + "/v1/stream"
+    try:
+        async with connect(ws_url, additional_headers={"Authorization": f"Bearer {token}"}, compression=None) as ws:
+            seq = 0
+            while not done.is_set() and adviser.active[person]:
+                x, y = adviser.xy[person]
+                await ws.send(msgpack.packb({"type": "pose", "seq": seq, "timestamp": time.monotonic(),
+                                             "position": [float(x), float(y), CAMERA_HEIGHT_M],
+                                             "orientation": ORIENTATION, "frame": "floorplan"}, use_bin_type=True))
+                answer = msgpack.unpackb(await ws.recv(), raw=False)
+                if answer.get("type") == "reply" and answer.get("route"):
+                    adviser.served(person, answer["route"]["exit"])
+                elif answer.get("type") == "error":
+                    errors.append(f"{answer.get('status')}: {answer.get('detail')}")
+                seq += 1
+                await asyncio.sleep(REPORT_EVERY_S)
+    except (OSError, ConnectionClosed, InvalidStatus) as err:
+        errors.append(f"connection: {type(err).__name__}: {err}")
+
+
+async def _register(url: str, people: int) -> list[str]:
+    """A token for every person."""
+    async with httpx.AsyncClient(base_url=url, timeout=30.0) as http:
+        tokens = []
+        for person in range(people):
+            try:
+                response = await http.post("/v1/clients", json={"name": f"sim {person}"})
+            except httpx.HTTPError as err:
+                raise ServedError(f"cannot reach the server at {url}: {err}") from None
+            if response.status_code != 200:
+                raise ServedError(f"registration refused: HTTP {response.status_code} {response.text[:200]}")
+            tokens.append(response.json()["token"])
+        return tokens
+
+
+def server_policy(url: str) -> str:
+    """The policy the server at ``url`` serves (``GET /v1/state``)."""
+    try:
+        return httpx.get(f"{url}/v1/state", timeout=10.0).json()["policy"]
+    except (httpx.HTTPError, ValueError, KeyError) as err:
+        raise ServedError(f"cannot read the policy of the server at {url}: {err}") from None
+
+
+def run_served(sim: CrowdSim, starts: np.ndarray, policy: Policy, *, url: str) -> tuple[EgressRecord, np.ndarray]:
+    """Evacuate the crowd at ``starts`` in real time, every person routed by the server at ``url``.
+
+    Returns:
+        The evacuation record and each person's route changes.
+    Raises:
+        ServedError: the server cannot be reached, refuses the clients, or a client's stream fails.
+    """
+    url = url.rstrip("/")
+    adviser = ServedAdviser(policy, len(starts))
+    adviser.start(np.asarray(starts, dtype=float))
+    tokens = asyncio.run(_register(url, len(starts)))
+    done, errors = threading.Event(), []
+    clients = threading.Thread(target=lambda: asyncio.run(_all_clients(url, tokens, adviser, done, errors)),
+                               daemon=True)
+    clients.start()
+    deadline = time.monotonic() + 30.0
+    while not adviser.served_once.all() and time.monotonic() < deadline and not errors:
+        time.sleep(0.05)  # everyone has a first route before anyone walks
+    if errors or not adviser.served_once.all():
+        done.set()
+        raise ServedError(f"the server did not route every simulated person: {(errors or ['timeout'])[0]}")
+    began = time.monotonic()
+
+    def pace(t: float) -> None:
+        time.sleep(max(0.0, began + t - time.monotonic()))
+
+    try:
+        record = sim.evacuate(starts, adviser, pace=pace)
+    finally:
+        done.set()
+        clients.join(timeout=10.0)
+    if errors:
+        raise ServedError(f"a simulated client failed: {errors[0]}")
+    return record, adviser.changes.copy()
+
+
+async def _all_clients(url: str, tokens: list[str], adviser: ServedAdviser, done: threading.Event,
+                       errors: list[str]) -> None:
+    """Every person's client, concurrently."""
+    await asyncio.gather(*(_client(url, token, person, adviser, done, errors) for person, token in enumerate(tokens)))

@@ -1,0 +1,28 @@
+"""The closed loop: a simulated crowd as WebSocket pose clients of a real server over loopback."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from evac.cli import main
+from evac.server.config import ServerConfig
+from evac.server.launch import BackgroundServer, build_service
+
+
+@pytest.mark.slow
+def test_a_small_crowd_walks_the_served_routes_and_gets_out(small_yaml, tmp_path, capsys):
+    with BackgroundServer(build_service(ServerConfig(floorplan=small_yaml))) as url:
+        assert main(["simulate", "--floorplan", str(small_yaml), "--server", url, "--strategy", "best",
+                     "--trials", "1", "--agents", "20", "--out", str(tmp_path), "--json"]) == 0
+        assert main(["simulate", "--floorplan", str(small_yaml), "--server", url, "--strategy", "paper",
+                     "--trials", "1", "--agents", "20", "--out", str(tmp_path)]) == 2
+    assert "serves 'reserve', not 'paper'" in capsys.readouterr().err
+    result = json.loads((tmp_path / "closed_loop.json").read_text())
+    assert result["not_evacuated"] == 0 and result["agents"] == 20
+    assert result["route_changes"]["median"] == 0 and result["route_changes"]["p95"] <= 2
+    assert abs(result["difference_pct"]) <= 25  # a few people: real-time pacing and round trips dominate
+    assert np.isfinite(result["served_egress_s"])
+
