@@ -35,6 +35,7 @@ class Adviser:
         self.fields: ExitFields = policy.distance(None)
         self._known = np.zeros((people, len(policy.graph.plan.exits)), dtype=bool)
         self._closure: Closure | None = None
+        self._planned_with: tuple[str, ...] = ()
         self._next_replan = policy.replan_every_s or np.inf
 
     def closure(self, time_s: float) -> Closure | None:
@@ -58,9 +59,8 @@ class Adviser:
 
     def update(self, time_s: float, people: np.ndarray, xy: np.ndarray) -> None:
         """Re-plan ``people`` (indices, at ``xy``) if due, and let uninformed people see closed exits."""
-        known_before = None if self._closure is None else self._closure.key
         closure = self.closure(time_s)
-        onset = closure is not None and closure.key != known_before and self.policy.informed
+        onset = closure is not None and closure.key != self._planned_with and self.policy.informed
         if onset or time_s >= self._next_replan:
             self._plan(people, xy, time_s)
             while self._next_replan <= time_s:
@@ -71,6 +71,7 @@ class Adviser:
     def _plan(self, people: np.ndarray, xy: np.ndarray, time_s: float, *, first: bool = False) -> None:
         """Ask the policy for ``people``'s exits."""
         closure = self.closure(time_s) if self.policy.informed else None
+        self._planned_with = () if closure is None else closure.key
         advice = self.policy.plan(LiveState(xy=xy, current=None if first else self.exits[people],
                                             closure=closure, time_s=time_s))
         if not first:

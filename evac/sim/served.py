@@ -125,6 +125,18 @@ async def _register(url: str, people: int) -> list[str]:
         return tokens
 
 
+def server_replans(url: str) -> int:
+    """How many re-plans the server at ``url`` has made (``evac_replans_total`` of ``GET /metrics``)."""
+    try:
+        text = httpx.get(f"{url}/metrics", timeout=10.0).text
+    except httpx.HTTPError as err:
+        raise ServedError(f"cannot read the metrics of the server at {url}: {err}") from None
+    for line in text.splitlines():
+        if line.startswith("evac_replans_total "):
+            return int(float(line.split()[1]))
+    raise ServedError(f"the server at {url} reports no evac_replans_total")
+
+
 def server_policy(url: str) -> str:
     """The policy the server at ``url`` serves (``GET /v1/state``)."""
     try:
@@ -155,6 +167,11 @@ def run_served(sim: CrowdSim, starts: np.ndarray, policy: Policy, *, url: str) -
     if errors or not adviser.served_once.all():
         done.set()
         raise ServedError(f"the server did not route every simulated person: {(errors or ['timeout'])[0]}")
+    seen = server_replans(url)
+    while server_replans(url) < seen + 2 and time.monotonic() < deadline + 60.0:
+        time.sleep(0.1)  # a re-plan that saw the whole crowd, as the in-process run plans at t = 0
+    time.sleep(2 * REPORT_EVERY_S)  # and a reply carrying it to everyone
+    adviser.changes[:] = 0  # the evacuation starts now: changes count from here
     began = time.monotonic()
 
     def pace(t: float) -> None:
