@@ -32,6 +32,8 @@ ORIENTATION = [0.5, -0.5, 0.5, -0.5]
 """The camera orientation sent with every pose (looking along +x; only the position matters here)."""
 CAMERA_HEIGHT_M = 1.6
 """Height of the reported camera above the floor."""
+REGISTRATION_CONNECTIONS = 8
+"""HTTP connections the crowd registers over."""
 
 
 class ServedError(EvacError):
@@ -87,10 +89,16 @@ class ServedAdviser:
         self.served_once[person] = True
 
 
-async def _client(url: str, token: str, person: int, adviser: ServedAdviser, done: threading.Event,
+async def _client(url: str, http: httpx.AsyncClient, person: int, adviser: ServedAdviser, done: threading.Event,
                   errors: list[str]) -> None:
-    """One person's WebSocket: report the position every REPORT_EVERY_S until out, apply each reply's exit."""
+    """One person's WebSocket: register, report the position every REPORT_EVERY_S until out, apply each
+    reply's exit (registering just before connecting, so nobody expires while the others register)."""
     ws_url = url.replace("http", "ws", 1) + "/v1/stream"
+    try:
+        token = await _register(http, person)
+    except ServedError as err:
+        errors.append(str(err))
+        return
     try:
         async with connect(ws_url, additional_headers={"Authorization": f"Bearer {token}"}, compression=None) as ws:
             seq = 0
@@ -110,19 +118,15 @@ async def _client(url: str, token: str, person: int, adviser: ServedAdviser, don
         errors.append(f"connection: {type(err).__name__}: {err}")
 
 
-async def _register(url: str, people: int) -> list[str]:
-    """A token for every person."""
-    async with httpx.AsyncClient(base_url=url, timeout=30.0) as http:
-        tokens = []
-        for person in range(people):
-            try:
-                response = await http.post("/v1/clients", json={"name": f"sim {person}"})
-            except httpx.HTTPError as err:
-                raise ServedError(f"cannot reach the server at {url}: {err}") from None
-            if response.status_code != 200:
-                raise ServedError(f"registration refused: HTTP {response.status_code} {response.text[:200]}")
-            tokens.append(response.json()["token"])
-        return tokens
+async def _register(http: httpx.AsyncClient, person: int) -> str:
+    """A token for one person."""
+    try:
+        response = await http.post("/v1/clients", json={"name": f"sim {person}"})
+    except httpx.HTTPError as err:
+        raise ServedError(f"cannot reach the server at {http.base_url}: {err}") from None
+    if response.status_code != 200:
+        raise ServedError(f"registration refused: HTTP {response.status_code} {response.text[:200]}")
+    return response.json()["token"]
 
 
 def server_replans(url: str) -> int:
@@ -156,12 +160,11 @@ def run_served(sim: CrowdSim, starts: np.ndarray, policy: Policy, *, url: str) -
     url = url.rstrip("/")
     adviser = ServedAdviser(policy, len(starts))
     adviser.start(np.asarray(starts, dtype=float))
-    tokens = asyncio.run(_register(url, len(starts)))
     done, errors = threading.Event(), []
-    clients = threading.Thread(target=lambda: asyncio.run(_all_clients(url, tokens, adviser, done, errors)),
+    clients = threading.Thread(target=lambda: asyncio.run(_all_clients(url, len(starts), adviser, done, errors)),
                                daemon=True)
     clients.start()
-    deadline = time.monotonic() + 30.0
+    deadline = time.monotonic() + 60.0
     while not adviser.served_once.all() and time.monotonic() < deadline and not errors:
         time.sleep(0.05)  # everyone has a first route before anyone walks
     if errors or not adviser.served_once.all():
@@ -187,7 +190,9 @@ def run_served(sim: CrowdSim, starts: np.ndarray, policy: Policy, *, url: str) -
     return record, adviser.changes.copy()
 
 
-async def _all_clients(url: str, tokens: list[str], adviser: ServedAdviser, done: threading.Event,
+async def _all_clients(url: str, people: int, adviser: ServedAdviser, done: threading.Event,
                        errors: list[str]) -> None:
-    """Every person's client, concurrently."""
-    await asyncio.gather(*(_client(url, token, person, adviser, done, errors) for person, token in enumerate(tokens)))
+    """Every person's client, concurrently (registrations over a few shared HTTP connections)."""
+    limits = httpx.Limits(max_connections=REGISTRATION_CONNECTIONS)
+    async with httpx.AsyncClient(base_url=url, timeout=30.0, limits=limits) as http:
+        await asyncio.gather(*(_client(url, http, person, adviser, done, errors) for person in range(people)))
