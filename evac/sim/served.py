@@ -164,7 +164,7 @@ def run_served(sim: CrowdSim, starts: np.ndarray, policy: Policy, *, url: str) -
     clients = threading.Thread(target=lambda: asyncio.run(_all_clients(url, len(starts), adviser, done, errors)),
                                daemon=True)
     clients.start()
-    deadline = time.monotonic() + 60.0
+    deadline = time.monotonic() + 120.0
     while not adviser.served_once.all() and time.monotonic() < deadline and not errors:
         time.sleep(0.05)  # everyone has a first route before anyone walks
     if errors or not adviser.served_once.all():
