@@ -17,9 +17,10 @@ from evac.core.errors import EvacError
 from evac.density.kernel import GAMMA
 from evac.floorplan.io import load
 from evac.routing.bench import Clock, markdown_table, run_benchmark
-from evac.routing.grid import BETA, build_graph
+from evac.routing.grid import BETA
 from evac.routing.planners import Algorithm, Planner
 from evac.routing.plot import plot_benchmark
+from evac.routing.resolution import people_grid
 from evac.routing.route import route_crowd
 
 
@@ -78,8 +79,9 @@ def run_route(args: argparse.Namespace) -> int:
         raise RouteArgumentError("say where the routes go: --out ROUTES.json, --json (stdout), or both")
     plan = load(args.floorplan)
     xy = read_agents(args.agents)
-    crowd = route_crowd(Planner(build_graph(plan)), xy, algorithm=args.algorithm, beta=args.beta,
-                        gamma=args.gamma, use_density=not args.no_density)
+    people = people_grid(plan)
+    crowd = route_crowd(Planner(people.graph), xy, algorithm=args.algorithm, beta=args.beta,
+                        gamma=args.gamma, use_density=not args.no_density, people=people)
     routes = crowd.to_json()
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -123,8 +123,14 @@ class GridGraph:
         return self.plan.cell_to_world(rc[..., 0], rc[..., 1])
 
 
-def build_graph(plan: Floorplan) -> GridGraph:
-    """The 8-connected, corner-safe graph of a floorplan's free cells."""
+def build_graph(plan: Floorplan, *, passable: np.ndarray | None = None) -> GridGraph:
+    """The 8-connected, corner-safe graph of a floorplan's free cells.
+
+    Arguments:
+        plan: the floorplan.
+        passable: optional (8, rows, cols) bool, ``passable[k, r, c]`` = the move ``MOVES[k]`` from
+            cell (r, c) is allowed (e.g. by a finer grid, :mod:`routing.resolution`); on top of the rules above.
+    """
     free = plan.free
     rows, cols = free.shape
     node_of_cell = np.full(free.shape, -1, dtype=int)
@@ -132,11 +138,13 @@ def build_graph(plan: Floorplan) -> GridGraph:
     node_of_cell[cell_rc[:, 0], cell_rc[:, 1]] = np.arange(len(cell_rc))
     padded = np.pad(free, 1, constant_values=False)
     src, dst, length = [], [], []
-    for dr, dc in MOVES:
+    for k, (dr, dc) in enumerate(MOVES):
         target = padded[1 + dr : 1 + dr + rows, 1 + dc : 1 + dc + cols]
         ok = free & target
         if dr and dc:  # diagonal: both orthogonal neighbours must be free
             ok &= padded[1 + dr : 1 + dr + rows, 1 : 1 + cols] & padded[1 : 1 + rows, 1 + dc : 1 + dc + cols]
+        if passable is not None:
+            ok &= passable[k]
         r, c = np.nonzero(ok)
         src.append(node_of_cell[r, c])
         dst.append(node_of_cell[r + dr, c + dc])

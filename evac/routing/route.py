@@ -12,7 +12,7 @@ from evac.routing.eta import WalkingModel, walk_eta_s
 from evac.routing.grid import BETA, GridGraph
 from evac.routing.planners import Planner
 from evac.routing.plans import Plans
-from evac.routing.simplify import simplify_cells
+from evac.routing.resolution import PeopleGrid
 
 
 class RoutingError(EvacError):
@@ -70,8 +70,12 @@ def start_nodes(graph: GridGraph, positions_xy: np.ndarray) -> tuple[np.ndarray,
 
 
 def route_of(graph: GridGraph, plans: Plans, i: int, *, people_per_m2: np.ndarray | None = None,
-             model: WalkingModel = WalkingModel()) -> Route:
+             model: WalkingModel = WalkingModel(), people: PeopleGrid | None = None,
+             start_xy: np.ndarray | None = None) -> Route:
     """The :class:`Route` of user ``i`` of ``plans``.
+
+    ``people``: the people-sized grid ``graph`` belongs to, whose fine grid the waypoints are refined on
+    (default: ``graph`` is the floorplan's own grid); ``start_xy``: where the user stands (world metres).
 
     Raises:
         RoutingError: if no exit is reachable from the user's cell.
@@ -80,9 +84,9 @@ def route_of(graph: GridGraph, plans: Plans, i: int, *, people_per_m2: np.ndarra
         raise RoutingError("no exit is reachable from this position")
     nodes = plans.nodes(i)
     eta = walk_eta_s(graph, nodes[None], np.array([len(nodes)]), people_per_m2, model=model)[0]
-    waypoints = simplify_cells(graph.plan.free, graph.cell_rc[nodes])
+    people = PeopleGrid.of_graph(graph) if people is None else people
     return Route(exit=graph.plan.exits[plans.exit_index[i]].name, cost=float(plans.cost[i]),
-                 eta_s=float(eta), path=graph.plan.cell_to_world(waypoints[:, 0], waypoints[:, 1]))
+                 eta_s=float(eta), path=people.waypoints(nodes, start_xy))
 
 
 @dataclass(frozen=True)
@@ -110,23 +114,29 @@ class CrowdRoutes:
 
 def route_crowd(planner: Planner, positions_xy: np.ndarray, *, algorithm: str = "field",
                 beta: float = BETA, gamma: float = GAMMA, use_density: bool = True,
-                model: WalkingModel = WalkingModel()) -> CrowdRoutes:
+                model: WalkingModel = WalkingModel(), people: PeopleGrid | None = None) -> CrowdRoutes:
     """Route everyone at ``positions_xy`` (N, 2), the density map built from the crowd itself.
 
     People in walls or off the map get an error message instead of a route and do
-    not count in the density map.
+    not count in the density map. ``people``: the people-sized grid the planner's graph belongs to;
+    walls are then checked and waypoints refined on its fine grid.
     """
     graph = planner.graph
     nodes, problems = start_nodes(graph, positions_xy)
-    ok = nodes >= 0
     xy = np.asarray(positions_xy, dtype=float).reshape(-1, 2)
+    if people is not None:
+        placed = np.flatnonzero(nodes >= 0)
+        for i in placed[~people.fine.is_free(xy[placed])]:
+            nodes[i], problems[i] = -1, f"position ({xy[i, 0]:g}, {xy[i, 1]:g}) is inside a wall"
+    ok = nodes >= 0
     grid = density_grid(graph.plan, xy[ok], gamma=gamma) if use_density else None
     plans = planner.plan(nodes[ok], grid, algorithm=algorithm, beta=beta)
     crowd = people_per_m2(grid[graph.cell_rc[:, 0], graph.cell_rc[:, 1]], gamma=gamma) if use_density else None
     outcomes: list[Route | str] = list(problems)  # type: ignore[arg-type]
     for k, i in enumerate(np.flatnonzero(ok)):
         try:
-            outcomes[i] = route_of(graph, plans, k, people_per_m2=crowd, model=model)
+            outcomes[i] = route_of(graph, plans, k, people_per_m2=crowd, model=model, people=people,
+                                   start_xy=xy[i] if people is not None else None)
         except RoutingError as err:
             outcomes[i] = str(err)
     return CrowdRoutes(outcomes=outcomes, density=grid)

@@ -6,7 +6,8 @@
 - ``Mode.FIELD`` (ours): the master computes the cost-to-go field once per update and
   pushes it; workers only read their users' paths off it.
 
-Workers are separate processes (``spawn``), each with its own grid graph; messages go
+Workers are separate processes (``spawn``), each with its own grid graph (the floorplan's people-sized
+grid, :mod:`routing.resolution`); messages go
 over pipes. With one worker nothing is spawned and everything runs in-process.
 """
 
@@ -20,9 +21,10 @@ import numpy as np
 
 from evac.floorplan.model import Floorplan
 from evac.routing.field import CostField, compute_field
-from evac.routing.grid import BETA, build_graph
+from evac.routing.grid import BETA
 from evac.routing.planners import Algorithm, Planner
 from evac.routing.plans import Plans, concat_plans, plans_from_field
+from evac.routing.resolution import people_grid
 
 
 class Mode(str, Enum):
@@ -34,7 +36,7 @@ class Mode(str, Enum):
 
 def _worker_loop(plan: Floorplan, conn: Connection) -> None:
     """A worker: keeps the latest density pushed by the master and answers plan/follow requests."""
-    planner = Planner(build_graph(plan))
+    planner = Planner(people_grid(plan).graph)
     planner.plan(np.zeros(1, dtype=np.int64), None, algorithm=Algorithm.MDASTAR)  # load compiled code
     density = None
     while True:
@@ -66,7 +68,7 @@ class WorkerPool:
     def __init__(self, plan: Floorplan, *, workers: int = 1):
         if workers < 1:
             raise ValueError("workers must be >= 1")
-        self.planner = Planner(build_graph(plan))
+        self.planner = Planner(people_grid(plan).graph)
         self.workers = workers
         self._density: np.ndarray | None = None
         self._pipes: list[Connection] = []

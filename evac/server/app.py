@@ -133,7 +133,7 @@ def create_app(service: EvacService) -> FastAPI:
     @app.get("/v1/density", tags=["routes"])
     async def get_density(format: Literal["json", "png"] = "json") -> Response:
         """The live density grid (row 0 = top of the floorplan), as JSON or a PNG heatmap."""
-        grid, plan = service.navigator.grid, service.plan
+        grid, plan = service.navigator.grid, service.navigator.density.plan
         if format == "png":
             return Response(density_png(plan, grid), media_type="image/png")
         return json_response({"density_version": service.navigator.density_version, "rows": plan.shape[0],

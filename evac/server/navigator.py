@@ -16,7 +16,8 @@ from evac.core.geometry import cell_of
 from evac.density import GAMMA, DensityMap, people_per_m2
 from evac.floorplan.model import Floorplan
 from evac.routing.field import CostField, compute_field
-from evac.routing.grid import BETA, GridGraph, build_graph
+from evac.routing.grid import BETA, GridGraph
+from evac.routing.resolution import people_grid
 from evac.server.errors import OutOfMap
 from evac.server.instructions import route_instructions
 from evac.server.routetable import RoutePlan, RouteTable, step_times
@@ -27,7 +28,8 @@ class Navigator:
 
     Positions are reported as they arrive; :meth:`tick` (called at the server's tick rate)
     recomputes density, field and its route table (move times, ETAs, corners warmed at the clients' positions)
-    off the event loop and swaps them in.
+    off the event loop and swaps them in. Density and field run on the floorplan's people-sized grid
+    (:mod:`routing.resolution`); positions, snapping and the routes' lines of sight on the fine grid.
 
     Arguments:
         plan: the floorplan.
@@ -41,10 +43,12 @@ class Navigator:
                  snap_m: float = 1.0) -> None:
         self.plan = plan
         self.beta, self.gamma = beta, gamma
-        self.graph: GridGraph = build_graph(plan)
-        self.density = DensityMap(plan, gamma=gamma, max_age_s=max_age_s)
-        self.grid = np.zeros(plan.shape)
-        self.node_world: list[list[float]] = np.round(self.graph.node_xy(np.arange(self.graph.nodes)), 3).tolist()
+        self.people = people_grid(plan)
+        self.graph: GridGraph = self.people.graph
+        self.density = DensityMap(self.people.plan, gamma=gamma, max_age_s=max_age_s)
+        self.grid = np.zeros(self.people.plan.shape)
+        fine_rc = self.people.fine_rc
+        self.node_world: list[list[float]] = np.round(plan.cell_to_world(fine_rc[:, 0], fine_rc[:, 1]), 3).tolist()
         self.routes = self._route_table(compute_field(self.graph, None, beta=beta), np.zeros(self.graph.nodes))
         self.density_version = 0
         self.ticks = 0
@@ -53,7 +57,7 @@ class Navigator:
         self.snap_cells = snap_m / plan.resolution
         self._snap_distance, nearest = ndimage.distance_transform_edt(~plan.free, return_indices=True)
         self._snapped_node = np.where(self._snap_distance <= self.snap_cells,
-                                      self.graph.node_of_cell[nearest[0], nearest[1]], -1)
+                                      self.people.node_of_fine(nearest[0], nearest[1]), -1)
 
     def report(self, client_id: str, xy: np.ndarray) -> None:
         """A client's current floor position (world metres)."""
@@ -99,8 +103,8 @@ class Navigator:
         """The routes of a field under per-node crowd densities (people/m^2), keeping what still holds of
         ``previous``."""
         return RouteTable(field, step_times(self.graph, field, crowd), free=self.plan.free,
-                          node_world=self.node_world, exit_names=self.plan.exit_names(),
-                          previous=previous)
+                          cell_rc=self.people.fine_rc, node_world=self.node_world,
+                          exit_names=self.plan.exit_names(), previous=previous)
 
     def cell_of(self, x: float, y: float) -> tuple[int, int]:
         """(row, col) of a world point, as :meth:`Floorplan.world_to_cell` but for one point in plain Python."""

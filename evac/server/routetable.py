@@ -156,17 +156,19 @@ class RouteTable:
         field: the cost-to-go field.
         move_s: (n,) seconds of each node's move to its next node.
         free: the floorplan's walkable grid.
+        cell_rc: (n, 2) cell of ``free`` of every node, where lines of sight are checked (default: the
+            field's graph cells, when ``free`` is the graph's own grid).
         node_world: world (x, y) of every node, rounded to mm (shared by all tables of a floor).
         exit_names: names of the floorplan's exits, by index.
         previous: the table of the previous field: its first corners are kept where the walks did not change.
     """
 
-    def __init__(self, field: CostField, move_s: np.ndarray, *, free: np.ndarray,
+    def __init__(self, field: CostField, move_s: np.ndarray, *, free: np.ndarray, cell_rc: np.ndarray | None = None,
                  node_world: list[list[float]], exit_names: list[str], previous: RouteTable | None = None) -> None:
         self.field = field
         self.eta_s = times_to_exit(field.next_node, move_s)
         self._free = np.ascontiguousarray(free)
-        self._cell_rc = np.ascontiguousarray(field.graph.cell_rc, dtype=np.int64)
+        self._cell_rc = np.ascontiguousarray(field.graph.cell_rc if cell_rc is None else cell_rc, dtype=np.int64)
         self._next = np.ascontiguousarray(field.next_node, dtype=np.int64)
         self._corner = np.full(len(self._next), UNKNOWN, dtype=np.int64)
         if previous is not None:
