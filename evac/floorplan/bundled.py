@@ -58,9 +58,9 @@ def _row_of_rooms(sketch: Sketch, x0: float, x1: float, y0: float, y1: float, *,
         sketch.door(f"{prefix}{k + 1}", centre, door_y, along="x")
 
 
-def school() -> Floorplan:
-    """The bundled 100 m x 100 m school floor."""
-    res = 0.5
+def school(resolution: float = 0.5) -> Floorplan:
+    """The bundled 100 m x 100 m school floor (drawn at ``resolution`` metres per cell; bundled at 0.5 m)."""
+    res = resolution
     sketch = Sketch(width=100, height=100, resolution=res, wall=0.5)
     xs = [(0.25, 29.75), (33.25, 65.75), (69.25, 99.75)]  # blocks between the two N-S corridors
     ys = [(0.25, 19.75), (23.25, 47.75), (52.25, 76.75), (80.25, 99.75)]  # between the E-W corridors

@@ -27,12 +27,10 @@ class Sketch:
     def fill(self, x0: float, y0: float, x1: float, y1: float, *, free: bool) -> None:
         """Set every cell whose centre lies in the rectangle to free or wall."""
         rows, cols = self.plan.shape
-        centres = self.plan.cell_to_world(*np.mgrid[0:rows, 0:cols])
-        inside = (
-            (centres[..., 0] >= x0) & (centres[..., 0] <= x1)
-            & (centres[..., 1] >= y0) & (centres[..., 1] <= y1)
-        )
-        self.plan.free[inside] = free
+        x = self.plan.cell_to_world(np.zeros(cols, dtype=int), np.arange(cols))[:, 0]
+        y = self.plan.cell_to_world(np.arange(rows), np.zeros(rows, dtype=int))[:, 1]
+        in_rows, in_cols = np.flatnonzero((y >= y0) & (y <= y1)), np.flatnonzero((x >= x0) & (x <= x1))
+        self.plan.free[np.ix_(in_rows, in_cols)] = free
 
     def wall(self, x0: float, y0: float, x1: float, y1: float) -> None:
         """An axis-aligned wall along the segment (x0, y0)-(x1, y1)."""

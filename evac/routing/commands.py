@@ -19,7 +19,8 @@ from evac.floorplan.io import load
 from evac.routing.bench import Clock, markdown_table, run_benchmark
 from evac.routing.grid import BETA
 from evac.routing.planners import Algorithm, Planner
-from evac.routing.plot import plot_benchmark
+from evac.routing.growth import growth_table, run_growth
+from evac.routing.plot import plot_benchmark, plot_growth
 from evac.routing.resolution import people_grid
 from evac.routing.route import route_crowd
 
@@ -63,6 +64,17 @@ def read_agents(path: str | Path) -> np.ndarray:
     return np.array(rows, dtype=float).reshape(-1, 2)
 
 
+def resolution_list(text: str) -> list[float]:
+    """argparse type: comma-separated cell sizes in metres, each in [0.02, 2]."""
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+    if not values or not all(0.02 <= v <= 2.0 for v in values):
+        raise argparse.ArgumentTypeError(f"cell sizes must lie in [0.02, 2] m, got {text!r}")
+    return values
+
+
 def algorithm_list(text: str) -> list[Algorithm]:
     """argparse type: comma-separated algorithm names."""
     names = [v.strip() for v in text.split(",") if v.strip()]
@@ -96,6 +108,10 @@ def run_route(args: argparse.Namespace) -> int:
 
 def run_bench(args: argparse.Namespace) -> int:
     """``evac bench routing``: time every planner; the table (or ``--json``), the ``--report`` file and ``--plot``."""
+    if args.resolutions is not None:
+        return run_growth_bench(args)
+    if args.floorplan is None:
+        raise BenchArgumentError("give --floorplan FILE.yaml, or --resolutions to measure growth on the school")
     clock = Clock(args.clock)
     if clock is Clock.CPU and max(args.workers) > 1:
         raise BenchArgumentError("--clock cpu counts only this process's time: use it with --workers 1")
@@ -117,6 +133,24 @@ def run_bench(args: argparse.Namespace) -> int:
         print(f"plot: {args.plot}")
     if args.report is not None:
         print(f"results: {args.report}")
+    return 0
+
+
+def run_growth_bench(args: argparse.Namespace) -> int:
+    """``evac bench routing --resolutions``: growth with the map's cells; the table, ``--report`` and ``--plot``."""
+    if args.floorplan is not None:
+        raise BenchArgumentError("--resolutions redraws the bundled school: leave out --floorplan")
+    points = run_growth(args.resolutions, args.agents, repeats=args.repeats)
+    report = {"floorplan": "school", "results": [p.to_json() for p in points]}
+    if args.report is not None:
+        write_json(args.report, report)
+    if args.plot:
+        plot_growth(points, args.plot)
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print("growth on the bundled school redrawn at each resolution (median wall ms, one core):\n"
+          + growth_table(points))
     return 0
 
 
@@ -143,8 +177,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "routing", help="run time vs agents for every planner (the paper's Fig. 9)",
         description="Times one density update (density map + every agent's route) for Dijkstra, "
         "A* per exit, multi-destination A* and the cost-to-go field, with 1..K worker processes. "
-        "Prints a Markdown table of median milliseconds (or, with --json, every result as JSON).")
-    add_floorplan_argument(routing, positional_alias=True)
+        "Prints a Markdown table of median milliseconds (or, with --json, every result as JSON). Maps finer "
+        "than 0.25 m are planned on their people-sized grid (<= 0.5 m cells). With --resolutions it "
+        "measures growth with the map's cells instead.")
+    add_floorplan_argument(routing, positional_alias=True, required=False)
+    routing.add_argument("--resolutions", type=resolution_list, default=None, metavar="M,M,...",
+                         help="instead of --floorplan: redraw the bundled school at these cell sizes (metres; "
+                         "e.g. 1,0.3125,0.1,0.05 = 10^4 to 4x10^6 cells) and measure the field's update by stage, "
+                         "start-up and peak memory, each floor in a fresh process (default: off)")
     routing.add_argument("--agents", type=int_list, default=[50, 100, 200, 500, 1000], metavar="N,N,...",
                          help="comma-separated crowd sizes")
     routing.add_argument("--workers", type=int_list, default=[1, 2], metavar="K,K,...",

@@ -15,6 +15,7 @@ from matplotlib.patches import Polygon  # noqa: E402
 
 from evac.floorplan.model import Floorplan  # noqa: E402
 from evac.routing.bench import BenchResult  # noqa: E402
+from evac.routing.growth import STAGES, GrowthPoint  # noqa: E402
 from evac.routing.planners import Algorithm  # noqa: E402
 from evac.routing.route import Route  # noqa: E402
 
@@ -108,5 +109,35 @@ def plot_benchmark(results: list[BenchResult], out: str | Path, *, title: str = 
     fig.tight_layout()
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return Path(out)
+
+
+def plot_growth(points: list[GrowthPoint], out: str | Path) -> Path:
+    """Log-log growth with the map's cells: update time per crowd size (and its stages for the largest
+    crowd), start-up time and peak memory."""
+    fig, (ax, side) = plt.subplots(1, 2, figsize=(10, 4))
+    crowds = sorted({p.agents for p in points})
+    for k, n in enumerate(crowds):
+        rows = sorted((p for p in points if p.agents == n), key=lambda p: p.cells)
+        ax.plot([p.cells for p in rows], [p.update_s * 1e3 for p in rows], marker="o", color=f"C{k}",
+                label=f"update, {n:,} people")
+    largest = sorted((p for p in points if p.agents == crowds[-1]), key=lambda p: p.cells)
+    for style, stage in zip((":", "-.", "--"), STAGES):
+        ax.plot([p.cells for p in largest], [p.stage_s[stage] * 1e3 for p in largest], ls=style, color="grey",
+                label=f"{stage}, {crowds[-1]:,} people")
+    ax.set_ylabel("ms per update (median)")
+    floors = sorted({(p.cells, p.startup_s, p.peak_rss_mb) for p in points})
+    side.plot([f[0] for f in floors], [f[1] for f in floors], marker="o", color="C3", label="start-up (s)")
+    side.plot([f[0] for f in floors], [f[2] / 1024 for f in floors], marker="s", color="C4", label="peak RSS (GiB)")
+    for a in (ax, side):
+        a.set_xscale("log")
+        a.set_yscale("log")
+        a.set_xlabel("floorplan cells")
+        a.grid(True, which="both", alpha=0.3)
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=80)
     plt.close(fig)
     return Path(out)

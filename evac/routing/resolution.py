@@ -11,9 +11,13 @@ than ``FINEST_PEOPLE_CELL_M``; 1 keeps the plan as it is), keeping walls conserv
   the shared edge (a fine move between them), and a diagonal move only when both L-shaped
   pairs of orthogonal moves exist. So no coarse move crosses a fine wall: a thin wall inside
   a block stays closed, and an opening of one fine cell stays open;
-- each coarse node is represented by the main-component fine cell nearest its block's centre,
-  and a route's waypoints are refined on the fine grid (:meth:`PeopleGrid.waypoints`): every
-  leg is a clear line of sight in the fine free cells.
+- each coarse node is represented by the main-component fine cell nearest its block's centre
+  (at exits: the exit's fine cell nearest it). A route's waypoints are refined on the fine grid
+  (:meth:`PeopleGrid.waypoints`): from the person's own fine cell through the middle of each
+  crossing between consecutive blocks of the walk (the fine cells where their main components
+  touch) to the exit cell; where two of these do not see each other, the shortest fine path
+  between them is put in; the whole is string-pulled, so every leg is a clear line of sight
+  in the fine free cells.
 
 The planners stay exactly optimal on the coarse graph they plan on.
 """
@@ -38,7 +42,6 @@ most this size."""
 FINEST_PEOPLE_CELL_M = 0.25
 """Maps with cells at least this large (metres) are planned on as they are."""
 
-
 @dataclass(frozen=True)
 class PeopleGrid:
     """A floorplan coarsened for people, with what it takes to map routes back onto the fine grid.
@@ -49,6 +52,9 @@ class PeopleGrid:
         factor: fine cells per coarse cell along each axis (1: ``plan`` is ``fine``).
         graph: the coarse grid graph (only moves the fine grid allows).
         fine_rc: (n, 2) fine (row, col) representing each coarse node, in its block's main component.
+        main: (R * factor, C * factor) bool, the fine cells in their block's main component, on the
+            fine grid padded with wall rows on top (``top`` of them) to whole blocks.
+        top: the padding rows.
     """
 
     fine: Floorplan
@@ -56,11 +62,14 @@ class PeopleGrid:
     factor: int
     graph: GridGraph
     fine_rc: np.ndarray
+    main: np.ndarray
+    top: int
 
     @classmethod
     def of_graph(cls, graph: GridGraph) -> PeopleGrid:
         """A graph of a floorplan's own cells as its people-sized grid (factor 1)."""
-        return cls(fine=graph.plan, plan=graph.plan, factor=1, graph=graph, fine_rc=graph.cell_rc)
+        return cls(fine=graph.plan, plan=graph.plan, factor=1, graph=graph, fine_rc=graph.cell_rc,
+                   main=graph.plan.free, top=0)
 
     def start_nodes(self, positions_xy: np.ndarray) -> np.ndarray:
         """Coarse node of each world position (N, 2); -1 where the fine cell is a wall or off the map."""
@@ -70,8 +79,7 @@ class PeopleGrid:
 
     def node_of_fine(self, row: np.ndarray, col: np.ndarray) -> np.ndarray:
         """Coarse node of fine cells (row, col) inside the grid (-1 where the coarse cell is a wall)."""
-        top = self.plan.shape[0] * self.factor - self.fine.shape[0]
-        return self.graph.node_of_cell[(np.asarray(row) + top) // self.factor, np.asarray(col) // self.factor]
+        return self.graph.node_of_cell[(np.asarray(row) + self.top) // self.factor, np.asarray(col) // self.factor]
 
     def waypoints(self, nodes: np.ndarray, start_xy: np.ndarray | None = None) -> np.ndarray:
         """World waypoints (K, 2) of a coarse node walk, every leg clear on the fine grid.
@@ -81,12 +89,16 @@ class PeopleGrid:
             start_xy: where the walk really starts (world metres, on a free fine cell); by default
                 the start node's fine cell.
         """
-        points = self.fine_rc[np.asarray(nodes, dtype=np.int64)]
-        if start_xy is not None and len(points):
+        nodes = np.asarray(nodes, dtype=np.int64)
+        if len(nodes) == 0:
+            return np.zeros((0, 2))
+        start = self.fine_rc[nodes[0]]
+        if start_xy is not None:
             row, col = self.fine.world_to_cell(np.asarray(start_xy, dtype=float).reshape(1, 2))
-            points = np.concatenate([[[int(row[0]), int(col[0])]], points[1:]])
-        walk = _visible_walk(self.fine.free, np.ascontiguousarray(points, dtype=np.int64), self.factor)
-        cells = simplify_cells(self.fine.free, walk)
+            start = np.array([row[0], col[0]])
+        points = _crossings(self.main, self.factor, self.top, np.ascontiguousarray(self.graph.cell_rc[nodes]),
+                            np.ascontiguousarray(self.fine_rc[nodes]), np.asarray(start, dtype=np.int64))
+        cells = simplify_cells(self.fine.free, _visible_walk(self.fine.free, points, self.factor))
         return self.fine.cell_to_world(cells[:, 0], cells[:, 1])
 
 
@@ -114,7 +126,13 @@ def people_grid(plan: Floorplan, *, cell_m: float = PEOPLE_CELL_M) -> PeopleGrid
                        doors=plan.doors, name=plan.name, source=plan.source)
     graph = build_graph(coarse, passable=_passable(main, factor))
     fine_rc = centre_rc[graph.cell_rc[:, 0], graph.cell_rc[:, 1]] - np.array([top, 0])
-    return PeopleGrid(fine=plan, plan=coarse, factor=factor, graph=graph, fine_rc=fine_rc)
+    exits = np.zeros_like(padded)
+    exits[top:, :cols] = plan.exit_mask() >= 0
+    _, exit_rc = _main_components(main & exits, factor)  # a route ends on an exit's fine cell
+    exit_rc = exit_rc[graph.cell_rc[:, 0], graph.cell_rc[:, 1]] - np.array([top, 0])
+    ends = (graph.exit_of_node >= 0) & (exit_rc[:, 0] >= 0)
+    fine_rc[ends] = exit_rc[ends]
+    return PeopleGrid(fine=plan, plan=coarse, factor=factor, graph=graph, fine_rc=fine_rc, main=main, top=top)
 
 
 def _passable(main: np.ndarray, factor: int) -> np.ndarray:
@@ -217,6 +235,8 @@ def _visible_walk(free: np.ndarray, points: np.ndarray, factor: int) -> np.ndarr
     for i in range(1, len(points)):
         ar, ac = out[-1]
         br, bc = points[i, 0], points[i, 1]
+        if br == ar and bc == ac:
+            continue
         if line_is_clear(free, ar, ac, br, bc):
             out.append((br, bc))
             continue
@@ -281,3 +301,47 @@ def _window_path(free, ar, ac, br, bc, pad):
         path[k, 0], path[k, 1] = r0 + v // w, c0 + v % w
         v = parent[v]
     return path
+
+
+
+@numba.njit(cache=True)
+def _crossings(main, factor, top, blocks, reps, start):
+    """Fine cells (unpadded) a coarse walk passes: ``start``, the middle of each crossing from one block
+    of ``blocks`` (coarse (row, col), L x 2) into the next (the fine cell on the far side where the main
+    components touch; at a diagonal step, the next block's corner cell), and the last block's ``reps``."""
+    out = np.empty((len(blocks) + 1, 2), dtype=np.int64)
+    out[0, 0], out[0, 1] = start[0], start[1]
+    for k in range(1, len(blocks)):
+        ar, ac, br, bc = blocks[k - 1, 0], blocks[k - 1, 1], blocks[k, 0], blocks[k, 1]
+        dr, dc = br - ar, bc - ac
+        out[k, 0], out[k, 1] = reps[k, 0] + top, reps[k, 1]
+        if dr != 0 and dc != 0:
+            r = br * factor if dr > 0 else br * factor + factor - 1
+            c = bc * factor if dc > 0 else bc * factor + factor - 1
+            if main[r, c]:
+                out[k, 0], out[k, 1] = r, c
+        else:
+            found = 0
+            for i in range(factor):  # count, then take the middle one
+                r_a, c_a, r_b, c_b = _facing(ar, ac, dr, dc, factor, i)
+                found += main[r_a, c_a] and main[r_b, c_b]
+            seen = 0
+            for i in range(factor):
+                r_a, c_a, r_b, c_b = _facing(ar, ac, dr, dc, factor, i)
+                if main[r_a, c_a] and main[r_b, c_b]:
+                    if seen == found // 2:
+                        out[k, 0], out[k, 1] = r_b, c_b
+                    seen += 1
+        out[k, 0] -= top
+    out[len(blocks), 0], out[len(blocks), 1] = reps[len(blocks) - 1, 0], reps[len(blocks) - 1, 1]
+    return out
+
+
+@numba.njit(cache=True, inline="always")
+def _facing(ar, ac, dr, dc, factor, i):
+    """The ``i``-th pair of fine cells facing each other across the edge of block (ar, ac) towards (dr, dc)."""
+    if dr == 0:
+        c_a = ac * factor + (factor - 1 if dc > 0 else 0)
+        return ar * factor + i, c_a, ar * factor + i, c_a + dc
+    r_a = ar * factor + (factor - 1 if dr > 0 else 0)
+    return r_a, ac * factor + i, r_a + dr, ac * factor + i
