@@ -160,3 +160,13 @@ def test_bench_routing_measures_growth(tmp_path, capsys):
     assert all(r["update_s"] > 0 and r["peak_rss_mb"] > 0 and r["startup_s"] > 0 for r in results)
     assert (tmp_path / "growth.png").stat().st_size > 0
     assert "| 250,000 | 0.2 | 62,500 |" in capsys.readouterr().out
+
+
+def test_coarse_values_on_the_fine_grid_take_their_block(small_plan):
+    people = people_grid(upsampled(small_plan, 5))
+    coarse = np.arange(people.plan.free.size, dtype=float).reshape(people.plan.shape)
+    fine = people.to_fine(coarse)
+    assert fine.shape == people.fine.shape
+    rc = np.argwhere(people.fine.free)[::997]
+    block = people.graph.cell_rc[people.node_of_fine(rc[:, 0], rc[:, 1])]
+    np.testing.assert_array_equal(fine[rc[:, 0], rc[:, 1]], coarse[block[:, 0], block[:, 1]])

@@ -81,6 +81,13 @@ class PeopleGrid:
         """Coarse node of fine cells (row, col) inside the grid (-1 where the coarse cell is a wall)."""
         return self.graph.node_of_cell[(np.asarray(row) + self.top) // self.factor, np.asarray(col) // self.factor]
 
+    def to_fine(self, grid: np.ndarray) -> np.ndarray:
+        """A coarse (R, C) grid (e.g. density) on the fine grid: each fine cell takes its block's value."""
+        if self.factor == 1:
+            return grid
+        fine = np.repeat(np.repeat(grid, self.factor, axis=0), self.factor, axis=1)
+        return fine[self.top :, : self.fine.shape[1]]
+
     def waypoints(self, nodes: np.ndarray, start_xy: np.ndarray | None = None) -> np.ndarray:
         """World waypoints (K, 2) of a coarse node walk, every leg clear on the fine grid.
 
@@ -110,11 +117,12 @@ def factor_for(resolution: float, cell_m: float = PEOPLE_CELL_M) -> int:
     return max(int(math.floor(cell_m / resolution + 1e-9)), 1)
 
 
-def people_grid(plan: Floorplan, *, cell_m: float = PEOPLE_CELL_M) -> PeopleGrid:
-    """The people-sized grid of a floorplan (the floorplan itself when it is already that coarse)."""
+def people_grid(plan: Floorplan, *, cell_m: float = PEOPLE_CELL_M, graph: GridGraph | None = None) -> PeopleGrid:
+    """The people-sized grid of a floorplan (the floorplan itself when it is already that coarse;
+    ``graph``: the floorplan's own graph, reused then)."""
     factor = factor_for(plan.resolution, cell_m)
     if factor == 1:
-        return PeopleGrid.of_graph(build_graph(plan))
+        return PeopleGrid.of_graph(build_graph(plan) if graph is None else graph)
     rows, cols = plan.shape
     coarse_rows, coarse_cols = -(-rows // factor), -(-cols // factor)
     top = coarse_rows * factor - rows  # padding rows go on top, so the lower-left origin stays put

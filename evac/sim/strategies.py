@@ -28,6 +28,7 @@ import numpy as np
 from evac.core.errors import EvacError
 from evac.density.kernel import GAMMA
 from evac.routing.grid import BETA, GridGraph
+from evac.routing.resolution import PeopleGrid, people_grid
 from evac.sim.fields import ExitFields, distance_fields, walking_fields
 from evac.sim.network import FloorNetwork, build_network, ccrp_exits
 
@@ -63,11 +64,12 @@ class RoutePlan:
     fields: ExitFields
 
 
-def live_density(graph: GridGraph, xy: np.ndarray, *, gamma: float) -> np.ndarray:
-    """The paper's density map for people at ``xy``, as the deployed server would compute it."""
+def live_density(people: PeopleGrid, xy: np.ndarray, *, gamma: float) -> np.ndarray:
+    """The paper's density map for people at ``xy``, as the deployed server would compute it (on the
+    floorplan's people-sized grid), on the floorplan's own grid."""
     from evac.density import density_grid
 
-    return density_grid(graph.plan, xy, gamma=gamma)
+    return people.to_fine(density_grid(people.plan, xy, gamma=gamma))
 
 
 class Strategy:
@@ -112,12 +114,13 @@ class Paper(Strategy):
     def __init__(self, graph: GridGraph, *, beta: float = BETA, gamma: float = GAMMA,
                  replan_every_s: float | None = None, hysteresis: float = 0.1) -> None:
         super().__init__(graph)
+        self.people = people_grid(graph.plan, graph=graph)
         self.beta, self.gamma, self.hysteresis = beta, gamma, hysteresis
         self.replan_every_s = replan_every_s
         self.name = (StrategyName.PAPER_REPLAN if replan_every_s else StrategyName.PAPER).value
 
     def plan(self, xy: np.ndarray, current: np.ndarray | None) -> RoutePlan:
-        density = live_density(self.graph, xy, gamma=self.gamma)
+        density = live_density(self.people, xy, gamma=self.gamma)
         fields = walking_fields(self.graph, density, beta=self.beta)
         nodes = self.graph.node_at(xy)
         best = fields.best_exit(nodes)
