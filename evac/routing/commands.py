@@ -140,8 +140,9 @@ def run_growth_bench(args: argparse.Namespace) -> int:
     """``evac bench routing --resolutions``: growth with the map's cells; the table, ``--report`` and ``--plot``."""
     if args.floorplan is not None:
         raise BenchArgumentError("--resolutions redraws the bundled school: leave out --floorplan")
-    points = run_growth(args.resolutions, args.agents, repeats=args.repeats)
-    report = {"floorplan": "school", "results": [p.to_json() for p in points]}
+    clock = Clock(args.clock)
+    points = run_growth(args.resolutions, args.agents, repeats=args.repeats, clock=clock)
+    report = {"floorplan": "school", "clock": clock.value, "results": [p.to_json() for p in points]}
     if args.report is not None:
         write_json(args.report, report)
     if args.plot:
@@ -149,7 +150,8 @@ def run_growth_bench(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report, indent=2))
         return 0
-    print("growth on the bundled school redrawn at each resolution (median wall ms, one core):\n"
+    print(f"growth on the bundled school redrawn at each resolution (median {clock.value} ms, one core; "
+          "start-up on the wall clock):\n"
           + growth_table(points))
     return 0
 

@@ -5,7 +5,8 @@ Each floor is measured in a fresh process, so its peak resident memory is its ow
 - start-up: load the floorplan YAML, build the people-sized grid and its graph, the density
   kernel and the planner, and compute a first field (compiled code comes from numba's cache);
 - one update per crowd size, by stage: the density map of everyone, the cost-to-go field,
-  and every person's path read off it (median over the repeats).
+  and every person's path read off it (median over the repeats), on the wall clock or the
+  process's CPU clock (closer to the one-core cost on a shared machine).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 from evac.density import kernel_for, node_density
 from evac.floorplan.bundled import school
 from evac.floorplan.io import load, save
-from evac.routing.bench import random_agents
+from evac.routing.bench import Clock, random_agents
 from evac.routing.field import compute_field
 from evac.routing.plans import plans_from_field
 from evac.routing.resolution import people_grid
@@ -60,8 +61,10 @@ class GrowthPoint:
         return asdict(self)
 
 
-def measure_floor(resolution_m: float, agents: list[int], repeats: int) -> list[GrowthPoint]:
-    """Measure the school drawn at ``resolution_m`` for every crowd size (in this process)."""
+def measure_floor(resolution_m: float, agents: list[int], repeats: int,
+                  clock: Clock = Clock.WALL) -> list[GrowthPoint]:
+    """Measure the school drawn at ``resolution_m`` for every crowd size (in this process; start-up on the
+    wall clock, the stages on ``clock``)."""
     with tempfile.TemporaryDirectory() as folder:
         path = save(school(resolution_m), Path(folder) / "map.yaml")
         started = time.perf_counter()
@@ -75,7 +78,7 @@ def measure_floor(resolution_m: float, agents: list[int], repeats: int) -> list[
     for n in agents:
         xy = random_agents(plan, n, seed=n)
         starts = people.graph.node_at(xy)
-        samples = np.array([_update(people.graph, kernel, xy, starts) for _ in range(repeats + 1)])[1:]
+        samples = np.array([_update(people.graph, kernel, xy, starts, clock) for _ in range(repeats + 1)])[1:]
         stage = np.median(samples, axis=0)
         rows.append(dict(agents=n, stage_s=dict(zip(STAGES, map(float, stage))),
                          update_s=float(np.median(samples.sum(axis=1)))))
@@ -85,24 +88,25 @@ def measure_floor(resolution_m: float, agents: list[int], repeats: int) -> list[
                         peak_rss_mb=peak_mb, **row) for row in rows]
 
 
-def _update(graph, kernel, xy: np.ndarray, starts: np.ndarray) -> tuple[float, float, float]:
+def _update(graph, kernel, xy: np.ndarray, starts: np.ndarray, clock: Clock) -> tuple[float, float, float]:
     """Seconds of the three stages of one update."""
-    t0 = time.perf_counter()
+    t0 = clock.now()
     density = node_density(kernel, xy)
-    t1 = time.perf_counter()
+    t1 = clock.now()
     field = compute_field(graph, density)
-    t2 = time.perf_counter()
+    t2 = clock.now()
     plans_from_field(field, starts)
-    return t1 - t0, t2 - t1, time.perf_counter() - t2
+    return t1 - t0, t2 - t1, clock.now() - t2
 
 
-def run_growth(resolutions_m: list[float], agents: list[int], *, repeats: int = 5) -> list[GrowthPoint]:
+def run_growth(resolutions_m: list[float], agents: list[int], *, repeats: int = 5,
+               clock: Clock = Clock.WALL) -> list[GrowthPoint]:
     """Measure every floor in its own fresh process (``spawn``), finest last."""
     points: list[GrowthPoint] = []
     context = mp.get_context("spawn")
     for resolution in sorted(resolutions_m, reverse=True):
         with context.Pool(1) as pool:
-            points += pool.apply(measure_floor, (resolution, agents, repeats))
+            points += pool.apply(measure_floor, (resolution, agents, repeats, clock))
     return points
 
 
