@@ -35,7 +35,9 @@ class OracleBackend:
     def localize(self, image: np.ndarray, camera: Camera, *, client_id: str, timestamp: float) -> Localized:
         time.sleep(self.delay_s)
         pose = self.poses.get(digest(image.tobytes()))
-        return Localized(success=pose is not None, pose=pose, inliers=100 if pose is not None else 0)
+        if pose is None:
+            return Localized(success=False)
+        return Localized(success=True, pose=pose, inliers=100, confidence=1.0, position_std_m=0.0)
 
     def forget(self, client_id: str) -> None:
         self.forgotten += 1

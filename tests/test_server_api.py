@@ -14,11 +14,13 @@ import pytest
 from websockets.asyncio.client import connect
 
 from evac.core.camera import read_camera
-from evac.core.trajectory import quaternion_xyzw, read_tum
+from evac.core.conventions import Convention, from_project
+from evac.core.trajectory import pose_matrix, quaternion_xyzw, read_tum
 from evac.floorplan.io import load
 from evac.server.config import ServerConfig
 from evac.server.launch import BackgroundServer, build_service
 from server_oracle import oracle_server, register
+from truth import assert_poses_close
 
 DELAY_S = 0.15
 MAX_IMAGE_BYTES = 400_000
@@ -75,8 +77,10 @@ def test_frame_reply_has_the_pose_of_the_frame_and_a_route_to_an_exit(http, walk
     response = post_frame(http, headers, frames[3], camera, timestamp=float(truth.timestamps[3]))
     assert response.status_code == 200, response.text
     reply = response.json()
-    assert set(reply) == {"success", "pose", "frame_ts", "route", "density_version"}
+    assert set(reply) == {"success", "pose", "confidence", "position_std_m", "frame_ts", "route", "alignment",
+                          "density_version"}
     assert reply["success"] is True and reply["frame_ts"] == pytest.approx(truth.timestamps[3])
+    assert reply["confidence"] == 1.0 and reply["position_std_m"] == 0.0 and reply["alignment"] is None
     np.testing.assert_allclose(reply["pose"]["position"], truth.poses[3][:3, 3], atol=1e-3)
     forward = truth.poses[3][:3, 2]
     assert reply["pose"]["heading_deg"] == pytest.approx(math.degrees(math.atan2(forward[1], forward[0])) % 360, abs=0.05)
@@ -101,6 +105,7 @@ def test_unknown_view_is_reported_unlocalized_without_a_pose(http, walk):
     response = post_frame(http, register(http), image, camera)
     assert response.status_code == 200
     assert response.json()["success"] is False and response.json()["pose"] is None
+    assert response.json()["confidence"] == 0.0 and response.json()["position_std_m"] is None
 
 
 def test_pose_report_gets_the_same_reply_shape(http, walk):
@@ -109,6 +114,7 @@ def test_pose_report_gets_the_same_reply_shape(http, walk):
     assert response.status_code == 200, response.text
     reply = response.json()
     assert reply["success"] is True and reply["route"]["exit"] in {"W", "E"}
+    assert reply["confidence"] is None and reply["position_std_m"] is None
     np.testing.assert_allclose(reply["pose"]["orientation"], quaternion_xyzw(truth.poses[5]), atol=1e-6)
 
 
@@ -197,6 +203,36 @@ def test_device_frame_poses_need_alignment_then_map_through_it(http, walk):
         assert post_frame(http, headers, frames[i], camera, timestamp=float(truth.timestamps[i]), **fields).json()["success"]
     reply = http.post("/v1/poses", headers=headers, json=pose_body(device[13], frame="device")).json()
     np.testing.assert_allclose(reply["pose"]["position"], truth.poses[13][:3, 3], atol=0.02)
+    alignment = reply["alignment"]
+    floor_from_device = np.linalg.inv(device_from_floor)
+    np.testing.assert_allclose(alignment["matrix"], floor_from_device, atol=0.02)
+    np.testing.assert_allclose(alignment["translation"], floor_from_device[:3, 3], atol=0.02)
+    assert alignment["scale"] == 1.0 and alignment["convention"] == "opencv" and alignment["pairs"] == 6
+    assert 0 <= alignment["residual_m"] < 0.01 and 0 <= alignment["age_s"] < 30
+
+
+def test_an_arkit_device_is_aligned_and_its_poses_map_through_its_own_axes(http, walk):
+    """ARKit poses (y up, camera looks -z) of the walk in a shifted ARKit world: frames align the device,
+    its pose reports land on the walk's ground truth, and the alignment's matrix maps ARKit positions."""
+    frames, truth, camera = walk
+    headers = register(http)
+    offset = np.array([1.0, 0.0, -3.0])  # the ARKit session's origin, in ARKit axes
+    arkit = [from_project(Convention.ARKIT, pose[:3, 3], quaternion_xyzw(pose)) for pose in truth.poses]
+    arkit = [(np.add(position, offset).tolist(), quaternion) for position, quaternion in arkit]
+    for i in range(0, 12, 2):
+        fields = {"device_pose": ",".join(map(str, [*arkit[i][0], *arkit[i][1]])), "convention": "arkit"}
+        assert post_frame(http, headers, frames[i], camera, timestamp=float(truth.timestamps[i]), **fields).json()["success"]
+    body = {"timestamp": 2.0, "position": arkit[13][0], "orientation": arkit[13][1], "frame": "device",
+            "convention": "arkit"}
+    reply = http.post("/v1/poses", headers=headers, json=body).json()
+    assert_poses_close(pose_matrix(reply["pose"]["position"], reply["pose"]["orientation"]), truth.poses[13],
+                       translation_m=0.02, rotation_deg=0.5)
+    matrix = np.array(reply["alignment"]["matrix"])
+    assert reply["alignment"]["convention"] == "arkit"
+    np.testing.assert_allclose(matrix[:3, :3] @ arkit[13][0] + matrix[:3, 3], truth.poses[13][:3, 3], atol=0.02)
+    bad = {**body, "convention": "directx"}
+    refused = http.post("/v1/poses", headers=headers, json=bad)
+    assert refused.status_code == 422 and "convention" in refused.text
 
 
 def test_route_density_state_health_metrics_and_docs(http, walk, small_yaml):

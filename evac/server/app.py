@@ -17,7 +17,7 @@ from evac.server.messages import parse_frame_upload, parse_pose_report
 from evac.server.poses import finite_vector
 from evac.server.registry import Client
 from evac.server.render import density_png, floor_png
-from evac.server.schemas import ClientCreate, ClientCreated, PoseIn, Reply, RouteReply
+from evac.server.schemas import CONVENTION_HELP, ClientCreate, ClientCreated, ConventionName, PoseIn, Reply, RouteReply
 from evac.server.service import EvacService
 from evac.server.stream import stream_endpoint
 
@@ -109,11 +109,12 @@ def create_app(service: EvacService) -> FastAPI:
                          dist: str | None = Form(None, description="comma-separated OpenCV coefficients"),
                          device_pose: str | None = Form(None, description="the device's own pose of this "
                                                         "frame: tx,ty,tz,qx,qy,qz,qw (aligns its frame)"),
+                         convention: ConventionName = Form("opencv", description=CONVENTION_HELP),
                          client: Client = Depends(current_client)) -> Response:
         """Localize a camera frame; the reply's pose refers to the frame's timestamp."""
         data = await image.read(service.config.max_image_bytes + 1)
         fields = {"fx": fx, "fy": fy, "cx": cx, "cy": cy, "timestamp": timestamp, "dist": dist,
-                  "device_pose": device_pose}
+                  "device_pose": device_pose, "convention": convention}
         return json_response(await service.handle_frame(client, parse_frame_upload(fields, data)))
 
     @app.post("/v1/poses", response_model=Reply, tags=["devices"])

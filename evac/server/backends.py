@@ -37,8 +37,11 @@ class MapLocalizer:
             tracker.reset()
         self.last_timestamp[client_id] = timestamp
         result = tracker.track(image, camera)
-        return Localized(success=bool(result.success), pose=result.pose if result.success else None,
-                         inliers=int(result.inliers))
+        if not result.success:
+            return Localized(success=False, inliers=int(result.inliers))
+        return Localized(success=True, pose=result.pose, inliers=int(result.inliers),
+                         confidence=float(result.confidence),
+                         position_std_m=float(result.position_std_m) if np.isfinite(result.position_std_m) else None)
 
     def forget(self, client_id: str) -> None:
         """Drop an expired client's tracker."""

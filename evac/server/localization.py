@@ -62,11 +62,21 @@ class FrameJob:
 
 @dataclass(frozen=True)
 class Localized:
-    """What a backend found for one frame: a camera-to-floorplan pose, or ``success=False``."""
+    """What a backend found for one frame: a camera-to-floorplan pose, or ``success=False``.
+
+    Attributes:
+        success: whether the frame was placed on the map.
+        pose: 4x4 camera-to-floorplan (None on failure).
+        inliers: 2D-3D inliers of the pose.
+        confidence: the localizer's confidence in [0, 1] (0 on failure).
+        position_std_m: first-order standard deviation of the camera centre (m; None when unknown).
+    """
 
     success: bool
     pose: np.ndarray | None = None
     inliers: int = 0
+    confidence: float = 0.0
+    position_std_m: float | None = None
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from evac.core.conventions import Convention, ConventionError
 from evac.server.errors import InvalidInput
 from evac.server.localization import Intrinsics
 from evac.server.poses import Pose, pose_from_api
@@ -39,6 +40,7 @@ class FrameUpload:
     intrinsics: Intrinsics
     timestamp: float
     device_pose: np.ndarray | None = None
+    convention: Convention = Convention.OPENCV
 
 
 def required(data: Mapping[str, Any], key: str) -> Any:
@@ -68,15 +70,24 @@ def number_list(value: Any, *, what: str) -> list[float]:
     return [finite_number(v, what=what) for v in value]
 
 
+def parse_convention(data: Mapping[str, Any]) -> Convention:
+    """The message's pose ``convention`` (default ``opencv``); InvalidInput for an unknown one."""
+    try:
+        return Convention.named(data.get("convention"))
+    except ConventionError as err:
+        raise InvalidInput(str(err)) from None
+
+
 def parse_pose_report(data: Mapping[str, Any]) -> PoseReport:
-    """A pose report from ``{"timestamp", "position", "orientation", "frame"}``; InvalidInput when malformed."""
+    """A pose report from ``{"timestamp", "position", "orientation", "frame"[, "convention"]}``, converted to
+    the project's axes; InvalidInput when malformed."""
     frame_name = data.get("frame") or PoseFrame.FLOORPLAN.value
     try:
         frame = PoseFrame(frame_name)
     except ValueError:
         raise InvalidInput(f"frame must be 'floorplan' or 'device', got {frame_name!r}") from None
-    return PoseReport(timestamp=finite_number(required(data, "timestamp"), what="timestamp"),
-                      pose=pose_from_api(required(data, "position"), required(data, "orientation")),
+    pose = pose_from_api(required(data, "position"), required(data, "orientation"), parse_convention(data))
+    return PoseReport(timestamp=finite_number(required(data, "timestamp"), what="timestamp"), pose=pose,
                       frame=frame)
 
 
@@ -91,18 +102,20 @@ def parse_intrinsics(data: Mapping[str, Any]) -> Intrinsics:
     return Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy, dist=dist)
 
 
-def parse_device_pose(value: Any) -> np.ndarray | None:
-    """Optional device-frame pose of a frame: 7 numbers ``tx, ty, tz, qx, qy, qz, qw`` (list or string)."""
+def parse_device_pose(value: Any, convention: Convention) -> np.ndarray | None:
+    """Optional device-frame pose of a frame: 7 numbers ``tx, ty, tz, qx, qy, qz, qw`` (list or string) in
+    ``convention``, as a 4x4 in the project's axes."""
     if value in (None, ""):
         return None
     numbers = number_list(value, what="device_pose")
     if len(numbers) != 7:
         raise InvalidInput(f"device_pose must be 7 numbers tx,ty,tz,qx,qy,qz,qw, got {len(numbers)}")
-    return pose_from_api(numbers[:3], numbers[3:]).matrix
+    return pose_from_api(numbers[:3], numbers[3:], convention).matrix
 
 
 def parse_frame_upload(data: Mapping[str, Any], image: bytes) -> FrameUpload:
     """A frame upload from its fields and the encoded image bytes; InvalidInput when a field is malformed."""
+    convention = parse_convention(data)
     return FrameUpload(image=image, intrinsics=parse_intrinsics(data),
                        timestamp=finite_number(required(data, "timestamp"), what="timestamp"),
-                       device_pose=parse_device_pose(data.get("device_pose")))
+                       device_pose=parse_device_pose(data.get("device_pose"), convention), convention=convention)

@@ -9,6 +9,8 @@ from functools import cached_property
 
 import numpy as np
 
+from evac.core.conventions import Convention, quaternion_xyzw_of, to_project, world_axes
+from evac.core.geometry import Similarity
 from evac.core.trajectory import quaternion_xyzw
 from evac.server.errors import InvalidInput
 
@@ -69,8 +71,10 @@ class Pose:
         return self.position[0], self.position[1]
 
 
-def pose_from_api(position: Sequence[float], orientation: Sequence[float]) -> Pose:
-    """Camera-to-world pose from ``[x, y, z]`` and ``[qx, qy, qz, qw]``.
+def pose_from_api(position: Sequence[float], orientation: Sequence[float],
+                  convention: Convention = Convention.OPENCV) -> Pose:
+    """Camera-to-world pose from ``[x, y, z]`` and ``[qx, qy, qz, qw]`` reported in ``convention``, in the
+    project's axes.
 
     Raises InvalidInput for non-finite values or a quaternion far from unit length.
     """
@@ -80,6 +84,8 @@ def pose_from_api(position: Sequence[float], orientation: Sequence[float]) -> Po
     if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
         raise InvalidInput(f"orientation must be a unit quaternion [qx, qy, qz, qw], norm is {norm:.3f}")
     x, y, z, w = (v / norm for v in quaternion)
+    if convention is not Convention.OPENCV:
+        xyz, (x, y, z, w) = to_project(convention, xyz, (x, y, z, w))
     if w < 0:
         x, y, z, w = -x, -y, -z, -w
     return Pose(position=(xyz[0], xyz[1], xyz[2]), quaternion=(x, y, z, w))
@@ -101,3 +107,21 @@ def pose_to_api(pose: Pose) -> dict:
         "orientation": [round(v, 6) for v in pose.quaternion],
         "heading_deg": round(heading_deg(pose), 2),
     }
+
+
+def alignment_to_api(transform: Similarity, *, convention: Convention, residual_m: float, pairs: int,
+                     age_s: float) -> dict:
+    """The reply's ``alignment``: device frame -> floorplan frame.
+
+    ``rotation`` (quaternion x, y, z, w), ``translation`` (m) and ``scale`` act on device positions in the
+    project's axes (``floor = scale * R @ p + t``); ``matrix`` (4x4, row-major) acts on positions in the
+    device's own ``convention`` axes, so an AR app can place floorplan points in its world with its inverse.
+    """
+    matrix = np.eye(4)
+    matrix[:3, :3] = transform.scale * transform.rotation @ world_axes(convention)
+    matrix[:3, 3] = transform.translation
+    return {"rotation": [round(v, 6) for v in quaternion_xyzw_of(transform.rotation)],
+            "translation": [round(float(v), 4) for v in transform.translation],
+            "scale": round(float(transform.scale), 6), "convention": convention.value,
+            "matrix": np.round(matrix, 6).tolist(), "residual_m": round(residual_m, 4), "pairs": pairs,
+            "age_s": round(age_s, 2)}

@@ -8,6 +8,7 @@ import time
 from dataclasses import dataclass, field
 from itertools import count
 
+from evac.core.conventions import Convention
 from evac.localize.alignment import DeviceFrameAlignment
 from evac.server.errors import Unauthorized
 from evac.server.routetable import RoutePlan
@@ -40,6 +41,8 @@ class Client:
         route_changes: times the assigned exit changed.
         alignment: device-frame to floorplan transform, fed by localized frames with device poses.
         aligned_at: monotonic time the alignment was last fed.
+        fitted_at: monotonic time of its latest fit (None before the first).
+        convention: the pose convention of the device poses its frames carried.
     """
 
     id: str
@@ -55,6 +58,8 @@ class Client:
     route_changes: int = 0
     alignment: DeviceFrameAlignment = field(default_factory=DeviceFrameAlignment)
     aligned_at: float = float("-inf")
+    fitted_at: float | None = None
+    convention: Convention = Convention.OPENCV
 
     def update_pose(self, pose: Pose, *, frame_ts: float, source: PoseSource) -> None:
         """Record a new position (from a localized frame or a pose report)."""

@@ -20,14 +20,21 @@ class ClientCreated(BaseModel):
     token: str
 
 
+ConventionName = Literal["opencv", "unity", "arkit", "arcore", "openxr"]
+CONVENTION_HELP = ("axes of the reported pose: opencv (the project's: world z up, camera x right, y down, z "
+                   "forward), unity (y up, left-handed, camera looks +z), arkit/arcore/openxr (y up, "
+                   "right-handed, camera looks -z); converted by the server")
+
+
 class PoseIn(BaseModel):
-    """A camera-to-world pose tracked on the device (OpenCV camera axes)."""
+    """A camera-to-world pose tracked on the device, in the axes of its ``convention``."""
 
     timestamp: float = Field(description="device time of the pose, seconds")
     position: list[float] = Field(description="[x, y, z] metres", min_length=3, max_length=3)
     orientation: list[float] = Field(description="unit quaternion [qx, qy, qz, qw]", min_length=4, max_length=4)
     frame: Literal["floorplan", "device"] = Field("floorplan", description="floorplan frame, or the device's own "
                                                   "frame once its frames have been localized")
+    convention: ConventionName = Field("opencv", description=CONVENTION_HELP)
 
 
 class PoseOut(BaseModel):
@@ -47,14 +54,35 @@ class RouteOut(BaseModel):
     instructions: list[str]
 
 
+class AlignmentOut(BaseModel):
+    """The device's own frame -> floorplan frame, fitted on its localized frames' device poses."""
+
+    rotation: list[float] = Field(description="unit quaternion [qx, qy, qz, qw], acting on device positions in the "
+                                  "project's axes")
+    translation: list[float] = Field(description="[x, y, z] metres, floorplan frame")
+    scale: float = Field(description="1 for metric AR tracking")
+    convention: ConventionName = Field(description="the convention of the device poses it was fitted on")
+    matrix: list[list[float]] = Field(description="4x4 row-major: floorplan position = matrix @ [device position "
+                                      "in the convention's own axes, 1]")
+    residual_m: float = Field(description="RMS position residual of the fit's inlier pairs, metres")
+    pairs: int = Field(description="inlier frame pairs of the fit")
+    age_s: float = Field(description="seconds since the fit")
+
+
 class Reply(BaseModel):
     """Answer to a frame or a pose."""
 
     success: bool = Field(description="False when the frame could not be localized (no pose is guessed)")
     pose: PoseOut | None
+    confidence: float | None = Field(description="the localizer's confidence in [0, 1] (0 when not localized); "
+                                     "null for a pose report")
+    position_std_m: float | None = Field(description="first-order standard deviation of the camera centre, metres; "
+                                         "null when not localized or for a pose report")
     frame_ts: float = Field(description="the timestamp of the frame or pose this answer refers to")
     route: RouteOut | None = Field(description="from the client's latest known position; null before the first "
                                    "or when it is off the walkable floor")
+    alignment: AlignmentOut | None = Field(description="for a device that sends its own poses with its frames; "
+                                           "null before the first fit")
     density_version: int
 
 

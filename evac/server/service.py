@@ -12,13 +12,14 @@ import numpy as np
 
 from evac import floorplan
 from evac.core.errors import AlignmentError
+from evac.localize.alignment import DeviceFrameAlignment
 from evac.server.config import ServerConfig
 from evac.server.errors import BadImage, InvalidInput, NoMap, NotAligned, OutOfMap, Overloaded
-from evac.server.localization import FrameJob, LocalizationPool, check_image_bytes
+from evac.server.localization import FrameJob, LocalizationPool, Localized, check_image_bytes
 from evac.server.messages import FrameUpload, PoseFrame, PoseReport
 from evac.server.metrics import Metrics, probe_loop_lag, server_rss_bytes
 from evac.server.navigator import Navigator
-from evac.server.poses import Pose, heading_deg, pose_to_api
+from evac.server.poses import Pose, alignment_to_api, heading_deg, pose_to_api
 from evac.server.registry import Client, PoseSource, Registry
 
 WORKER_ERRORS = {BadImage.status: BadImage, InvalidInput.status: InvalidInput}
@@ -82,8 +83,9 @@ class EvacService:
             await self.navigator.tick()
             await asyncio.sleep(max(0.0, period - (time.monotonic() - started)))
 
-    def reply(self, client: Client, *, success: bool, frame_ts: float) -> dict:
-        """The answer to a frame or pose: this result's pose and the client's route from the latest field."""
+    def reply(self, client: Client, *, success: bool, frame_ts: float, localized: Localized | None = None) -> dict:
+        """The answer to a frame or pose: this result's pose and quality (``localized``: the frame's
+        localization, None for a pose report), the client's route from the latest field, its alignment."""
         route = None
         if client.pose is not None:
             try:
@@ -95,10 +97,23 @@ class EvacService:
         return {
             "success": success,
             "pose": pose_to_api(client.pose) if success else None,
+            "confidence": None if localized is None else round(localized.confidence, 4),
+            "position_std_m": None if localized is None or localized.position_std_m is None
+            else round(localized.position_std_m, 4),
             "frame_ts": frame_ts,
             "route": route,
+            "alignment": self.alignment(client),
             "density_version": self.navigator.density_version,
         }
+
+    @staticmethod
+    def alignment(client: Client) -> dict | None:
+        """The client's device-to-floorplan alignment for its reply (None before its first fit)."""
+        fit = client.alignment.fit
+        if fit is None or client.fitted_at is None:
+            return None
+        return alignment_to_api(fit.transform, convention=client.convention, residual_m=fit.rms_m,
+                                pairs=int(fit.inliers.sum()), age_s=time.monotonic() - client.fitted_at)
 
     def accept_pose(self, client: Client, pose: Pose, *, frame_ts: float, source: PoseSource) -> None:
         """Record a client's floorplan pose and feed the density map."""
@@ -132,9 +147,18 @@ class EvacService:
             self.accept_pose(client, Pose.from_matrix(localized.pose), frame_ts=upload.timestamp,
                              source=PoseSource.FRAME)
             if upload.device_pose is not None and client.alignment_due(self.config.alignment_interval_s):
-                with contextlib.suppress(AlignmentError):  # a degenerate refit keeps the previous fit
-                    await asyncio.to_thread(client.alignment.add, upload.device_pose, localized.pose)
-        return self.reply(client, success=localized.success, frame_ts=upload.timestamp)
+                await self.feed_alignment(client, upload, localized.pose)
+        return self.reply(client, success=localized.success, frame_ts=upload.timestamp, localized=localized)
+
+    @staticmethod
+    async def feed_alignment(client: Client, upload: FrameUpload, floor_pose: np.ndarray) -> None:
+        """Refit the client's alignment with a localized frame's device pose (a degenerate refit keeps the
+        previous fit); a change of convention starts the alignment afresh."""
+        if upload.convention is not client.convention:
+            client.alignment, client.fitted_at, client.convention = DeviceFrameAlignment(), None, upload.convention
+        with contextlib.suppress(AlignmentError):
+            if await asyncio.to_thread(client.alignment.add, upload.device_pose, floor_pose) is not None:
+                client.fitted_at = time.monotonic()
 
     def route_for(self, x: float, y: float) -> dict:
         """``GET /v1/route``: the route from any position, with no client attached."""

@@ -4,10 +4,7 @@ Per connection at most one frame is being localized; a frame that arrives meanwh
 single slot, and a newer one replaces it (the replaced frame is answered ``dropped``), so the
 latest frame wins and nothing queues without bound. Poses are answered at once.
 
-Messages (maps): ``{"type": "pose", "seq", "timestamp", "position", "orientation", "frame"}`` or
-``{"type": "frame", "seq", "image": <bytes>, "fx", "fy", "cx", "cy", "timestamp"[, "dist"][, "device_pose"]}``.
-Answers carry the same ``seq`` and a ``type``: ``reply`` (the HTTP reply's fields), ``dropped``,
-``throttle`` (``retry_after_s``: the workers are overloaded) or ``error`` (``status``, ``detail``).
+The messages and answers are those of :mod:`evac.core.protocol`, described in docs/protocol.md.
 """
 
 from __future__ import annotations
@@ -18,33 +15,22 @@ import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 
-import msgpack
 from fastapi import WebSocket, WebSocketDisconnect
 
+from evac.core.protocol import POLICY_VIOLATION, AnswerType, MessageType, ProtocolError, pack
+from evac.core.protocol import unpack as unpack_message
 from evac.server.errors import BadImage, InvalidInput, Overloaded, RequestError, Unauthorized
 from evac.server.messages import FrameUpload, parse_frame_upload, parse_pose_report
 from evac.server.registry import Client
 from evac.server.service import EvacService
 
-POLICY_VIOLATION = 1008
-
-
-def pack(message: dict) -> bytes:
-    """One msgpack answer."""
-    return msgpack.packb(message, use_bin_type=True)
-
 
 def unpack(data: bytes | None) -> dict:
     """One msgpack message as a map; InvalidInput when it is not one."""
-    if data is None:
-        raise InvalidInput("send binary msgpack messages, not text")
     try:
-        message = msgpack.unpackb(data, raw=False)
-    except (ValueError, msgpack.UnpackException) as err:
-        raise InvalidInput(f"not a msgpack message: {err}") from None
-    if not isinstance(message, dict):
-        raise InvalidInput("a message must be a msgpack map")
-    return message
+        return unpack_message(data)
+    except ProtocolError as err:
+        raise InvalidInput(str(err)) from None
 
 
 def frame_upload(message: dict) -> FrameUpload:
@@ -98,17 +84,17 @@ class StreamSession:
             self.client.last_seen = time.monotonic()
             if self.client.id not in self.service.registry.clients:
                 raise Unauthorized("this client expired: register again with POST /v1/clients")
-            if message.get("type") == "pose":
+            if message.get("type") == MessageType.POSE.value:
                 reply = self.service.handle_pose(self.client, parse_pose_report(message))
-                return await self.send({"type": "reply", "seq": seq, **reply}, "ws_pose", received)
-            if message.get("type") != "frame":
+                return await self.send({"type": AnswerType.REPLY.value, "seq": seq, **reply}, "ws_pose", received)
+            if message.get("type") != MessageType.FRAME.value:
                 raise InvalidInput(f"message type must be 'pose' or 'frame', got {message.get('type')!r}")
             upload = frame_upload(message)
         except RequestError as error:
             return await self.send_error(error, seq, "ws_message", received)
         if self.pending is not None:
             self.service.metrics.frames_dropped += 1
-            await self.send({"type": "dropped", "seq": self.pending.seq, "frame_ts": self.pending.upload.timestamp,
+            await self.send({"type": AnswerType.DROPPED.value, "seq": self.pending.seq, "frame_ts": self.pending.upload.timestamp,
                              "detail": "superseded by a newer frame"}, "ws_frame", self.pending.received, status=409)
         self.pending = PendingFrame(seq, upload, received)
         self.ready.set()
@@ -126,14 +112,14 @@ class StreamSession:
             except RequestError as error:
                 await self.send_error(error, frame.seq, "ws_frame", frame.received)
             else:
-                await self.send({"type": "reply", "seq": frame.seq, **reply}, "ws_frame", frame.received)
+                await self.send({"type": AnswerType.REPLY.value, "seq": frame.seq, **reply}, "ws_frame", frame.received)
 
     async def send_error(self, error: RequestError, seq: object, kind: str, received: float) -> None:
         """A ``throttle`` answer for overload, an ``error`` answer otherwise."""
         if isinstance(error, Overloaded):
-            message = {"type": "throttle", "seq": seq, "retry_after_s": error.retry_after_s, "detail": str(error)}
+            message = {"type": AnswerType.THROTTLE.value, "seq": seq, "retry_after_s": error.retry_after_s, "detail": str(error)}
         else:
-            message = {"type": "error", "seq": seq, "status": error.status, "detail": str(error)}
+            message = {"type": AnswerType.ERROR.value, "seq": seq, "status": error.status, "detail": str(error)}
         await self.send(message, kind, received, status=error.status)
 
     async def send(self, message: dict, kind: str, received: float, *, status: int = 200) -> None:
