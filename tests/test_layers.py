@@ -13,7 +13,7 @@ LAYERS = [
     {"floorplan"},
     {"density", "mapping"},
     {"routing", "localize"},
-    {"sim", "synth", "server"},
+    {"sim", "synth", "server", "client"},
     {"harness"},
     {"cli"},
 ]

@@ -45,6 +45,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     replay.add_argument("--transport", choices=["ws", "http"], default="ws",
                         help="WebSocket /v1/stream or HTTP POST per message")
     replay.add_argument("--seconds", type=float, default=10.0, help="streaming time (s)")
+    replay.add_argument("--keys", type=Path, metavar="FILE",
+                        help='keys file {"enrolment": ...} of a server that requires an enrolment key to register '
+                        "(default: register without one)")
+    replay.add_argument("--max-in-flight", type=int, metavar="N",
+                        help="unanswered frames beyond which a headset skips a frame (default: send every frame; "
+                        "the server answers superseded ones as dropped)")
     add_report_argument(replay, help="also write the report as JSON to this file")
     add_json_switch(replay, help="print the report as JSON on stdout", path_alias=True)
     add_quiet_argument(replay, help="accepted like on every long command (replay draws no progress bars)")
@@ -60,10 +66,13 @@ def run_demo(args: argparse.Namespace) -> int:
 
 def run_replay(args: argparse.Namespace) -> int:
     """Replay and print the report (replay draws no progress bars: ``--quiet`` changes nothing)."""
+    from evac.client import enrolment_key
     from evac.harness.replay import ReplayConfig, replay
 
+    key = enrolment_key(args.keys) if args.keys is not None else None
     report = replay(ReplayConfig(server=args.server, footage=args.footage, clients=args.clients, rate_hz=args.rate,
-                                 mode=args.mode, transport=args.transport, seconds=args.seconds))
+                                 mode=args.mode, transport=args.transport, seconds=args.seconds, enrolment_key=key,
+                                 max_frames_in_flight=args.max_in_flight))
     if args.report is not None:
         write_json(args.report, report)
     print_result(report, as_json=args.json)

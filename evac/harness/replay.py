@@ -1,29 +1,27 @@
 """``evac replay``: N simulated headsets stream recorded walks to a server at once.
 
-Each headset registers, then sends one message every 1/rate seconds (frames or poses of its walk,
-played in real time from its own starting point), and times every answer. Over the WebSocket the
-sending never waits for answers (the server's latest-frame-wins policy answers stale frames as
-``dropped``); over HTTP each headset sends its next request when the previous one is answered or
-its next slot comes, whichever is later.
+Each headset is an :class:`evac.client.AsyncClient`: it registers, then sends one message every 1/rate
+seconds (frames or poses of its walk, played in real time from its own starting point), and times every
+answer. Over the WebSocket the sending never waits for answers (unless ``max_frames_in_flight`` is set,
+the server's latest-frame-wins policy answers stale frames as ``dropped``), and no frame goes while a
+``throttle`` holds; over HTTP each headset sends its next request when the previous one is answered (and
+any ``Retry-After`` has passed) or its next slot comes, whichever is later.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import httpx
-import msgpack
 import numpy as np
-from websockets.asyncio.client import connect
-from websockets.exceptions import ConnectionClosed, WebSocketException
 
+from evac.client import AsyncClient, ClientConfig, ClientError, Dropped, Refused, Reply, StreamCounts, Throttled
+from evac.client import Answer, frame_message, pose_message
 from evac.core.errors import EvacError
-from evac.core.trajectory import quaternion_xyzw
 from evac.harness.footage import Recording, load_recording
 from evac.server.metrics import probe_loop_lag
 
@@ -32,6 +30,8 @@ RSS_SAMPLE_S = 10.0
 CONTROL_CONNECTIONS = 8
 """HTTP connections for registration and metrics when the headsets stream over their own WebSockets."""
 GOLDEN = 0.6180339887498949
+CONNECT_ATTEMPTS = 3
+"""Connection attempts of a headset before it gives up (a load generator fails fast)."""
 
 
 class ReplayError(EvacError):
@@ -51,6 +51,9 @@ class ReplayConfig:
         transport: ``ws`` (``/v1/stream``) or ``http`` (one POST per message).
         seconds: how long to stream.
         name: headsets register as ``"<name> <i>"``.
+        enrolment_key: the key headsets register with (None: the server asks for none).
+        max_frames_in_flight: unanswered frames beyond which a streaming headset skips a frame (None: every
+            frame is sent on schedule and the server's latest-frame-wins policy answers stale ones ``dropped``).
     """
 
     server: str
@@ -61,6 +64,8 @@ class ReplayConfig:
     transport: str = "ws"
     seconds: float = 10.0
     name: str = "replay"
+    enrolment_key: str | None = None
+    max_frames_in_flight: int | None = None
 
     @property
     def messages(self) -> int:
@@ -78,20 +83,21 @@ class HeadsetStats:
     errors: Counter = field(default_factory=Counter)
     localized: int = 0
     exits: list[str] = field(default_factory=list)
+    counts: StreamCounts = field(default_factory=StreamCounts)
 
-    def record(self, answer: dict, latency_s: float) -> None:
+    def record(self, answer: Answer) -> None:
         """One answer (a reply, or dropped / throttle / error); latency counts for replies only."""
-        kind = answer.get("type", "reply")
+        kind = {Reply: "reply", Dropped: "dropped", Throttled: "throttle", Refused: "error"}[type(answer)]
         self.answers[kind] += 1
-        if kind == "error":
-            self.errors[str(answer.get("status"))] += 1
-        if kind != "reply":
+        if isinstance(answer, Refused):
+            self.errors[str(answer.status)] += 1
+        if not isinstance(answer, Reply):
             return
-        self.latencies_ms.append(latency_s * 1000.0)
-        self.localized += bool(answer.get("success"))
-        route = answer.get("route")
-        if route and (not self.exits or self.exits[-1] != route["exit"]):
-            self.exits.append(route["exit"])
+        if answer.latency_s is not None:
+            self.latencies_ms.append(answer.latency_s * 1000.0)
+        self.localized += answer.success
+        if answer.route is not None and (not self.exits or self.exits[-1] != answer.route.exit):
+            self.exits.append(answer.route.exit)
 
     @property
     def route_changes(self) -> int:
@@ -99,24 +105,16 @@ class HeadsetStats:
         return max(len(self.exits) - 1, 0)
 
 
-def frame_message(recording: Recording, index: int) -> dict:
-    """Fields of a frame upload (the image as recorded, intrinsics, timestamp, the device's own pose)."""
+def recorded_frame(recording: Recording, index: int) -> dict:
+    """The frame message of a recorded sample (the image as recorded, intrinsics, the device's own pose)."""
     stamp, _, device = recording.poses_at(index)
-    camera = recording.camera
-    message = {"image": recording.image_bytes(index), "fx": camera.fx, "fy": camera.fy, "cx": camera.cx,
-               "cy": camera.cy, "timestamp": stamp}
-    if camera.has_distortion:
-        message["dist"] = [float(v) for v in camera.dist]
-    if device is not None:
-        message["device_pose"] = [float(v) for v in (*device[:3, 3], *quaternion_xyzw(device))]
-    return message
+    return frame_message(recording.image_bytes(index), recording.camera, timestamp=stamp, device_pose=device)
 
 
-def pose_message(recording: Recording, index: int) -> dict:
-    """Fields of a pose report in the floorplan frame."""
+def recorded_pose(recording: Recording, index: int) -> dict:
+    """The pose message of a recorded sample, in the floorplan frame."""
     stamp, pose, _ = recording.poses_at(index)
-    return {"timestamp": stamp, "position": [float(v) for v in pose[:3, 3]],
-            "orientation": [float(v) for v in quaternion_xyzw(pose)], "frame": "floorplan"}
+    return pose_message(pose, timestamp=stamp)
 
 
 @dataclass
@@ -128,24 +126,22 @@ class MessageBook:
     built: dict[tuple[Path, int], dict] = field(default_factory=dict)
 
     def message(self, recording: Recording, index: int) -> dict:
-        """The fields of sample ``index`` of a recording (read-only)."""
+        """The message of sample ``index`` of a recording (read-only)."""
         key = (recording.path, index)
         message = self.built.get(key)
         if message is None:
-            build = frame_message if self.mode == "frames" else pose_message
+            build = recorded_frame if self.mode == "frames" else recorded_pose
             message = self.built[key] = build(recording, index)
         return message
 
 
 @dataclass
 class Headset:
-    """One simulated device: its walk, where in the walk it starts, its name and token (once registered),
-    its messages and its statistics."""
+    """One simulated device: its walk, where in the walk it starts, its client, its messages and statistics."""
 
     recording: Recording
     offset_s: float
-    name: str
-    token: str = ""
+    client: AsyncClient
     messages: list[dict] = field(default_factory=list)
     stats: HeadsetStats = field(default_factory=HeadsetStats)
 
@@ -174,96 +170,43 @@ class StartLine:
         return self.start
 
 
-async def stream_ws(headset: Headset, config: ReplayConfig, line: StartLine, phase_s: float,
-                    http: httpx.AsyncClient) -> None:
-    """Register, connect at once and stream one headset over the WebSocket; a refused or lost connection
-    ends it and counts as an error."""
-    url = config.server.replace("http", "ws", 1).rstrip("/") + "/v1/stream"
-    headset.token = await register(http, headset.name)
+async def stream_ws(headset: Headset, config: ReplayConfig, line: StartLine, phase_s: float) -> None:
+    """Connect and stream one headset over the WebSocket, sending on schedule from the common start; a
+    connection that cannot be (re)opened ends it and counts as an error."""
+    loop = asyncio.get_running_loop()
+    stream = headset.client.stream(on_answer=headset.stats.record)
+    headset.stats.counts = stream.counts
     arrived = False
     try:
-        async with connect(url, additional_headers={"Authorization": f"Bearer {headset.token}"}, compression=None,
-                           max_size=2**24, open_timeout=60) as websocket:
+        async with stream:
             arrived = True
-            start = await line.wait()
-            await stream_ws_session(headset, config, websocket, start + phase_s)
-    except (WebSocketException, OSError, asyncio.TimeoutError) as err:
-        headset.stats.errors[f"connection: {type(err).__name__}"] += 1
+            start = await line.wait() + phase_s
+            for k in range(config.messages):
+                await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
+                if await stream.send(headset.messages[k]) is not None:
+                    headset.stats.sent += 1
+            await stream.drain(DRAIN_TIMEOUT_S)
+    except ClientError:
+        headset.stats.errors["connection: ClientError"] += 1
         if not arrived:
             await line.wait()
 
 
-async def stream_ws_session(headset: Headset, config: ReplayConfig, websocket, start: float) -> None:
-    """Send on schedule from ``start``; a reader task matches answers to messages by ``seq``."""
+async def stream_http(headset: Headset, config: ReplayConfig, line: StartLine, phase_s: float) -> None:
+    """POST one message per slot (never two at once from one headset)."""
     loop = asyncio.get_running_loop()
-    sent_at: dict[int, float] = {}
-
-    async def read_answers() -> None:
-        with contextlib.suppress(ConnectionClosed):
-            async for data in websocket:
-                answer = msgpack.unpackb(data, raw=False)
-                sent = sent_at.pop(answer.get("seq"), None)
-                if sent is not None:
-                    headset.stats.record(answer, time.perf_counter() - sent)
-
-    reader = asyncio.create_task(read_answers())
-    kind = "frame" if config.mode == "frames" else "pose"
-    try:
-        for k in range(config.messages):
-            await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
-            message = {"type": kind, "seq": k, **headset.messages[k]}
-            sent_at[k] = time.perf_counter()
-            await websocket.send(msgpack.packb(message, use_bin_type=True))
-            headset.stats.sent += 1
-        deadline = loop.time() + DRAIN_TIMEOUT_S
-        while sent_at and not reader.done() and loop.time() < deadline:
-            await asyncio.sleep(0.05)
-    finally:
-        reader.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await reader
-
-
-async def stream_http(headset: Headset, config: ReplayConfig, line: StartLine, phase_s: float,
-                      http: httpx.AsyncClient) -> None:
-    """Register, then POST one message per slot (never two at once from one headset)."""
-    loop = asyncio.get_running_loop()
-    headset.token = await register(http, headset.name)
-    headers = {"Authorization": f"Bearer {headset.token}"}
+    post = headset.client.post_frame if config.mode == "frames" else headset.client.post_pose
     start = await line.wait() + phase_s
     k = 0
     while k < config.messages:
         await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
-        message = headset.messages[k]
-        sent = time.perf_counter()
         headset.stats.sent += 1
         try:
-            response = await post_message(http, config.mode, message, headers)
-        except httpx.HTTPError as err:
-            headset.stats.errors[f"connection: {type(err).__name__}"] += 1
+            headset.stats.record(await post(headset.messages[k]))
+        except ClientError:
+            headset.stats.errors["connection: ClientError"] += 1
             return
-        answer = response.json() if response.status_code == 200 else {
-            "type": "throttle" if response.status_code == 503 else "error", "status": response.status_code}
-        headset.stats.record(answer, time.perf_counter() - sent)
         k = max(k + 1, int((loop.time() - start) * config.rate_hz))  # skip slots already missed
-
-
-async def post_message(http: httpx.AsyncClient, mode: str, message: dict, headers: dict) -> httpx.Response:
-    """POST one frame (multipart) or pose (JSON)."""
-    if mode == "frames":
-        form = {key: ",".join(map(str, v)) if isinstance(v, list) else str(v) for key, v in message.items()
-                if key != "image"}
-        return await http.post("/v1/frames", headers=headers, data=form,
-                               files={"image": ("frame.jpg", message["image"], "image/jpeg")})
-    return await http.post("/v1/poses", headers=headers, json=message)
-
-
-async def register(http: httpx.AsyncClient, name: str) -> str:
-    """Register one headset; its token."""
-    response = await http.post("/v1/clients", json={"name": name})
-    if response.status_code != 200:
-        raise ReplayError(f"registration refused: HTTP {response.status_code} {response.text[:200]}")
-    return response.json()["token"]
 
 
 async def server_metric(http: httpx.AsyncClient, name: str) -> float | None:
@@ -319,23 +262,31 @@ async def run_replay(config: ReplayConfig) -> dict:
     connections = config.clients + 4 if config.transport == "http" else CONTROL_CONNECTIONS
     limits = httpx.Limits(max_connections=connections, max_keepalive_connections=connections)
     async with httpx.AsyncClient(base_url=config.server, limits=limits, timeout=30.0) as http:
-        headsets = [Headset(recording=recordings[i % len(recordings)], name=f"{config.name} {i}",
-                            offset_s=(i * GOLDEN % 1.0) * recordings[i % len(recordings)].duration_s)
+        headsets = [Headset(recording=recordings[i % len(recordings)],
+                            offset_s=(i * GOLDEN % 1.0) * recordings[i % len(recordings)].duration_s,
+                            client=AsyncClient(ClientConfig(server=config.server, name=f"{config.name} {i}",
+                                                            enrolment_key=config.enrolment_key,
+                                                            attempts=CONNECT_ATTEMPTS,
+                                                            max_frames_in_flight=config.max_frames_in_flight),
+                                               http=http))
                     for i in range(config.clients)]
         book = MessageBook(mode=config.mode)
         for headset in headsets:
             headset.prepare(book, count=config.messages, rate_hz=config.rate_hz)
         try:
             rss = {"start": await server_rss_mb(http), "samples": []}
-            line = StartLine(expected=len(headsets))
-            phases = [(i * GOLDEN % 1.0) / config.rate_hz for i in range(len(headsets))]
-            stream = stream_ws if config.transport == "ws" else stream_http
-            cpu = CpuWindow()
-            watchers = [asyncio.create_task(sample_rss(http, rss["samples"], line)),
-                        asyncio.create_task(cpu.watch(http, line))]
-            await asyncio.gather(*(stream(h, config, line, p, http) for h, p in zip(headsets, phases)))
+            await asyncio.gather(*(h.client.register() for h in headsets))
         except httpx.HTTPError as err:
             raise ReplayError(f"cannot reach the server at {config.server}: {err}") from None
+        except ClientError as err:
+            raise ReplayError(str(err)) from None
+        line = StartLine(expected=len(headsets))
+        phases = [(i * GOLDEN % 1.0) / config.rate_hz for i in range(len(headsets))]
+        stream = stream_ws if config.transport == "ws" else stream_http
+        cpu = CpuWindow()
+        watchers = [asyncio.create_task(sample_rss(http, rss["samples"], line)),
+                    asyncio.create_task(cpu.watch(http, line))]
+        await asyncio.gather(*(stream(h, config, line, p) for h, p in zip(headsets, phases)))
         for watcher in watchers:
             watcher.cancel()
         elapsed = asyncio.get_running_loop().time() - line.start
@@ -371,6 +322,10 @@ def summarise(config: ReplayConfig, stats: list[HeadsetStats], *, elapsed_s: flo
         "localized_fraction": round(sum(s.localized for s in stats) / replies, 4) if replies else 0.0,
         "dropped": answers["dropped"], "throttled": answers["throttle"],
         "unanswered": sent - int(sum(answers.values())),
+        "skipped": {"throttled": sum(s.counts.skipped_throttled for s in stats),
+                    "in_flight": sum(s.counts.skipped_in_flight for s in stats),
+                    "offline": sum(s.counts.skipped_offline for s in stats)},
+        "reconnects": sum(s.counts.reconnects for s in stats),
         "errors": dict(errors), "errors_total": int(sum(errors.values())),
         "route_changes_per_client": {"mean": round(float(changes.mean()), 3), "max": int(changes.max()),
                                      "total": int(changes.sum())},
