@@ -335,3 +335,14 @@ def test_silent_clients_expire_and_leave_the_density_map(small_yaml):
         time.sleep(1.2)
         assert http.get("/v1/state").json()["clients"] == []
         assert np.array(http.get("/v1/density").json()["grid"]).max() == 0
+
+
+def test_the_browser_client_and_its_qr_code_are_served(http):
+    page = http.get("/client")
+    assert page.status_code == 200 and "/static/client.js" in page.text and "/static/msgpack.js" in page.text
+    for script in ("client.js", "msgpack.js"):
+        assert http.get(f"/static/{script}").status_code == 200
+    qr = http.get("/client/qr.svg", params={"key": "enrol me"})
+    assert qr.status_code == 200 and qr.headers["content-type"].startswith("image/svg+xml")
+    assert qr.content.startswith(b"<?xml") and b"<svg" in qr.content
+    assert http.get("/client/qr.svg", params={"key": "k" * 201}).status_code == 422

@@ -102,3 +102,19 @@ def load_recording(path: str | Path, *, with_frames: bool) -> Recording:
     device = read_tum(path / "device_poses.txt") if (path / "device_poses.txt").is_file() else None
     return Recording(path=path, camera=read_camera(path / "camera.yaml"), groundtruth=read_tum(path / "groundtruth.txt"),
                      device=device, footage=footage)
+
+
+def write_y4m(recording: Recording, out: str | Path, *, fps: int) -> Path:
+    """The recording's frames as a YUV4MPEG2 (4:2:0) video at ``fps``: a camera for Chromium's
+    ``--use-file-for-fake-video-capture``."""
+    if recording.footage is None or not recording.footage.images:
+        raise RecordingError(f"{recording.path}: no frame files to write as video")
+    out = Path(out)
+    first = cv2.imread(str(recording.footage.images[0]), cv2.IMREAD_COLOR)
+    height, width = first.shape[:2]
+    with out.open("wb") as video:
+        video.write(f"YUV4MPEG2 W{width} H{height} F{fps}:1 Ip A1:1 C420jpeg\n".encode())
+        for image in recording.footage.images:
+            frame = cv2.imread(str(image), cv2.IMREAD_COLOR)
+            video.write(b"FRAME\n" + cv2.cvtColor(frame, cv2.COLOR_BGR2YUV_I420).tobytes())
+    return out

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import time
 from pathlib import Path
 from typing import Literal
+from urllib.parse import quote
 
+import segno
 from fastapi import Depends, FastAPI, File, Form, Header, Query, Request, UploadFile
 from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, Response
 from fastapi.staticfiles import StaticFiles
@@ -74,6 +77,14 @@ class LatencyMiddleware:
 def error_response(error: RequestError) -> Response:
     """The JSON error reply of a refused request."""
     return json_response({"detail": str(error)}, error.status, error.headers)
+
+
+def client_link_qr(base_url: str, key: str | None) -> bytes:
+    """SVG QR code of ``<base>/client``, the enrolment key in the fragment (kept out of request logs)."""
+    link = base_url.rstrip("/") + "/client" + (f"#key={quote(key, safe='')}" if key else "")
+    out = io.BytesIO()
+    segno.make(link, error="m").save(out, kind="svg", scale=4, border=2, dark="#000", light="#fff")
+    return out.getvalue()
 
 
 def create_app(service: EvacService) -> FastAPI:
@@ -177,5 +188,15 @@ def create_app(service: EvacService) -> FastAPI:
     @app.get("/", include_in_schema=False)
     async def dashboard() -> FileResponse:
         return FileResponse(STATIC / "index.html")
+
+    @app.get("/client", include_in_schema=False)
+    async def device_client() -> FileResponse:
+        """The phone-browser client (camera -> /v1/stream -> the way out)."""
+        return FileResponse(STATIC / "client.html")
+
+    @app.get("/client/qr.svg", include_in_schema=False)
+    async def device_client_qr(request: Request, key: str | None = Query(None, max_length=200)) -> Response:
+        """A QR code of the client's link (with the enrolment key in its fragment), for the dashboard."""
+        return Response(client_link_qr(str(request.base_url), key), media_type="image/svg+xml")
 
     return app

@@ -181,7 +181,17 @@ async function pollDensity() {
   try { await loadDensity(); draw(); } catch (error) { dashboard.lastError = String(error); }
 }
 
+function showEnrolment() {
+  // the phone client's link and QR code; an enrolment key given to the dashboard as #key=... goes along
+  const key = new URLSearchParams(location.hash.slice(1)).get("key");
+  const link = `${location.origin}/client${key ? `#key=${encodeURIComponent(key)}` : ""}`;
+  document.getElementById("client-link").href = link;
+  document.getElementById("client-link").textContent = link;
+  document.getElementById("client-qr").src = `/client/qr.svg${key ? `?key=${encodeURIComponent(key)}` : ""}`;
+}
+
 async function main() {
+  showEnrolment();
   await loadPlan();
   await Promise.all([pollDensity(), pollState()]);
   setInterval(pollState, STATE_PERIOD_MS);
