@@ -7,6 +7,7 @@ import asyncio
 import json
 import time
 
+import httpx
 import pytest
 
 from evac.client import AsyncClient, Client, ClientConfig, ClientError, Dropped, Reply, Throttled, enrolment_key
@@ -77,9 +78,8 @@ def test_the_stream_honours_throttle_and_never_sends_a_frame_the_server_would_dr
         answers = []
         config = ClientConfig(server=oracle, max_frames_in_flight=max_in_flight)
         async with AsyncClient(config) as client, client.stream(on_answer=answers.append) as stream:
-            for i in range(10):
+            for i in range(10):  # within milliseconds: the worker takes 0.2 s a frame
                 await stream.send_frame(frames[i], camera, timestamp=float(truth.timestamps[i]))
-                await asyncio.sleep(0.02)
             await stream.drain(10.0)
             return answers, stream.counts
 
@@ -87,7 +87,7 @@ def test_the_stream_honours_throttle_and_never_sends_a_frame_the_server_would_dr
     assert counts.sent == 2 and counts.skipped_in_flight == 8 and not any(isinstance(a, Dropped) for a in answers)
     assert [a.success for a in answers] == [True, True]
     answers, counts = asyncio.run(burst(None))
-    assert any(isinstance(a, Dropped) for a in answers) and counts.sent + counts.skipped_throttled == 10
+    assert counts.sent == 10 and sum(isinstance(a, Dropped) for a in answers) >= 8
 
     async def overload():
         """Two devices at once on a worker with room for one frame: one is throttled, then holds its frames."""
@@ -147,3 +147,22 @@ def test_an_unreachable_server_is_a_client_error_and_keys_files_are_checked(tmp_
     keys.write_text("{}")
     with pytest.raises(ClientError, match="no 'enrolment'"):
         enrolment_key(keys)
+
+
+def test_registration_sends_the_enrolment_key_when_given():
+    seen = []
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        seen.append(request.headers.get("authorization"))
+        return httpx.Response(200, json={"id": "c0", "token": "device-token"})
+
+    async def register(key):
+        transport = httpx.AsyncClient(transport=httpx.MockTransport(handler), base_url="http://evac.test")
+        async with transport, AsyncClient(ClientConfig(server="http://evac.test", enrolment_key=key),
+                                          http=transport) as client:
+            await client.register()
+            return client.authorization
+
+    assert asyncio.run(register("enrol-123")) == {"Authorization": "Bearer device-token"}
+    asyncio.run(register(None))
+    assert seen == ["Bearer enrol-123", None]

@@ -90,3 +90,13 @@ def test_crowd_walks_stay_on_the_walkable_floor(walks, small_yaml):
     for folder in walks:
         truth = read_tum(folder / "groundtruth.txt")
         assert len(truth) > 10 and plan.is_free(truth.positions[:, :2]).all()
+
+
+def test_replay_cli_refuses_a_keys_file_without_an_enrolment_key(pose_server, walks, tmp_path, capsys):
+    keys = tmp_path / "keys.json"
+    keys.write_text('{"operator": "x"}')
+    command = ["replay", "--server", pose_server, "--footage", str(walks[0]), "--mode", "poses", "--seconds", "1",
+               "--keys", str(keys)]
+    assert main(command) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "no 'enrolment'" in error

@@ -94,33 +94,40 @@ class Reply:
 
 
 @dataclass(frozen=True, kw_only=True)
-class Dropped:
-    """A frame superseded by a newer one before a worker took it (the latest frame wins)."""
+class Notice:
+    """An answer that is not a reply.
+
+    Attributes:
+        seq: the message's sequence number (None over HTTP).
+        detail: the server's explanation.
+        latency_s: seconds from sending to this answer, measured by the client.
+    """
 
     seq: int | None = None
-    frame_ts: float | None
     detail: str
     latency_s: float | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
-class Throttled:
+class Dropped(Notice):
+    """A frame superseded by a newer one before a worker took it (the latest frame wins); ``frame_ts`` is its
+    timestamp."""
+
+    frame_ts: float | None
+
+
+@dataclass(frozen=True, kw_only=True)
+class Throttled(Notice):
     """The localization workers are overloaded: send no frame for ``retry_after_s`` seconds."""
 
-    seq: int | None = None
     retry_after_s: float
-    detail: str
-    latency_s: float | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
-class Refused:
+class Refused(Notice):
     """A message the server refused (``status`` as over HTTP: 401, 409, 413, 422, ...)."""
 
-    seq: int | None = None
     status: int
-    detail: str
-    latency_s: float | None = None
 
 
 Answer = Reply | Dropped | Throttled | Refused
