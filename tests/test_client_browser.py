@@ -41,6 +41,17 @@ def walk_frame_of(jpeg: bytes, thumbnails: np.ndarray) -> int:
     return int(np.abs(thumbnails - thumbnail(grey)).mean(axis=(1, 2)).argmin())
 
 
+def enrolment_link(page, url: str) -> str:
+    """The client link the dashboard's QR code holds, the dashboard opened with an enrolment key."""
+    page.goto(f"{url}/#key=enrol-key")
+    page.wait_for_function("document.getElementById('client-qr').complete && "
+                           "document.getElementById('client-qr').naturalWidth > 0")
+    shot = page.locator("#client-qr").screenshot()
+    grey = cv2.imdecode(np.frombuffer(shot, np.uint8), cv2.IMREAD_GRAYSCALE)
+    grey = cv2.copyMakeBorder(grey, 16, 16, 16, 16, cv2.BORDER_CONSTANT, value=255)
+    return cv2.QRCodeDetector().detectAndDecode(grey)[0]
+
+
 def page_log(page) -> dict:
     return page.evaluate("({...window.evacClient})")
 
@@ -85,8 +96,13 @@ def test_the_browser_client_localizes_the_walk_and_draws_the_servers_route(small
                                                         viewport={"width": 460, "height": 820})
         try:
             page = context.new_page()
+            registrations = []
+            page.on("request", lambda r: registrations.append(r.headers.get("authorization"))
+                    if r.url.endswith("/v1/clients") else None)
             with server as url:
-                page.goto(f"{url}/client?fov=65&autostart=1&log=1&name=browser")
+                link = enrolment_link(page, url)
+                base, _, fragment = link.partition("#")
+                page.goto(f"{base}?fov=65&autostart=1&log=1&name=browser#{fragment}")
                 page.wait_for_function("window.evacClient.sent > 0", timeout=60_000)
                 page.wait_for_timeout(STREAM_SECONDS * 1000)
                 drawn, replied, served = drawn_and_served_routes(page, url)
@@ -115,6 +131,8 @@ def test_the_browser_client_localizes_the_walk_and_draws_the_servers_route(small
                "walk_frames_seen": len(set(frames.values())), "throttled": log["throttled"]}
     (cache_dir("server") / "client-test.json").write_text(json.dumps(figures, indent=1))
     print(json.dumps(figures))
+    assert link == f"{url}/client#key=enrol-key"  # the page enrolled from the dashboard's QR code,
+    assert registrations[0] == "Bearer enrol-key"  # with its key
     assert sent >= 10 and len(log["replies"]) >= sent - 1  # one frame in flight: every frame is answered
     assert within >= MIN_WITHIN * sent, figures
     assert drawn == replied  # the page draws the route the server sent, as sent
