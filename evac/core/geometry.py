@@ -138,10 +138,10 @@ def cell_of(x: float, y: float, x0: float, y0: float, resolution: float, rows: i
 
     Callable from Python and from numba code; the one scalar form of :func:`world_to_cell`.
     """
-    col_f = math.floor((x - x0) / resolution)
-    row_f = math.floor((y - y0) / resolution)
-    if not (abs(col_f) < 2**31 and abs(row_f) < 2**31):  # also False for nan
+    along_x, along_y = (x - x0) / resolution, (y - y0) / resolution
+    if not (abs(along_x) < 2.0**31 and abs(along_y) < 2.0**31):  # also False for nan
         return -1, -1
+    col_f, row_f = math.floor(along_x), math.floor(along_y)
     return rows - 1 - int(row_f), int(col_f)
 
 
