@@ -166,3 +166,29 @@ def test_registration_sends_the_enrolment_key_when_given():
     assert asyncio.run(register("enrol-123")) == {"Authorization": "Bearer device-token"}
     asyncio.run(register(None))
     assert seen == ["Bearer enrol-123", None]
+
+
+def test_a_client_expired_mid_stream_registers_again_and_reconnects(small_yaml, walk):
+    _, truth, _ = walk
+
+    async def session(url):
+        answers = []
+        async with AsyncClient(ClientConfig(server=url, backoff_s=0.05)) as client, \
+                client.stream(on_answer=answers.append) as stream:
+            await stream.send_pose(truth.poses[0], timestamp=1.0)
+            await stream.drain(5.0)
+            await asyncio.sleep(1.5)  # silent for longer than the server's client TTL
+            await stream.send_pose(truth.poses[1], timestamp=2.0)
+            await stream.drain(5.0)
+            deadline = time.monotonic() + 10
+            while stream.counts.reconnects == 0:
+                assert time.monotonic() < deadline, "no reconnect"
+                await asyncio.sleep(0.05)
+            await stream.send_pose(truth.poses[2], timestamp=3.0)
+            await stream.drain(5.0)
+            return answers, client.registrations
+
+    with BackgroundServer(build_service(ServerConfig(floorplan=small_yaml, client_ttl_s=0.5))) as url:
+        answers, registrations = asyncio.run(session(url))
+    assert [type(a).__name__ for a in answers] == ["Reply", "Refused", "Reply"]
+    assert answers[1].status == 401 and registrations == 2

@@ -256,6 +256,7 @@ class Stream:
     queue: asyncio.Queue = field(default_factory=lambda: asyncio.Queue(maxsize=ANSWER_QUEUE))
     next_seq: int = 0
     runner: asyncio.Task | None = None
+    closing: asyncio.Task | None = None
     connected: asyncio.Event = field(default_factory=asyncio.Event)
 
     async def __aenter__(self) -> Stream:
@@ -315,7 +316,7 @@ class Stream:
             self.client.throttle.hold(answer.retry_after_s)
         if isinstance(answer, Refused) and answer.status in UNAUTHORIZED and self.client.config.reenrol:
             self.client.token = None  # expired: the reconnect registers again
-            asyncio.get_running_loop().create_task(self.websocket.close())
+            self.closing = asyncio.get_running_loop().create_task(self.websocket.close())
         if self.on_answer is not None:
             self.on_answer(answer)
         if self.queue.full():
@@ -348,6 +349,7 @@ class Stream:
         try:
             await self.websocket.send(pack({**message, "seq": seq}))
         except ConnectionClosed:
+            self.sent_at.pop(seq, None)
             self.counts.skipped_offline += 1
             return None
         self.counts.sent += 1
