@@ -25,9 +25,9 @@ STREAM_SECONDS = 10.0
 """The page is measured after streaming this long, well within the walk: Chromium's fake camera loops."""
 TOLERANCE_M = 0.25
 MIN_WITHIN = 0.8
-"""Share of the sent frames localized within TOLERANCE_M. The target is 0.9; measured 0.84-0.96: the walk
-opens with a look-around in place, and a frame the page sends after skipping some of it (the first
-relocalizations take 0.2-0.3 s) can be relocalized up to 1.8 m off and tracked from there for a second."""
+"""Share of the sent frames localized within TOLERANCE_M. The target is 0.9; measured 0.84-0.98: the walk
+opens with a look-around in place, where the localizer places some of the page's re-encoded frames up to
+1.8 m off (the same JPEGs sent by the Python client miss alike; docs/results/clients.md)."""
 THUMB = (80, 60)
 
 
