@@ -78,11 +78,11 @@ class ClientConfig:
         return self.server.rstrip("/").replace("http", "ws", 1) + STREAM_PATH
 
 
-def tls_context(verify: bool | Path) -> ssl.SSLContext | None:
-    """The WebSocket's TLS settings (None: the library's defaults)."""
-    if verify is True:
-        return None
-    context = ssl.create_default_context(cafile=str(verify)) if verify else ssl.create_default_context()
+def tls_context(verify: bool | Path) -> ssl.SSLContext:
+    """The TLS settings of the HTTP client and the WebSocket: the system's trust store, a CA bundle file,
+    or (``False``) no verification."""
+    context = ssl.create_default_context(cafile=str(verify)) if isinstance(verify, Path) else (
+        ssl.create_default_context())
     if verify is False:
         context.check_hostname, context.verify_mode = False, ssl.CERT_NONE
     return context
@@ -130,8 +130,8 @@ class AsyncClient:
 
     def __init__(self, config: ClientConfig, *, http: httpx.AsyncClient | None = None) -> None:
         self.config = config
-        self.http = http or httpx.AsyncClient(base_url=config.server, timeout=config.timeout_s, verify=(
-            str(config.verify) if isinstance(config.verify, Path) else config.verify))
+        self.http = http or httpx.AsyncClient(base_url=config.server, timeout=config.timeout_s,
+                                              verify=tls_context(config.verify))
         self.owns_http = http is None
         self.id: str | None = None
         self.token: str | None = None
