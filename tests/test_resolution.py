@@ -119,7 +119,14 @@ def test_the_navigator_plans_on_the_people_grid_and_answers_on_the_fine_grid(sma
     assert navigator.grid.shape == navigator.density.plan.shape == (28, 48)
     plan = navigator.route(np.array([3.0, 2.0]))
     assert plan.exit_name in ("W", "E")
-    assert segments_clear(fine, np.array(plan.waypoints))
+    nodes = np.flatnonzero(navigator.field.exit_index >= 0)
+    navigator.routes.warm(nodes[::5])
+    exits = fine.exit_mask()
+    for node in nodes[::3]:  # warmed and cold routes alike: every leg clear on the fine grid
+        waypoints = np.array(navigator.routes.plan(int(node)).waypoints)
+        assert segments_clear(fine, waypoints)
+        row, col = fine.world_to_cell(waypoints[-1])
+        assert exits[row, col] >= 0
 
 
 @pytest.fixture()

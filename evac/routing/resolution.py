@@ -105,6 +105,10 @@ class PeopleGrid:
             start = np.array([row[0], col[0]])
         points = _crossings(self.main, self.factor, self.top, np.ascontiguousarray(self.graph.cell_rc[nodes]),
                             np.ascontiguousarray(self.fine_rc[nodes]), np.asarray(start, dtype=np.int64))
+        return self._pulled(points)
+
+    def _pulled(self, points: np.ndarray) -> np.ndarray:
+        """Fine cells (L, 2) -> string-pulled world waypoints, every leg a clear fine line of sight."""
         cells = simplify_cells(self.fine.free, _visible_walk(self.fine.free, points, self.factor))
         return self.fine.cell_to_world(cells[:, 0], cells[:, 1])
 

@@ -48,6 +48,7 @@ class Navigator:
         self.density = DensityMap(self.people.plan, gamma=gamma, max_age_s=max_age_s)
         self.grid = np.zeros(self.people.plan.shape)
         fine_rc = self.people.fine_rc
+        self.people.waypoints(self.graph.exit_nodes()[:1])  # load the fine refinement's compiled code now
         self.node_world: list[list[float]] = np.round(plan.cell_to_world(fine_rc[:, 0], fine_rc[:, 1]), 3).tolist()
         self.routes = self._route_table(compute_field(self.graph, None, beta=beta), np.zeros(self.graph.nodes))
         self.density_version = 0
@@ -104,6 +105,7 @@ class Navigator:
         ``previous``."""
         return RouteTable(field, step_times(self.graph, field, crowd), free=self.plan.free,
                           cell_rc=self.people.fine_rc, node_world=self.node_world,
+                          refine=self.people.waypoints if self.people.factor > 1 else None,
                           exit_names=self.plan.exit_names(), previous=previous)
 
     def cell_of(self, x: float, y: float) -> tuple[int, int]:

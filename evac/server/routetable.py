@@ -12,6 +12,7 @@ every node, summed once per version).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba
@@ -158,13 +159,17 @@ class RouteTable:
         free: the floorplan's walkable grid.
         cell_rc: (n, 2) cell of ``free`` of every node, where lines of sight are checked (default: the
             field's graph cells, when ``free`` is the graph's own grid).
+        refine: when the graph is coarser than ``free`` (:mod:`routing.resolution`): turns a walk of
+            adjacent nodes into world waypoints whose legs are all clear on ``free``; a leg between two
+            corners that is not clear on ``free`` is replaced by the refined walk between them (memoized
+            per corner, shared by every route through it).
         node_world: world (x, y) of every node, rounded to mm (shared by all tables of a floor).
         exit_names: names of the floorplan's exits, by index.
         previous: the table of the previous field: its first corners are kept where the walks did not change.
     """
 
     def __init__(self, field: CostField, move_s: np.ndarray, *, free: np.ndarray, cell_rc: np.ndarray | None = None,
-                 node_world: list[list[float]], exit_names: list[str], previous: RouteTable | None = None) -> None:
+                 refine: Callable[[np.ndarray], np.ndarray] | None = None, node_world: list[list[float]], exit_names: list[str], previous: RouteTable | None = None) -> None:
         self.field = field
         self.eta_s = times_to_exit(field.next_node, move_s)
         self._free = np.ascontiguousarray(free)
@@ -174,6 +179,8 @@ class RouteTable:
         if previous is not None:
             carry_corners(previous._next, previous._corner, self._next, self._corner)
         self._tails: dict[int, list[list[float]]] = {}
+        self._refine = refine
+        self._legs: dict[int, list[list[float]]] = {}
         self._node_world = node_world
         self._exit_names = exit_names
 
@@ -184,6 +191,33 @@ class RouteTable:
     def warm(self, nodes: np.ndarray) -> None:
         """Work out the routes from ``nodes`` ahead of their requests (compiled, without the GIL)."""
         warm_corners(self._free, self._cell_rc, self._next, self._corner, np.ascontiguousarray(nodes, dtype=np.int64))
+        if self._refine is not None:
+            for node in np.unique(nodes).tolist():
+                self._refined_waypoints(node)
+
+    def _refined_waypoints(self, node: int) -> list[list[float]]:
+        """A node's waypoints with every leg between corners clear on the fine grid."""
+        chain = self.chain(node).tolist()
+        waypoints = [self._node_world[chain[0]]]
+        for corner in chain[:-1]:
+            waypoints += self._leg(corner)
+        return waypoints
+
+    def _leg(self, corner: int) -> list[list[float]]:
+        """Waypoints after ``corner`` up to its next corner, each leg clear on the fine grid (memoized)."""
+        leg = self._legs.get(corner)
+        if leg is None:
+            ahead = int(self._corner[corner])
+            (r0, c0), (r1, c1) = self._cell_rc[corner], self._cell_rc[ahead]
+            if line_is_clear(self._free, r0, c0, r1, c1):
+                leg = [self._node_world[ahead]]
+            else:
+                walk = [corner]
+                while walk[-1] != ahead:
+                    walk.append(int(self._next[walk[-1]]))
+                leg = np.round(self._refine(np.array(walk)), 3).tolist()[1:]
+            self._legs[corner] = leg
+        return leg
 
     def _tail(self, corner: int) -> list[list[float]]:
         """Waypoints from a first corner to the exit (memoized: many routes pass the same corners)."""
@@ -198,7 +232,10 @@ class RouteTable:
         if corner == UNKNOWN:
             chain = self.chain(node)
             corner = int(chain[1]) if len(chain) > 1 else -1
-        waypoints = [self._node_world[node], *(self._tail(corner) if corner >= 0 else [])]
+        if self._refine is not None:
+            waypoints = self._refined_waypoints(node)
+        else:
+            waypoints = [self._node_world[node], *(self._tail(corner) if corner >= 0 else [])]
         exit_index = int(self.field.exit_index[node])
         return RoutePlan(node=node, exit_index=exit_index, exit_name=self._exit_names[exit_index],
                          waypoints=waypoints, eta_s=float(self.eta_s[node]))
