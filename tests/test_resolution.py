@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 
 import numpy as np
@@ -120,13 +121,17 @@ def test_the_navigator_plans_on_the_people_grid_and_answers_on_the_fine_grid(sma
     plan = navigator.route(np.array([3.0, 2.0]))
     assert plan.exit_name in ("W", "E")
     nodes = np.flatnonzero(navigator.field.exit_index >= 0)
-    navigator.routes.warm(nodes[::5])
     exits = fine.exit_mask()
-    for node in nodes[::3]:  # warmed and cold routes alike: every leg clear on the fine grid
-        waypoints = np.array(navigator.routes.plan(int(node)).waypoints)
-        assert segments_clear(fine, waypoints)
-        row, col = fine.world_to_cell(waypoints[-1])
-        assert exits[row, col] >= 0
+    for tick in range(3):  # a crowd in the corridor changes the field; legs carried over must stay right
+        navigator.routes.warm(nodes[tick::5])
+        for node in nodes[::3]:  # warmed and cold routes alike: every leg clear on the fine grid
+            waypoints = np.array(navigator.routes.plan(int(node)).waypoints)
+            assert segments_clear(fine, waypoints)
+            row, col = fine.world_to_cell(waypoints[-1])
+            assert exits[row, col] >= 0
+        for i, x in enumerate(np.linspace(2.0, 22.0, 40 * (tick + 1))):
+            navigator.report(f"p{i}", np.array([x, 7.0 + 0.5 * tick]))
+        asyncio.run(navigator.tick())
 
 
 @pytest.fixture()

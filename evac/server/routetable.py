@@ -181,6 +181,8 @@ class RouteTable:
         self._tails: dict[int, list[list[float]]] = {}
         self._refine = refine
         self._legs: dict[int, list[list[float]]] = {}
+        if previous is not None and refine is not None:  # a carried corner: same walk, same leg
+            self._legs = {a: leg for a, leg in previous._legs.items() if self._corner[a] == previous._corner[a]}
         self._node_world = node_world
         self._exit_names = exit_names
 
