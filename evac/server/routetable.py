@@ -169,7 +169,8 @@ class RouteTable:
     """
 
     def __init__(self, field: CostField, move_s: np.ndarray, *, free: np.ndarray, cell_rc: np.ndarray | None = None,
-                 refine: Callable[[np.ndarray], np.ndarray] | None = None, node_world: list[list[float]], exit_names: list[str], previous: RouteTable | None = None) -> None:
+                 refine: Callable[[np.ndarray], np.ndarray] | None = None, node_world: list[list[float]],
+                 exit_names: list[str], previous: RouteTable | None = None) -> None:
         self.field = field
         self.eta_s = times_to_exit(field.next_node, move_s)
         self._free = np.ascontiguousarray(free)
