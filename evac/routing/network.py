@@ -130,7 +130,13 @@ def build_network(plan: Floorplan, *, specific_flow: float = SPECIFIC_FLOW, spee
     exit_region, exit_capacity, exit_steps = [], [], []
     for index, region in enumerate(plan.exits):
         cells = np.argwhere(plan.exit_mask() == index)
-        holder = np.bincount(labels[cells[:, 0], cells[:, 1]]).argmax()
+        under = labels[cells[:, 0], cells[:, 1]]
+        if (under >= 0).any():
+            holder = np.bincount(under[under >= 0]).argmax()  # the region most of its free cells lie in
+        else:  # an exit thinner than a cell of a coarsened plan: the region of the free cell nearest to it
+            free_rc = np.argwhere(labels >= 0)
+            nearest = np.argmin(np.linalg.norm(plan.cell_to_world(free_rc[:, 0], free_rc[:, 1]) - region.centre, axis=1))
+            holder = labels[free_rc[nearest, 0], free_rc[nearest, 1]]
         xmin, ymin, xmax, ymax = region.bounds
         exit_region.append(holder)
         exit_capacity.append(specific_flow * max(xmax - xmin, ymax - ymin) * STEP_S)
@@ -173,18 +179,20 @@ class Closed:
     regions: np.ndarray
 
 
-def closed_parts(net: FloorNetwork, closed_exits: np.ndarray, blocked_cells: np.ndarray) -> Closed:
-    """The network's share of a closure: closed exits, and regions with most of their cells blocked.
+def closed_parts(net: FloorNetwork, closed_exits: np.ndarray, node_xy: np.ndarray, blocked: np.ndarray) -> Closed:
+    """The network's share of a closure: closed exits, and regions with most of their nodes blocked.
 
     Arguments:
         net: the floor network.
         closed_exits: (E,) True for closed exits.
-        blocked_cells: (rows, cols) True in closed areas.
+        node_xy: (n, 2) world position of every node of the grid the closure was compiled on.
+        blocked: (n,) True for the nodes in closed areas.
     """
-    inside = net.labels >= 0
-    blocked = np.bincount(net.labels[inside], blocked_cells[inside].astype(float), minlength=net.regions)
-    cells = np.bincount(net.labels[inside], minlength=net.regions)
-    return Closed(exits=np.asarray(closed_exits, dtype=bool), regions=blocked > 0.5 * cells)
+    region = net.region_of(node_xy)
+    inside = region >= 0
+    nodes = np.bincount(region[inside], minlength=net.regions)
+    closed = np.bincount(region[inside], blocked[inside].astype(float), minlength=net.regions)
+    return Closed(exits=np.asarray(closed_exits, dtype=bool), regions=closed > 0.5 * np.maximum(nodes, 1))
 
 
 def _links_by_region(net: FloorNetwork, closed: Closed | None) -> list[list[int]]:

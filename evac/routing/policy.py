@@ -34,6 +34,7 @@ from evac.routing.field import ExitFields, walking_fields
 from evac.routing.grid import BETA, GridGraph
 from evac.routing.hazards import Closure
 from evac.routing.network import FloorNetwork, build_network, ccrp_exits, closed_parts
+from evac.routing.resolution import PeopleGrid, people_grid
 
 
 class PolicyError(EvacError):
@@ -89,11 +90,12 @@ class Advice:
     fields: ExitFields
 
 
-def live_density(graph: GridGraph, xy: np.ndarray, *, gamma: float) -> np.ndarray:
-    """The paper's density map for people at ``xy``, as the server computes it."""
+def live_density(people: PeopleGrid, xy: np.ndarray, *, gamma: float) -> np.ndarray:
+    """The paper's density map for people at ``xy``, as the server computes it (on the floorplan's
+    people-sized grid), on the floorplan's own grid."""
     from evac.density import density_grid
 
-    return density_grid(graph.plan, xy, gamma=gamma)
+    return people.to_fine(density_grid(people.plan, xy, gamma=gamma))
 
 
 class Policy:
@@ -180,12 +182,13 @@ class Paper(Policy):
     def __init__(self, graph: GridGraph, *, beta: float = BETA, gamma: float = GAMMA,
                  replan_every_s: float | None = None, hysteresis: float = 0.1) -> None:
         super().__init__(graph)
+        self.people = people_grid(graph.plan, graph=graph)
         self.beta, self.gamma, self.hysteresis = beta, gamma, hysteresis
         self.replan_every_s = replan_every_s
         self.name = (PolicyName.PAPER_REPLAN if replan_every_s else PolicyName.PAPER).value
 
     def plan(self, state: LiveState) -> Advice:
-        density = live_density(self.graph, state.xy, gamma=self.gamma)
+        density = live_density(self.people, state.xy, gamma=self.gamma)
         fields = walking_fields(self.graph, density, beta=self.beta, **_hazard_arguments(self.graph, state.closure))
         nodes = self.graph.node_at(state.xy)
         best = fields.best_exit(nodes)
@@ -213,14 +216,13 @@ class Reserve(Policy):
         super().__init__(graph)
         self.network = network or build_network(graph.plan)
         self.replan_every_s = replan_every_s
+        self._node_xy = graph.node_xy(np.arange(graph.nodes))
 
     def plan(self, state: LiveState) -> Advice:
         fields = self.distance(state.closure)
         closed = None
         if state.closure is not None:
-            blocked = np.zeros(self.graph.plan.shape, dtype=bool)
-            blocked[self.graph.cell_rc[:, 0], self.graph.cell_rc[:, 1]] = state.closure.blocked
-            closed = closed_parts(self.network, state.closure.closed_exits, blocked)
+            closed = closed_parts(self.network, state.closure.closed_exits, self._node_xy, state.closure.blocked)
         nodes = self.graph.node_at(state.xy)
         exits = ccrp_exits(self.network, state.xy, fields.cost[:, nodes], current=state.current, closed=closed)
         return Advice(exits=exits, fields=fields)

@@ -7,7 +7,8 @@ seen for the first time gets the cheapest exit on the policy's fields until the 
 reply is the route of the client's own exit, read off that exit's :class:`server.routetable.RouteTable`
 (first corners memoized per field version and shared by all clients heading there, ETAs one table),
 so a request costs table look-ups. The tick (:meth:`Navigator.tick`) refreshes the density map and
-the tables' ETAs.
+the tables' ETAs. Density, fields and policy run on the floorplan's people-sized grid
+(:mod:`routing.resolution`); positions, snapping and the routes' lines of sight on the fine grid.
 """
 
 from __future__ import annotations
@@ -23,9 +24,11 @@ from evac.core.geometry import cell_of
 from evac.density import GAMMA, DensityMap, people_per_m2
 from evac.floorplan.model import Floorplan
 from evac.routing.field import ExitFields
-from evac.routing.grid import BETA, GridGraph, build_graph
+from evac.routing.grid import BETA, GridGraph
 from evac.routing.hazards import Closure, HazardBook
+from evac.routing.network import build_network
 from evac.routing.policy import LiveState, make_policy
+from evac.routing.resolution import people_grid
 from evac.server.errors import OutOfMap
 from evac.server.instructions import route_instructions
 from evac.server.routetable import RoutePlan, RouteTable, step_times
@@ -66,12 +69,16 @@ class Navigator:
                  max_age_s: float = 10.0, snap_m: float = 1.0) -> None:
         self.plan = plan
         self.beta, self.gamma = beta, gamma
-        self.graph: GridGraph = build_graph(plan)
-        self.policy = make_policy(policy, self.graph, beta=beta, gamma=gamma)
+        self.people = people_grid(plan)
+        self.graph: GridGraph = self.people.graph
+        network = build_network(plan) if self.people.factor > 1 else None  # regions of the walls as drawn
+        self.policy = make_policy(policy, self.graph, network=network, beta=beta, gamma=gamma)
         self.hazards = HazardBook(self.graph)
-        self.density = DensityMap(plan, gamma=gamma, max_age_s=max_age_s)
-        self.grid = np.zeros(plan.shape)
-        self.node_world: list[list[float]] = np.round(self.graph.node_xy(np.arange(self.graph.nodes)), 3).tolist()
+        self.density = DensityMap(self.people.plan, gamma=gamma, max_age_s=max_age_s)
+        self.grid = np.zeros(self.people.plan.shape)
+        fine_rc = self.people.fine_rc
+        self.people.waypoints(self.graph.exit_nodes()[:1])  # load the fine refinement's compiled code now
+        self.node_world: list[list[float]] = np.round(plan.cell_to_world(fine_rc[:, 0], fine_rc[:, 1]), 3).tolist()
         self.fields = self.policy.distance(None)
         self.tables = self._tables(self.fields, np.zeros(self.graph.nodes), previous=None)
         self.assigned: dict[str, int] = {}
@@ -85,7 +92,7 @@ class Navigator:
         self.snap_cells = snap_m / plan.resolution
         self._snap_distance, nearest = ndimage.distance_transform_edt(~plan.free, return_indices=True)
         self._snapped_node = np.where(self._snap_distance <= self.snap_cells,
-                                      self.graph.node_of_cell[nearest[0], nearest[1]], -1)
+                                      self.people.node_of_fine(nearest[0], nearest[1]), -1)
 
     def report(self, client_id: str, xy: np.ndarray) -> None:
         """A client's current floor position (world metres)."""
@@ -124,7 +131,9 @@ class Navigator:
         for exit_index in range(fields.exits):
             field = fields.field(exit_index)
             tables.append(RouteTable(field, step_times(self.graph, field, crowd), free=self.plan.free,
-                                     node_world=self.node_world, exit_names=self.plan.exit_names(),
+                                     cell_rc=self.people.fine_rc, node_world=self.node_world,
+                                     refine=self.people.waypoints if self.people.factor > 1 else None,
+                                     exit_names=self.plan.exit_names(),
                                      previous=None if previous is None else previous[exit_index]))
         return tables
 

@@ -173,10 +173,8 @@ def lower_bound_s(network: FloorNetwork, graph: GridGraph, starts: np.ndarray, h
     if hazards is None:
         return bound_s(graph, network, starts)
     closure = hazards.closure(0.0)
-    blocked = np.zeros(graph.plan.shape, dtype=bool)
-    blocked[graph.cell_rc[:, 0], graph.cell_rc[:, 1]] = closure.blocked
-    return bound_s(graph, network, starts, closed_exits=closure.closed_exits,
-                   closed=closed_parts(network, closure.closed_exits, blocked))
+    closed = closed_parts(network, closure.closed_exits, graph.node_xy(np.arange(graph.nodes)), closure.blocked)
+    return bound_s(graph, network, starts, closed_exits=closure.closed_exits, closed=closed)
 
 
 def run_experiment(graph: GridGraph, network: FloorNetwork, strategy_name: str, *, engine: Engine,
