@@ -17,7 +17,7 @@ from evac.core.camera import Camera
 from evac.core.trajectory import read_tum
 from evac.server.config import ServerConfig
 from evac.server.launch import BackgroundServer, build_service
-from evac.server.localization import Localized
+from evac.server.localization import Localized, Prior
 
 def digest(data: bytes) -> str:
     """Identity of an encoded image."""
@@ -32,7 +32,8 @@ class OracleBackend:
     delay_s: float
     forgotten: int = 0
 
-    def localize(self, image: np.ndarray, camera: Camera, *, client_id: str, timestamp: float) -> Localized:
+    def localize(self, image: np.ndarray, camera: Camera, *, client_id: str, timestamp: float,
+                 device_pose: np.ndarray | None = None, prior: Prior | None = None) -> Localized:
         time.sleep(self.delay_s)
         pose = self.poses.get(digest(image.tobytes()))
         return Localized(success=pose is not None, pose=pose, inliers=100 if pose is not None else 0)

@@ -258,3 +258,25 @@ def test_descriptor_vote_relocalizes_when_the_bow_candidates_miss(hall, localize
     assert_poses_close(result.pose, truth, translation_m=0.05, rotation_deg=0.3)
     without = Localizer(localizer.map_dir, config=replace(localizer.config, vote=None), bundle=localizer.world.bundle)
     assert not without.relocalize(query(without, features), timer=StageTimer()).success
+
+
+@pytest.mark.parametrize("with_motion", [True, False])
+def test_a_fresh_tracker_tracks_from_the_prior_a_request_carries(hall, localizer, with_motion):
+    """Stateless tracking: every frame on a new tracker, started from the previous frame's pose (and the
+    camera motion the device's own poses give), is tracked, not relocalized."""
+    _, points, descriptors, angles = hall
+    rng = np.random.default_rng(8)
+    walk = [camera_pose(4 + 0.15 * i, 3.0 + 0.05 * i, 30 + 2 * i) for i in range(8)]
+    device_from_world = camera_pose(1.0, -2.0, 40.0)  # the device's own world frame: somewhere else
+    device = [device_from_world @ pose for pose in walk]
+    first = Tracker(localizer).track_features(observe(walk[0], points, descriptors, angles, rng)[0], CAMERA)
+    assert first.success
+    previous = first.pose
+    for i in range(1, len(walk)):
+        tracker = Tracker(localizer)
+        motion = np.linalg.inv(device[i]) @ device[i - 1] if with_motion else None
+        tracker.start_from(previous, motion=motion)
+        result = tracker.track_features(observe(walk[i], points, descriptors, angles, rng)[0], CAMERA)
+        assert result.success and "motion" in result.timings_ms and "candidates" not in result.timings_ms
+        assert_poses_close(result.pose, walk[i], translation_m=0.1, rotation_deg=0.5)
+        previous = result.pose

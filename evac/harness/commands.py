@@ -45,6 +45,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     replay.add_argument("--transport", choices=["ws", "http"], default="ws",
                         help="WebSocket /v1/stream or HTTP POST per message")
     replay.add_argument("--seconds", type=float, default=10.0, help="streaming time (s)")
+    replay.add_argument("--no-prior", action="store_true",
+                        help="frames without the headset's prior (its last pose reply): only the worker that "
+                        "served the previous frame can track them")
     add_report_argument(replay, help="also write the report as JSON to this file")
     add_json_switch(replay, help="print the report as JSON on stdout", path_alias=True)
     add_quiet_argument(replay, help="accepted like on every long command (replay draws no progress bars)")
@@ -63,7 +66,8 @@ def run_replay(args: argparse.Namespace) -> int:
     from evac.harness.replay import ReplayConfig, replay
 
     report = replay(ReplayConfig(server=args.server, footage=args.footage, clients=args.clients, rate_hz=args.rate,
-                                 mode=args.mode, transport=args.transport, seconds=args.seconds))
+                                 mode=args.mode, transport=args.transport, seconds=args.seconds,
+                                 prior=not args.no_prior))
     if args.report is not None:
         write_json(args.report, report)
     print_result(report, as_json=args.json)

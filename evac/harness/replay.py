@@ -51,6 +51,8 @@ class ReplayConfig:
         transport: ``ws`` (``/v1/stream``) or ``http`` (one POST per message).
         seconds: how long to stream.
         name: headsets register as ``"<name> <i>"``.
+        prior: frames carry the headset's prior (its last pose reply, that frame's timestamp and device
+            pose), so that any server replica can track them.
     """
 
     server: str
@@ -61,6 +63,7 @@ class ReplayConfig:
     transport: str = "ws"
     seconds: float = 10.0
     name: str = "replay"
+    prior: bool = True
 
     @property
     def messages(self) -> int:
@@ -148,11 +151,32 @@ class Headset:
     token: str = ""
     messages: list[dict] = field(default_factory=list)
     stats: HeadsetStats = field(default_factory=HeadsetStats)
+    prior: dict = field(default_factory=dict)
+    prior_seq: int = -1
 
     def prepare(self, book: MessageBook, *, count: int, rate_hz: float) -> None:
         """Look up the fields of its ``count`` messages (one per ``1 / rate_hz`` of its walk) before streaming."""
         self.messages = [book.message(self.recording, self.recording.index_at(self.offset_s + k / rate_hz))
                          for k in range(count)]
+
+    def remember(self, answer: dict, k: int) -> None:
+        """Keep a localized reply to message ``k`` as the prior of the next frames (unless a later one is kept)."""
+        pose = answer.get("pose") if answer.get("success") else None
+        if pose is None or k < self.prior_seq:
+            return
+        self.prior_seq = k
+        self.prior = {"prior_pose": [*pose["position"], *pose["orientation"]], "prior_ts": answer["frame_ts"]}
+        device_pose = self.messages[k].get("device_pose")
+        if device_pose is not None:
+            self.prior["prior_device_pose"] = device_pose
+
+    def message(self, k: int, *, prior: bool) -> dict:
+        """The fields of message ``k``, with the prior when asked for and known (and not from a later
+        point of the walk, as after the walk wraps around)."""
+        message = self.messages[k]
+        if prior and self.prior and self.prior["prior_ts"] <= message["timestamp"]:
+            return {**message, **self.prior}
+        return message
 
 
 @dataclass
@@ -205,13 +229,14 @@ async def stream_ws_session(headset: Headset, config: ReplayConfig, websocket, s
                 sent = sent_at.pop(answer.get("seq"), None)
                 if sent is not None:
                     headset.stats.record(answer, time.perf_counter() - sent)
+                    headset.remember(answer, answer["seq"])
 
     reader = asyncio.create_task(read_answers())
     kind = "frame" if config.mode == "frames" else "pose"
     try:
         for k in range(config.messages):
             await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
-            message = {"type": kind, "seq": k, **headset.messages[k]}
+            message = {"type": kind, "seq": k, **headset.message(k, prior=config.prior and kind == "frame")}
             sent_at[k] = time.perf_counter()
             await websocket.send(msgpack.packb(message, use_bin_type=True))
             headset.stats.sent += 1
@@ -234,7 +259,7 @@ async def stream_http(headset: Headset, config: ReplayConfig, line: StartLine, p
     k = 0
     while k < config.messages:
         await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
-        message = headset.messages[k]
+        message = headset.message(k, prior=config.prior and config.mode == "frames")
         sent = time.perf_counter()
         headset.stats.sent += 1
         try:
@@ -245,6 +270,7 @@ async def stream_http(headset: Headset, config: ReplayConfig, line: StartLine, p
         answer = response.json() if response.status_code == 200 else {
             "type": "throttle" if response.status_code == 503 else "error", "status": response.status_code}
         headset.stats.record(answer, time.perf_counter() - sent)
+        headset.remember(answer, k)
         k = max(k + 1, int((loop.time() - start) * config.rate_hz))  # skip slots already missed
 
 

@@ -104,6 +104,19 @@ class Tracker:
         self.state, self.cam_from_world, self.velocity = TrackingState.NOT_INITIALIZED, None, None
         self.forget_matches()
 
+    def start_from(self, world_from_cam: np.ndarray, *, motion: np.ndarray | None = None) -> None:
+        """Track on from a pose known elsewhere (a prior carried by the request) instead of this
+        tracker's memory: the next frame is predicted at ``motion @ inv(world_from_cam)``.
+
+        Arguments:
+            world_from_cam: camera-to-world pose of an earlier frame of the device.
+            motion: camera motion from that frame to the next one (``T_cw(next) @ inv(T_cw(earlier))``,
+                e.g. from the device's own poses); None when unknown: the wide window is searched around
+                the earlier pose and the stricter inlier count of a fresh fix applies.
+        """
+        self.state, self.cam_from_world, self.velocity = TrackingState.OK, np.linalg.inv(world_from_cam), motion
+        self.forget_matches()
+
     def forget_matches(self) -> None:
         """Drop the last frame's matches."""
         self.tracked, self.tracked_descriptors = Matches.empty(), np.zeros((0, 32), np.uint8)

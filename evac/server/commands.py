@@ -6,11 +6,14 @@ import argparse
 from pathlib import Path
 
 from evac.core.arguments import (add_conf_arguments, add_floorplan_argument, add_map_argument, add_step_cost_arguments,
-                                 positive_float, resolve_conf)
+                                 positive_float, positive_int, resolve_conf)
+from evac.core.errors import EvacError
 from evac.density.kernel import GAMMA
 from evac.localize.localizer import LOCALIZER_CONFS
 from evac.routing.grid import BETA
 from evac.server.config import ServerConfig
+
+BACKENDS = ("process", "ray")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -23,7 +26,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_floorplan_argument(serve, help="floorplan YAML the routes are planned on")
     add_map_argument(serve, required=False,
                      help="map bundle folder for frame localization (without it: poses only)")
-    serve.add_argument("--workers", type=int, default=2, help="localization worker processes")
+    serve.add_argument("--workers", type=positive_int, default=2, help="localization workers (processes, or Ray replicas)")
+    serve.add_argument("--backend", choices=BACKENDS, default="process",
+                       help="where localization runs: local worker processes, or Ray actors (pip install .[ray])")
+    serve.add_argument("--replicas", type=positive_int, default=None,
+                       help="with --backend ray: localization replicas (the same as --workers)")
+    serve.add_argument("--ray-address", default=None,
+                       help="with --backend ray: the cluster to join (address printed by 'ray start --head', or "
+                       "'auto'); default: start a local one")
+    serve.add_argument("--no-pinning", action="store_true",
+                       help="send each frame to the least busy worker instead of the client's own (frames are "
+                       "then tracked from the prior they carry)")
     serve.add_argument("--host", default="127.0.0.1", help="address to listen on")
     serve.add_argument("--port", type=int, default=8000, help="TCP port to listen on")
     serve.add_argument("--tick-hz", type=positive_float, default=5.0,
@@ -39,8 +52,11 @@ def run_serve(args: argparse.Namespace) -> int:
     """Serve until interrupted."""
     from evac.server.launch import build_service, serve
 
-    config = ServerConfig(floorplan=args.floorplan, map_dir=args.map, workers=args.workers,
+    if args.backend != "ray" and (args.replicas is not None or args.ray_address is not None):
+        raise EvacError("--replicas and --ray-address need --backend ray")
+    config = ServerConfig(floorplan=args.floorplan, map_dir=args.map, workers=args.replicas or args.workers,
                           tick_hz=args.tick_hz, client_ttl_s=args.client_ttl, beta=args.beta, gamma=args.gamma,
-                          localizer=resolve_conf(args, LOCALIZER_CONFS))
+                          localizer=resolve_conf(args, LOCALIZER_CONFS), backend=args.backend,
+                          ray_address=args.ray_address, pin_clients=not args.no_pinning)
     serve(build_service(config), host=args.host, port=args.port)
     return 0

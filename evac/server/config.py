@@ -20,7 +20,7 @@ class ServerConfig:
     Attributes:
         floorplan: floorplan YAML the routes are planned on.
         map_dir: map bundle for frame localization; None serves poses only.
-        workers: localization worker processes.
+        workers: localization workers (processes, or Ray replicas).
         queue_per_worker: frames waiting or running per worker before the server answers 503.
         tick_hz: rate (Hz) at which density map and cost-to-go field are recomputed.
         client_ttl_s: a client that has not reported for this long (s) expires.
@@ -33,6 +33,12 @@ class ServerConfig:
         retry_after_s: the Retry-After (s) a client is told when the server is overloaded.
         alignment_interval_s: a device's frame alignment is refitted at most this often (s; a robust refit
             costs tens of milliseconds of the master's time; device drift is slow).
+        backend: where the localization workers run: ``process`` (local processes) or ``ray`` (Ray actors,
+            :mod:`evac.server.ray_backend`).
+        ray_address: the Ray cluster to join (``ray start``'s address, or ``auto``); None starts a local
+            one inside the server with ``workers`` CPUs.
+        pin_clients: a client's frames always go to the same worker (its tracker keeps the last frame's
+            matches); False: to the least busy worker, which tracks from the prior the frame carries.
     """
 
     floorplan: Path
@@ -47,3 +53,6 @@ class ServerConfig:
     localizer: LocalizerConfig | None = None
     retry_after_s: int = 1
     alignment_interval_s: float = 1.0
+    backend: str = "process"
+    ray_address: str | None = None
+    pin_clients: bool = True

@@ -19,7 +19,7 @@ import uvicorn
 
 from evac.server.app import create_app
 from evac.server.config import ServerConfig
-from evac.server.localization import BackendFactory, LocalizationPool
+from evac.server.localization import BackendFactory, Launcher, LocalizationPool, ProcessLauncher
 from evac.server.service import EvacService
 
 STARTUP_TIMEOUT_S = 120.0
@@ -40,9 +40,19 @@ def build_service(config: ServerConfig, *, backend: BackendFactory | None = None
         from evac.server.backends import map_localizer
 
         pool = LocalizationPool(factory=backend or map_localizer,
-                                args=backend_args or (str(config.map_dir), config.localizer), workers=config.workers, queue_per_worker=config.queue_per_worker,
-                                retry_after_s=config.retry_after_s)
+                                args=backend_args or (str(config.map_dir), config.localizer), workers=config.workers,
+                                queue_per_worker=config.queue_per_worker, retry_after_s=config.retry_after_s,
+                                pinned=config.pin_clients, launcher=launcher(config))
     return EvacService(config=config, pool=pool)
+
+
+def launcher(config: ServerConfig) -> Launcher:
+    """Where the config's localization workers run."""
+    if config.backend == "ray":
+        from evac.server.ray_backend import RayLauncher
+
+        return RayLauncher(address=config.ray_address, retry_after_s=config.retry_after_s)
+    return ProcessLauncher(retry_after_s=config.retry_after_s)
 
 
 def check_map(config: ServerConfig) -> None:
@@ -129,6 +139,10 @@ class ServerProcess:
                    "--beta", repr(config.beta), "--gamma", repr(config.gamma)]
         if config.map_dir is not None:
             command += ["--map", str(config.map_dir)]
+        if config.backend != "process":
+            command += ["--backend", config.backend] + (["--ray-address", config.ray_address] if config.ray_address else [])
+        if not config.pin_clients:
+            command += ["--no-pinning"]
         if config.localizer is not None:
             from evac.core.arguments import write_json
             from evac.core.confs import to_dict

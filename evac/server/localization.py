@@ -1,14 +1,17 @@
-"""Frame localization in worker processes (the paper's Fig. 8 workers) behind a small interface.
+"""Frame localization in workers (the paper's Fig. 8 workers) behind a small interface.
 
-Each worker process loads its backend (e.g. the map bundle) once, in the pool initializer, and
-then turns uploaded images into poses. The master sends a client's frames always to the same
-worker so per-device trackers keep their state, and bounds the frames in flight per worker:
-when a worker's queue is full the request is refused (503) instead of queueing without bound.
+Each worker (a local process here, or a Ray actor: :mod:`evac.server.ray_backend`) loads its backend
+(e.g. the map bundle) once and then turns uploaded images into poses. A frame may carry the device's
+prior (its last localized pose), so any worker can track it; by default the master still sends a
+client's frames to the same worker, whose tracker then also keeps the last frame's matches. The master
+bounds the frames in flight per worker: when a worker's queue is full the request is refused (503)
+instead of queueing without bound.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import multiprocessing
 import os
 import time
@@ -16,7 +19,7 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -51,13 +54,27 @@ class Intrinsics:
 
 
 @dataclass(frozen=True)
+class Prior:
+    """What a device knows of its last localized frame, sent with its next frame so that any worker can
+    track it: the camera-to-floorplan pose of that reply, its device timestamp, and the device's own
+    camera-to-device-world pose at that time (None when the device does not track itself)."""
+
+    pose: np.ndarray
+    timestamp: float
+    device_pose: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
 class FrameJob:
-    """One frame for a worker: encoded image, intrinsics, device timestamp."""
+    """One frame for a worker: encoded image, intrinsics, device timestamp, the device's own pose of the
+    frame (None when it does not track itself) and its prior (None: the worker's memory, if any)."""
 
     client_id: str
     image: bytes
     intrinsics: Intrinsics
     timestamp: float
+    device_pose: np.ndarray | None = None
+    prior: Prior | None = None
 
 
 @dataclass(frozen=True)
@@ -82,7 +99,8 @@ class FrameOutcome:
 class FrameBackend(Protocol):
     """What a worker process runs: built once per worker, then called for every frame."""
 
-    def localize(self, image: np.ndarray, camera: Camera, *, client_id: str, timestamp: float) -> Localized:
+    def localize(self, image: np.ndarray, camera: Camera, *, client_id: str, timestamp: float,
+                 device_pose: np.ndarray | None = None, prior: Prior | None = None) -> Localized:
         """Pose of one grayscale image, or ``Localized(success=False)``; never a guessed pose."""
 
     def forget(self, client_id: str) -> None:
@@ -130,7 +148,8 @@ def run_frame_job(job: FrameJob) -> FrameOutcome:
     try:
         image = decode_gray(job.image)
         camera = job.intrinsics.camera(image.shape[1], image.shape[0])
-        localized = _backend.localize(image, camera, client_id=job.client_id, timestamp=job.timestamp)
+        localized = _backend.localize(image, camera, client_id=job.client_id, timestamp=job.timestamp,
+                                      device_pose=job.device_pose, prior=job.prior)
     except (BadImage, InvalidInput) as err:
         return FrameOutcome(None, time.perf_counter() - start, error=str(err), error_status=err.status)
     return FrameOutcome(localized, time.perf_counter() - start)
@@ -141,12 +160,41 @@ def forget_client(client_id: str) -> None:
     _backend.forget(client_id)
 
 
+class Shard(Protocol):
+    """One worker as the master sees it: started, stopped, called; ``depth`` counts its frames in flight."""
+
+    depth: int
+
+    def start(self) -> None:
+        """(Re)start the worker; its backend loads in it."""
+
+    def stop(self) -> None:
+        """Stop the worker, cancelling what waits."""
+
+    async def call(self, function: Callable, *args) -> Any:
+        """Run a module-level ``function(*args)`` in the worker; Overloaded when the worker is gone."""
+
+
+class Launcher(Protocol):
+    """Where the workers run: opened before the first worker starts, closed after the last one stops."""
+
+    def open(self, workers: int) -> None:
+        """Get ready to run ``workers`` workers."""
+
+    def shard(self, factory: BackendFactory, args: tuple, index: int) -> Shard:
+        """Worker number ``index``, not started yet."""
+
+    def close(self) -> None:
+        """Release what :meth:`open` took."""
+
+
 @dataclass
 class WorkerShard:
     """One single-process executor and the number of its frames waiting or running."""
 
     factory: BackendFactory
     args: tuple
+    retry_after_s: int = 1
     executor: ProcessPoolExecutor | None = None
     depth: int = 0
 
@@ -161,6 +209,35 @@ class WorkerShard:
             self.executor.shutdown(wait=True, cancel_futures=True)
             self.executor = None
 
+    async def call(self, function: Callable, *args) -> Any:
+        """Run ``function`` in the process; a crashed process is restarted and the request refused with 503."""
+        executor = self.executor
+        try:
+            return await asyncio.wrap_future(executor.submit(function, *args))
+        except BrokenProcessPool:
+            if self.executor is executor:  # the first caller to notice restarts it
+                self.stop()
+                self.start()
+            raise Overloaded("a localization worker crashed and is restarting: retry later",
+                             retry_after_s=self.retry_after_s) from None
+
+
+@dataclass(frozen=True)
+class ProcessLauncher:
+    """Workers as local processes (the default backend)."""
+
+    retry_after_s: int = 1
+
+    def open(self, workers: int) -> None:
+        """Nothing to prepare."""
+
+    def shard(self, factory: BackendFactory, args: tuple, index: int) -> WorkerShard:
+        """A single-process executor."""
+        return WorkerShard(factory, args, retry_after_s=self.retry_after_s)
+
+    def close(self) -> None:
+        """Nothing to release."""
+
 
 @dataclass
 class LocalizationPool:
@@ -169,9 +246,12 @@ class LocalizationPool:
     Arguments:
         factory: picklable callable building a :class:`FrameBackend` inside a worker.
         args: its arguments (e.g. the map directory).
-        workers: number of worker processes.
+        workers: number of workers.
         queue_per_worker: frames waiting or running per worker before :class:`Overloaded`.
         retry_after_s: what an overloaded client is told to wait.
+        pinned: a client's frames go to its own worker; False: to the worker with the fewest frames in
+            flight (frames then need their prior to be tracked rather than relocalized).
+        launcher: where the workers run; default local processes.
     """
 
     factory: BackendFactory
@@ -179,48 +259,51 @@ class LocalizationPool:
     workers: int = 2
     queue_per_worker: int = 4
     retry_after_s: int = 1
-    shards: list[WorkerShard] = field(default_factory=list)
+    pinned: bool = True
+    launcher: Launcher | None = None
+    shards: list[Shard] = field(default_factory=list)
 
     async def start(self) -> list[int]:
         """Start every worker and wait until each has loaded its backend; returns their pids."""
-        self.shards = [WorkerShard(self.factory, self.args) for _ in range(self.workers)]
+        self.launcher = self.launcher or ProcessLauncher(retry_after_s=self.retry_after_s)
+        self.launcher.open(self.workers)
+        self.shards = [self.launcher.shard(self.factory, self.args, i) for i in range(self.workers)]
         for shard in self.shards:
             shard.start()
-        return list(await asyncio.gather(*(self._call(s, worker_ready) for s in self.shards)))
+        return list(await asyncio.gather(*(s.call(worker_ready) for s in self.shards)))
 
     def stop(self) -> None:
         """Stop every worker."""
         for shard in self.shards:
             shard.stop()
+        if self.launcher is not None:
+            self.launcher.close()
 
     def queue_depths(self) -> list[int]:
         """Frames waiting or running, per worker."""
         return [s.depth for s in self.shards]
 
+    def shard_for(self, worker: int) -> tuple[int, Shard]:
+        """The worker a client's frame goes to: its own when pinned, else the least busy one."""
+        index = worker % len(self.shards) if self.pinned else min(range(len(self.shards)),
+                                                                   key=lambda i: self.shards[i].depth)
+        return index, self.shards[index]
+
     async def localize(self, job: FrameJob, *, worker: int) -> FrameOutcome:
-        """Run a frame on its client's worker; Overloaded when that worker's queue is full."""
-        shard = self.shards[worker % len(self.shards)]
+        """Run a frame on its worker; Overloaded when that worker's queue is full."""
+        index, shard = self.shard_for(worker)
         if shard.depth >= self.queue_per_worker:
-            raise Overloaded(f"localization worker {worker % len(self.shards)} is busy "
-                             f"({shard.depth} frames queued): retry later", retry_after_s=self.retry_after_s)
+            raise Overloaded(f"localization worker {index} is busy ({shard.depth} frames queued): retry later",
+                             retry_after_s=self.retry_after_s)
         shard.depth += 1
         try:
-            return await self._call(shard, run_frame_job, job)
+            return await shard.call(run_frame_job, job)
         finally:
             shard.depth -= 1
 
     async def forget(self, client_id: str, *, worker: int) -> None:
-        """Tell a client's worker to drop its state."""
-        await self._call(self.shards[worker % len(self.shards)], forget_client, client_id)
-
-    async def _call(self, shard: WorkerShard, function: Callable, *args):
-        """Run ``function`` on a shard; a crashed worker is restarted and the request refused with 503."""
-        executor = shard.executor
-        try:
-            return await asyncio.wrap_future(executor.submit(function, *args))
-        except BrokenProcessPool:
-            if shard.executor is executor:  # the first caller to notice restarts it
-                shard.stop()
-                shard.start()
-            raise Overloaded("a localization worker crashed and is restarting: retry later",
-                             retry_after_s=self.retry_after_s) from None
+        """Tell a client's worker (every worker when not pinned) to drop its state."""
+        shards = [self.shards[worker % len(self.shards)]] if self.pinned else self.shards
+        for shard in shards:
+            with contextlib.suppress(Overloaded):  # a restarting worker has no state to drop
+                await shard.call(forget_client, client_id)

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from evac.server.errors import InvalidInput
-from evac.server.localization import Intrinsics
+from evac.server.localization import Intrinsics, Prior
 from evac.server.poses import Pose, pose_from_api
 
 
@@ -33,12 +33,14 @@ class PoseReport:
 
 @dataclass(frozen=True)
 class FrameUpload:
-    """A camera frame: encoded image, intrinsics, device time, and the device's own pose if it tracks one."""
+    """A camera frame: encoded image, intrinsics, device time, the device's own pose if it tracks one, and
+    its prior (the last pose reply it got) if it sends one."""
 
     image: bytes
     intrinsics: Intrinsics
     timestamp: float
     device_pose: np.ndarray | None = None
+    prior: Prior | None = None
 
 
 def required(data: Mapping[str, Any], key: str) -> Any:
@@ -91,18 +93,32 @@ def parse_intrinsics(data: Mapping[str, Any]) -> Intrinsics:
     return Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy, dist=dist)
 
 
-def parse_device_pose(value: Any) -> np.ndarray | None:
-    """Optional device-frame pose of a frame: 7 numbers ``tx, ty, tz, qx, qy, qz, qw`` (list or string)."""
+def parse_device_pose(value: Any, *, what: str = "device_pose") -> np.ndarray | None:
+    """Optional pose of a frame: 7 numbers ``tx, ty, tz, qx, qy, qz, qw`` (list or string) as a 4x4 matrix."""
     if value in (None, ""):
         return None
-    numbers = number_list(value, what="device_pose")
+    numbers = number_list(value, what=what)
     if len(numbers) != 7:
-        raise InvalidInput(f"device_pose must be 7 numbers tx,ty,tz,qx,qy,qz,qw, got {len(numbers)}")
+        raise InvalidInput(f"{what} must be 7 numbers tx,ty,tz,qx,qy,qz,qw, got {len(numbers)}")
     return pose_from_api(numbers[:3], numbers[3:]).matrix
+
+
+def parse_prior(data: Mapping[str, Any]) -> Prior | None:
+    """Optional prior of a frame: ``prior_pose`` (the last reply's floorplan pose, 7 numbers), ``prior_ts``
+    (its device timestamp) and ``prior_device_pose`` (the device's own pose then). A worker uses it only
+    when ``prior_ts`` is at most :data:`evac.server.backends.MAX_TRACKING_GAP_S` before the frame's timestamp."""
+    pose = parse_device_pose(data.get("prior_pose"), what="prior_pose")
+    if pose is None:
+        if data.get("prior_device_pose") not in (None, "") or data.get("prior_ts") not in (None, ""):
+            raise InvalidInput("prior_ts and prior_device_pose need prior_pose")
+        return None
+    return Prior(pose=pose, timestamp=finite_number(required(data, "prior_ts"), what="prior_ts"),
+                 device_pose=parse_device_pose(data.get("prior_device_pose"), what="prior_device_pose"))
 
 
 def parse_frame_upload(data: Mapping[str, Any], image: bytes) -> FrameUpload:
     """A frame upload from its fields and the encoded image bytes; InvalidInput when a field is malformed."""
     return FrameUpload(image=image, intrinsics=parse_intrinsics(data),
                        timestamp=finite_number(required(data, "timestamp"), what="timestamp"),
-                       device_pose=parse_device_pose(data.get("device_pose")))
+                       device_pose=parse_device_pose(data.get("device_pose")),
+                       prior=parse_prior(data))

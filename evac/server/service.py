@@ -122,7 +122,7 @@ class EvacService:
             raise NoMap("this server was started without a map bundle (--map): it can only take poses")
         check_image_bytes(upload.image, max_bytes=self.config.max_image_bytes)
         job = FrameJob(client_id=client.id, image=upload.image, intrinsics=upload.intrinsics,
-                       timestamp=upload.timestamp)
+                       timestamp=upload.timestamp, device_pose=upload.device_pose, prior=upload.prior)
         outcome = await self.pool.localize(job, worker=self.registry.worker_of(client))
         if outcome.error is not None:
             raise WORKER_ERRORS[outcome.error_status](outcome.error)

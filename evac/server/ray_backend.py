@@ -1,0 +1,134 @@
+"""Localization workers as Ray actors (``evac serve --backend ray``), for replicas beyond one machine.
+
+Each replica is a named actor that builds its frame backend (loads the map bundle) once, in its own
+process, and then runs the same worker functions as a local worker process. The master stays one
+process and calls the replicas asynchronously through :class:`~evac.server.localization.LocalizationPool`,
+which keeps the backpressure (a bounded number of frames in flight per replica, 503 beyond it) and the
+choice of replica (a client's own one, or the least busy one).
+
+Actors rather than a Ray Serve deployment: the master already is the front end (HTTP, WebSocket,
+authentication), so Serve's proxy and router would add a hop and its own queue; the master must pick
+the replica (a pinned client goes back to the tracker that holds its last frame's matches) and count
+every replica's frames in flight to refuse early; and Ray core alone is the whole dependency. A
+replica that dies is restarted by Ray (``max_restarts``); the frames it held are answered with 503.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from evac.core.errors import EvacError
+from evac.server.errors import Overloaded
+from evac.server.localization import BackendFactory, init_worker
+
+RAY_NAMESPACE = "evac"
+"""Ray namespace of the replica actors (``ray.get_actor(name, namespace=RAY_NAMESPACE)``)."""
+REPLICA_PREFIX = "localization-"
+"""Replica actors are named ``<prefix><master pid>-<index>``."""
+
+
+class RayBackendError(EvacError):
+    """Ray is not installed, the cluster cannot be joined, or it has too few CPUs for the replicas."""
+
+
+class Replica:
+    """One replica actor: the backend is built once, in the actor's process, then called per frame."""
+
+    def __init__(self, factory: BackendFactory, args: tuple) -> None:
+        init_worker(factory, args)
+
+    def call(self, function: Callable, *args) -> Any:
+        """Run a worker function (:func:`~evac.server.localization.run_frame_job`, ...) on this replica."""
+        return function(*args)
+
+
+@dataclass
+class RayShard:
+    """One replica as the pool sees it: its actor handle and its frames in flight."""
+
+    actor_class: Any
+    factory: BackendFactory
+    args: tuple
+    name: str
+    retry_after_s: int = 1
+    actor: Any = None
+    depth: int = 0
+
+    def start(self) -> None:
+        """Create the actor (Ray restarts it whenever its process dies; a failed call is not retried)."""
+        self.actor = self.actor_class.options(name=self.name, namespace=RAY_NAMESPACE, num_cpus=1,
+                                              max_restarts=-1, max_task_retries=0).remote(self.factory, self.args)
+
+    def stop(self) -> None:
+        """Kill the actor for good."""
+        import ray
+
+        if self.actor is not None:
+            ray.kill(self.actor, no_restart=True)
+            self.actor = None
+
+    async def call(self, function: Callable, *args) -> Any:
+        """Run ``function`` on the replica; a replica that died (and is restarting) answers 503."""
+        from ray.exceptions import RayActorError
+
+        try:
+            return await self.actor.call.remote(function, *args)
+        except RayActorError:
+            raise Overloaded(f"localization replica {self.name} failed and is restarting: retry later",
+                             retry_after_s=self.retry_after_s) from None
+
+
+@dataclass
+class RayLauncher:
+    """Replicas on a Ray cluster: the one at ``address``, or a local one started here.
+
+    Attributes:
+        address: cluster address (``ray start --head`` prints it; ``auto`` finds a local one); None starts
+            a local cluster inside this process with one CPU per replica and no dashboard.
+        retry_after_s: what a client is told to wait when its replica fails.
+        prefix: actor name prefix (unique per master, so several masters can share a cluster).
+    """
+
+    address: str | None = None
+    retry_after_s: int = 1
+    prefix: str = field(default_factory=lambda: f"{REPLICA_PREFIX}{os.getpid()}-")
+    started: bool = False
+    actor_class: Any = None
+
+    def open(self, workers: int) -> None:
+        """Join (or start) the cluster and check that it has a CPU for every replica."""
+        try:
+            import ray
+        except ImportError:
+            raise RayBackendError("--backend ray needs Ray: pip install 'evac-ar[ray]'") from None
+        if not ray.is_initialized():
+            options = {"namespace": RAY_NAMESPACE, "include_dashboard": False, "configure_logging": False}
+            try:
+                if self.address is None:
+                    ray.init(num_cpus=workers, **options)
+                else:
+                    ray.init(address=self.address, **options)
+            except (ConnectionError, RuntimeError, ValueError) as err:
+                raise RayBackendError(f"cannot join the Ray cluster at {self.address}: {err}") from None
+            self.started = True
+        cpus = ray.cluster_resources().get("CPU", 0.0)
+        if cpus < workers:
+            self.close()
+            raise RayBackendError(f"the Ray cluster has {cpus:g} CPUs, {workers} replicas need one each")
+        self.actor_class = ray.remote(Replica)
+
+    def shard(self, factory: BackendFactory, args: tuple, index: int) -> RayShard:
+        """Replica ``index`` (created on start)."""
+        return RayShard(self.actor_class, factory, args, name=f"{self.prefix}{index}",
+                        retry_after_s=self.retry_after_s)
+
+    def close(self) -> None:
+        """Leave the cluster (stopping it when it was started here)."""
+        import ray
+
+        if self.started:
+            ray.shutdown()
+            self.started = False
