@@ -71,3 +71,98 @@ def test_unpinned_frames_of_one_client_spread_over_the_workers(query_footage, pi
         assert outcomes[0].localized.success and isinstance(outcomes[1], Overloaded)
     else:
         assert all(o.localized.success for o in outcomes)
+
+
+QUERY_WALKS = ({"seconds": 10.0, "fps": 5.0, "seed": 11}, {"seconds": 10.0, "fps": 5.0, "seed": 12})
+"""Two query walks of the small floor: one through the short sample map's area, one mostly beyond it."""
+
+
+@pytest.fixture(scope="module")
+def live_inputs(small_yaml):
+    """The small floor's short sample map (a 40 s mapping walk) and its query walks (rendered, cached)."""
+    from evac.harness.samplemap import sample_map
+    from evac.synth.footage import cached_walk
+
+    walks = [cached_walk(small_yaml, walk="query", progress=False, **spec) for spec in QUERY_WALKS]
+    return sample_map(small_yaml, seconds=40.0, fps=2.5, progress=False), walks
+
+
+@pytest.fixture(scope="module")
+def ray_cluster(tmp_path_factory):
+    """A local Ray cluster with 2 CPUs on loopback, in a temporary folder; its address."""
+    import tempfile
+
+    ray = pytest.importorskip("ray")
+    from evac.server.ray_backend import RAY_NAMESPACE
+
+    folder = tempfile.mkdtemp(prefix="ray-")  # short: Ray's socket paths must stay under 108 characters
+    ray.init(num_cpus=2, include_dashboard=False, namespace=RAY_NAMESPACE, _temp_dir=folder,
+             _node_ip_address="127.0.0.1", configure_logging=False, log_to_driver=False)
+    try:
+        yield ray.get_runtime_context().gcs_address
+    finally:
+        ray.shutdown()
+
+
+def frame_replay(url: str, walks, *, transport: str, seconds: float, rate_hz: float) -> dict:
+    from evac.harness.replay import ReplayConfig, replay
+
+    return replay(ReplayConfig(server=url, footage=walks, clients=len(walks), rate_hz=rate_hz, mode="frames",
+                               transport=transport, seconds=seconds))
+
+
+def server_config(small_yaml, map_dir, **fields):
+    from evac.server.config import ServerConfig
+
+    return ServerConfig(floorplan=small_yaml, map_dir=map_dir, workers=2, **fields)
+
+
+@pytest.mark.slow
+def test_ray_replicas_localize_like_worker_processes_and_survive_a_killed_replica(small_yaml, live_inputs,
+                                                                                   ray_cluster, tmp_path):
+    import os
+    import signal
+    import threading
+    import time
+
+    import ray
+    from evac.server.launch import ServerProcess
+    from evac.server.localization import worker_ready
+    from evac.server.ray_backend import REPLICA_PREFIX
+
+    map_dir, walks = live_inputs
+    # closed-loop HTTP at 2 Hz: every frame is answered before the next, so both backends see the same frames
+    with ServerProcess(server_config(small_yaml, map_dir), log=tmp_path / "process.log") as url:
+        processes = frame_replay(url, walks, transport="http", seconds=6.0, rate_hz=2.0)
+    with ServerProcess(server_config(small_yaml, map_dir, backend="ray", ray_address=ray_cluster, pin_clients=False),
+                       log=tmp_path / "ray.log") as url:
+        replicas = frame_replay(url, walks, transport="http", seconds=6.0, rate_hz=2.0)
+        assert processes["replies"] == replicas["replies"] == processes["sent"] == 24
+        assert abs(processes["localized_fraction"] - replicas["localized_fraction"]) <= 0.01
+        assert 0.3 <= replicas["localized_fraction"] <= 0.7  # the first walk localizes, the second mostly not
+
+        names = sorted(n for n in ray.util.list_named_actors() if n.startswith(REPLICA_PREFIX))
+        assert len(names) == 2
+        victim = ray.get_actor(names[0])
+        pid = ray.get(victim.call.remote(worker_ready))
+        results = {}
+        streaming = threading.Thread(target=lambda: results.update(
+            frame_replay(url, walks, transport="ws", seconds=6.0, rate_hz=4.0)))
+        streaming.start()
+        time.sleep(2.5)
+        os.kill(pid, signal.SIGKILL)  # the replica dies mid-run; Ray restarts it
+        streaming.join()
+        assert ray.get(victim.call.remote(worker_ready), timeout=60) != pid  # restarted, serving again
+    report = results  # every frame answered: a reply, superseded by a newer frame, or a throttle (503)
+    assert report["sent"] == 48 and report["unanswered"] == 0 and report["errors_total"] == 0
+    assert report["replies"] + report["dropped"] + report["throttled"] == report["sent"]
+    assert report["replies"] >= 12
+
+
+@pytest.mark.parametrize("options", [["--replicas", "2"], ["--ray-address", "127.0.0.1:6379"]])
+def test_ray_options_need_the_ray_backend(small_yaml, options, capsys):
+    from evac.cli import main
+
+    assert main(["serve", "--floorplan", str(small_yaml), *options]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "--backend ray" in error
