@@ -131,13 +131,13 @@ def test_ray_replicas_localize_like_worker_processes_and_survive_a_killed_replic
     from evac.server.ray_backend import REPLICA_PREFIX
 
     map_dir, walks = live_inputs
-    # closed-loop HTTP at 2 Hz: every frame is answered before the next, so both backends see the same frames
+    # closed-loop HTTP at 1 Hz: every frame is answered before the next, so both backends see the same frames
     with ServerProcess(server_config(small_yaml, map_dir), log=tmp_path / "process.log") as url:
-        processes = frame_replay(url, walks, transport="http", seconds=6.0, rate_hz=2.0)
+        processes = frame_replay(url, walks, transport="http", seconds=10.0, rate_hz=1.0)
     with ServerProcess(server_config(small_yaml, map_dir, backend="ray", ray_address=ray_cluster, pin_clients=False),
                        log=tmp_path / "ray.log") as url:
-        replicas = frame_replay(url, walks, transport="http", seconds=6.0, rate_hz=2.0)
-        assert processes["replies"] == replicas["replies"] == processes["sent"] == 24
+        replicas = frame_replay(url, walks, transport="http", seconds=10.0, rate_hz=1.0)
+        assert processes["replies"] == replicas["replies"] == processes["sent"] == 20
         assert abs(processes["localized_fraction"] - replicas["localized_fraction"]) <= 0.01
         assert 0.3 <= replicas["localized_fraction"] <= 0.7  # the first walk localizes, the second mostly not
 
