@@ -166,3 +166,14 @@ def test_ray_options_need_the_ray_backend(small_yaml, options, capsys):
     assert main(["serve", "--floorplan", str(small_yaml), *options]) == 2
     error = capsys.readouterr().err
     assert error.count("\n") == 1 and "--backend ray" in error
+
+
+def test_an_unreachable_ray_cluster_is_refused_before_the_server_starts():
+    pytest.importorskip("ray")
+    from evac.server.launch import free_port
+    from evac.server.ray_backend import RayBackendError, RayLauncher
+
+    address = f"127.0.0.1:{free_port()}"
+    with pytest.raises(RayBackendError, match=f"cannot reach the Ray cluster at {address}"):
+        RayLauncher(address=address).check()
+    RayLauncher(address=None).check()  # a local cluster: nothing to reach yet

@@ -51,7 +51,9 @@ def launcher(config: ServerConfig) -> Launcher:
     if config.backend == "ray":
         from evac.server.ray_backend import RayLauncher
 
-        return RayLauncher(address=config.ray_address, retry_after_s=config.retry_after_s)
+        ray_launcher = RayLauncher(address=config.ray_address, retry_after_s=config.retry_after_s)
+        ray_launcher.check()
+        return ray_launcher
     return ProcessLauncher(retry_after_s=config.retry_after_s)
 
 

@@ -16,6 +16,7 @@ replica that dies is restarted by Ray (``max_restarts``); the frames it held are
 from __future__ import annotations
 
 import os
+import socket
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -26,6 +27,8 @@ from evac.server.localization import BackendFactory, init_worker
 
 RAY_NAMESPACE = "evac"
 """Ray namespace of the replica actors (``ray.get_actor(name, namespace=RAY_NAMESPACE)``)."""
+CONNECT_TIMEOUT_S = 3.0
+"""How long the master waits for a TCP answer from a ``--ray-address host:port`` before refusing it."""
 REPLICA_PREFIX = "localization-"
 """Replica actors are named ``<prefix><master pid>-<index>``."""
 
@@ -90,6 +93,8 @@ class RayLauncher:
             a local cluster inside this process with one CPU per replica and no dashboard.
         retry_after_s: what a client is told to wait when its replica fails.
         prefix: actor name prefix (unique per master, so several masters can share a cluster).
+        started: whether :meth:`open` started Ray here (then :meth:`close` shuts it down).
+        actor_class: the Ray actor class of :class:`Replica` (set by :meth:`open`).
     """
 
     address: str | None = None
@@ -98,12 +103,26 @@ class RayLauncher:
     started: bool = False
     actor_class: Any = None
 
-    def open(self, workers: int) -> None:
-        """Join (or start) the cluster and check that it has a CPU for every replica."""
+    def check(self) -> None:
+        """Fail fast, before the server starts: Ray is importable and a ``host:port`` address answers
+        (``ray.init`` would retry an unreachable one for minutes)."""
         try:
-            import ray
+            import ray  # noqa: F401
         except ImportError:
             raise RayBackendError("--backend ray needs Ray: pip install 'evac-ar[ray]'") from None
+        host, _, port = (self.address or "").rpartition(":")
+        if not host or "://" in self.address or not port.isdigit():
+            return  # a local cluster, "auto", or a client URL: ray.init finds it or says why
+        try:
+            socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
+        except OSError as err:
+            raise RayBackendError(f"cannot reach the Ray cluster at {self.address}: {err}") from None
+
+    def open(self, workers: int) -> None:
+        """Join (or start) the cluster and check that it has a CPU for every replica."""
+        self.check()
+        import ray
+
         if not ray.is_initialized():
             options = {"namespace": RAY_NAMESPACE, "include_dashboard": False, "configure_logging": False}
             try:
