@@ -177,3 +177,20 @@ def test_an_unreachable_ray_cluster_is_refused_before_the_server_starts():
     with pytest.raises(RayBackendError, match=f"cannot reach the Ray cluster at {address}"):
         RayLauncher(address=address).check()
     RayLauncher(address=None).check()  # a local cluster: nothing to reach yet
+
+
+def test_the_http_frame_endpoint_reads_the_prior(small_yaml, query_footage):
+    import httpx
+
+    from server_oracle import oracle_server, register
+
+    image = sorted((query_footage / "frames").iterdir())[0].read_bytes()
+    fields = {key: str(value) for key, value in FIELDS.items()}
+    with oracle_server(small_yaml, query_footage, delay_s=0.0, workers=1) as url, httpx.Client(base_url=url) as http:
+        headers = register(http)
+        post = lambda **extra: http.post("/v1/frames", headers=headers, data={**fields, **extra},
+                                         files={"image": ("f.jpg", image, "image/jpeg")})
+        assert post(prior_pose="0,0,1.6,0,0,0,1", prior_ts="2.3").status_code == 200
+        refused = post(prior_pose="0,0,1.6,0,0,1", prior_ts="2.3")
+        assert refused.status_code == 422 and "prior_pose" in refused.text
+        assert post(prior_ts="2.3").status_code == 422
