@@ -154,7 +154,8 @@ def test_ray_replicas_localize_like_worker_processes_and_survive_a_killed_replic
         streaming.join()
         assert ray.get(victim.call.remote(worker_ready), timeout=60) != pid  # restarted, serving again
     report = results  # every frame answered: a reply, superseded by a newer frame, or a throttle (503)
-    assert report["sent"] == 48 and report["unanswered"] == 0 and report["errors_total"] == 0
+    assert 24 <= report["sent"] <= 48  # the client holds frames back while a throttle's Retry-After lasts
+    assert report["unanswered"] == 0 and report["errors_total"] == 0
     assert report["replies"] + report["dropped"] + report["throttled"] == report["sent"]
     assert report["replies"] >= 12
 
