@@ -131,13 +131,14 @@ def test_ray_replicas_localize_like_worker_processes_and_survive_a_killed_replic
     from evac.server.ray_backend import REPLICA_PREFIX
 
     map_dir, walks = live_inputs
-    # closed-loop HTTP at 1 Hz: every frame is answered before the next, so both backends see the same frames
+    # closed-loop HTTP at 0.5 Hz: every frame is answered before the next slot (a frame costs 0.1-0.5 s
+    # on a loaded machine), so both backends see the same frames
     with ServerProcess(server_config(small_yaml, map_dir), log=tmp_path / "process.log") as url:
-        processes = frame_replay(url, walks, transport="http", seconds=10.0, rate_hz=1.0)
-    with ServerProcess(server_config(small_yaml, map_dir, backend="ray", ray_address=ray_cluster, pin_clients=False),
+        processes = frame_replay(url, walks, transport="http", seconds=12.0, rate_hz=0.5)
+    with ServerProcess(server_config(small_yaml, map_dir, backend="ray", ray_address=ray_cluster),
                        log=tmp_path / "ray.log") as url:
-        replicas = frame_replay(url, walks, transport="http", seconds=10.0, rate_hz=1.0)
-        assert processes["replies"] == replicas["replies"] == processes["sent"] == 20
+        replicas = frame_replay(url, walks, transport="http", seconds=12.0, rate_hz=0.5)
+        assert processes["replies"] == replicas["replies"] == processes["sent"] == 12
         assert abs(processes["localized_fraction"] - replicas["localized_fraction"]) <= 0.01
         assert 0.3 <= replicas["localized_fraction"] <= 0.7  # the first walk localizes, the second mostly not
 
@@ -195,3 +196,11 @@ def test_the_http_frame_endpoint_reads_the_prior(small_yaml, query_footage):
         refused = post(prior_pose="0,0,1.6,0,0,1", prior_ts="2.3")
         assert refused.status_code == 422 and "prior_pose" in refused.text
         assert post(prior_ts="2.3").status_code == 422
+
+
+@pytest.mark.slow
+def test_more_replicas_than_the_cluster_has_cpus_are_refused(ray_cluster):
+    from evac.server.ray_backend import RayBackendError, RayLauncher
+
+    with pytest.raises(RayBackendError, match="has 2 CPUs, 3 replicas need one each"):
+        RayLauncher(address=ray_cluster).join(3)

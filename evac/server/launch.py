@@ -52,7 +52,7 @@ def launcher(config: ServerConfig) -> Launcher:
         from evac.server.ray_backend import RayLauncher
 
         ray_launcher = RayLauncher(address=config.ray_address, retry_after_s=config.retry_after_s)
-        ray_launcher.check()
+        ray_launcher.join(config.workers)
         return ray_launcher
     return ProcessLauncher(retry_after_s=config.retry_after_s)
 

@@ -93,7 +93,7 @@ class RayLauncher:
             a local cluster inside this process with one CPU per replica and no dashboard.
         retry_after_s: what a client is told to wait when its replica fails.
         prefix: actor name prefix (unique per master, so several masters can share a cluster).
-        started: whether :meth:`open` started Ray here (then :meth:`close` shuts it down).
+        started: whether :meth:`join` started Ray here (then :meth:`close` shuts it down).
         actor_class: the Ray actor class of :class:`Replica` (set by :meth:`open`).
     """
 
@@ -118,8 +118,9 @@ class RayLauncher:
         except OSError as err:
             raise RayBackendError(f"cannot reach the Ray cluster at {self.address}: {err}") from None
 
-    def open(self, workers: int) -> None:
-        """Join (or start) the cluster and check that it has a CPU for every replica."""
+    def join(self, workers: int) -> None:
+        """Join (or start) the cluster and check that it has a CPU for every replica (``evac serve`` does
+        this before the server starts, so that a failure is one line)."""
         self.check()
         import ray
 
@@ -137,6 +138,12 @@ class RayLauncher:
         if cpus < workers:
             self.close()
             raise RayBackendError(f"the Ray cluster has {cpus:g} CPUs, {workers} replicas need one each")
+
+    def open(self, workers: int) -> None:
+        """Join the cluster (when not yet joined) and declare the replica actor."""
+        import ray
+
+        self.join(workers)
         self.actor_class = ray.remote(Replica)
 
     def shard(self, factory: BackendFactory, args: tuple, index: int) -> RayShard:
