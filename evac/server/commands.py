@@ -11,9 +11,7 @@ from evac.core.errors import EvacError
 from evac.density.kernel import GAMMA
 from evac.localize.localizer import LOCALIZER_CONFS
 from evac.routing.grid import BETA
-from evac.server.config import ServerConfig
-
-BACKENDS = ("process", "ray")
+from evac.server.config import BACKENDS, ServerConfig
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -12,6 +12,9 @@ from evac.routing.grid import BETA
 if TYPE_CHECKING:
     from evac.localize.localizer import LocalizerConfig
 
+BACKENDS = ("process", "ray")
+"""Where localization workers can run (:attr:`ServerConfig.backend`)."""
+
 
 @dataclass(frozen=True, kw_only=True)
 class ServerConfig:
