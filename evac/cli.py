@@ -25,6 +25,7 @@ EXIT_CODES = ("exit codes: 0 ok; 1 failure (the job ran but did not succeed, e.g
 
 COMMANDS: dict[str, tuple[str, ...]] = {
     "demo": ("evac.harness.commands",),
+    "floorplan": ("evac.floorplan.commands",),
     "route": ("evac.routing.commands",),
     "bench": ("evac.routing.commands", "evac.synth.commands"),
     "map": ("evac.mapping.commands",),

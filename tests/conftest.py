@@ -16,6 +16,8 @@ QUERY_FPS = 5.0
 """Its frame rate."""
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 PAPER_MAP = SHARED / "floorplans" / "paper_school" / "map.yaml"
+REAL_MAP = SHARED / "real" / "bh_9f_real" / "bh_9f_real.yaml"
+"""The paper authors' real ROS map (no licence: read from ../shared only, never copied)."""
 
 
 @pytest.fixture(scope="session")
@@ -36,6 +38,14 @@ def paper_plan() -> floorplan.Floorplan:
     if not PAPER_MAP.is_file():
         pytest.skip("../shared/floorplans/paper_school is not present")
     return floorplan.load(PAPER_MAP)
+
+
+@pytest.fixture(scope="session")
+def real_map() -> Path:
+    """The authors' real ROS map YAML from ../shared; the test is skipped where it is absent."""
+    if not REAL_MAP.is_file():
+        pytest.skip("../shared/real/bh_9f_real is not present")
+    return REAL_MAP
 
 
 @pytest.fixture(scope="session")

@@ -172,6 +172,13 @@ def _add_input(parser: argparse.ArgumentParser, flag: str, *, dest: str, metavar
     _hooks(parser).append(take_positional)
 
 
+def add_allow_leaks_argument(parser: argparse.ArgumentParser) -> None:
+    """``--allow-leaks`` (``args.allow_leaks``): use a floorplan whose walkable space reaches the map's edge."""
+    parser.add_argument("--allow-leaks", action="store_true",
+                        help="use the floorplan even though its walkable space leaks to the outside (free cells "
+                        "reach the map's edge away from the exits; see 'evac floorplan check')")
+
+
 def add_conf_arguments(parser: argparse.ArgumentParser, confs: Mapping[str, Any], *, what: str) -> None:
     """``--conf NAME`` (a preset of ``confs``) and ``--config FILE.yaml`` (overrides on top of it).
 

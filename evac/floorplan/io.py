@@ -18,6 +18,7 @@ A file looks like::
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -36,29 +37,59 @@ MIN_REACHABLE_FRACTION = 0.5
 """An exit whose connected floor is smaller than this share of all free floor is unreachable."""
 
 
+@dataclass(frozen=True)
+class Occupancy:
+    """A map image read with its YAML's map_server thresholds.
+
+    Attributes:
+        grey: (rows, cols) float grey level 0..255 (colour channels averaged, as map_server does).
+        p_occupied: (rows, cols) occupancy probability in [0, 1] (``negate`` applied).
+        free: cells below ``free_thresh`` (walkable).
+        occupied: cells above ``occupied_thresh`` (walls); the rest is unknown.
+    """
+
+    grey: np.ndarray
+    p_occupied: np.ndarray
+    free: np.ndarray
+    occupied: np.ndarray
+
+    @property
+    def unknown(self) -> np.ndarray:
+        """Cells neither free nor occupied."""
+        return ~self.free & ~self.occupied
+
+
 def load(yaml_path: str | Path) -> Floorplan:
     """Load and validate a floorplan YAML file.
 
     Raises:
         FloorplanError: with a specific message for any problem in the file.
     """
+    plan, _ = read(yaml_path, require_exits=True)
+    validate(plan)
+    return plan
+
+
+def read(yaml_path: str | Path, *, require_exits: bool = False) -> tuple[Floorplan, Occupancy]:
+    """Read a map_server YAML (exits optional unless ``require_exits``) without validating the floor.
+
+    Returns:
+        The floorplan and the occupancy read from its image (for :mod:`evac.floorplan.check`).
+    """
     path = Path(yaml_path)
     spec = _read_yaml(path)
-    _check_keys(spec, path)
-    free = _read_grid(path.parent / str(spec["image"]), spec)
-    resolution = _positive_float(spec["resolution"], "resolution")
-    origin = _origin(spec["origin"])
+    _check_keys(spec, path, required=REQUIRED_KEYS if require_exits else REQUIRED_KEYS - {"exits"})
+    occupancy = read_occupancy(path.parent / str(spec["image"]), spec)
     plan = Floorplan(
-        free=free,
-        resolution=resolution,
-        origin=origin,
-        exits=_regions(spec.get("exits"), "exits"),
+        free=occupancy.free,
+        resolution=_positive_float(spec["resolution"], "resolution"),
+        origin=_origin(spec["origin"]),
+        exits=_regions(spec.get("exits") or [], "exits"),
         doors=_regions(spec.get("doors") or [], "doors"),
         name=str(spec.get("name", path.stem if path.stem != "map" else path.parent.name)),
         source=path,
     )
-    validate(plan)
-    return plan
+    return plan, occupancy
 
 
 def save(plan: Floorplan, yaml_path: str | Path) -> Path:
@@ -133,37 +164,44 @@ def _read_yaml(path: Path) -> dict[str, Any]:
     return spec
 
 
-def _check_keys(spec: dict[str, Any], path: Path) -> None:
+def _check_keys(spec: dict[str, Any], path: Path, *, required: set[str]) -> None:
     unknown = set(spec) - TOP_KEYS
     if unknown:
         raise FloorplanError(f"{path}: unknown key(s) {sorted(unknown)}; allowed: {sorted(TOP_KEYS)}")
-    missing = REQUIRED_KEYS - set(spec)
+    missing = required - set(spec)
     if missing:
         raise FloorplanError(f"{path}: missing key(s) {sorted(missing)}")
 
 
-def _read_grid(image_path: Path, spec: dict[str, Any]) -> np.ndarray:
-    """Free-cell mask from the image, with map_server's trinary/scale thresholds."""
+def read_image(image_path: Path) -> np.ndarray:
+    """Grey levels 0..255 (float) of a map image: PGM P5/P6, PNG, ...; colour channels averaged as map_server does."""
     if not image_path.is_file():
         raise FloorplanError(f"floorplan image not found: {image_path}")
     image = cv2.imread(str(image_path), cv2.IMREAD_UNCHANGED)
     if image is None or image.size == 0:
         raise FloorplanError(f"cannot decode floorplan image {image_path}")
     if image.ndim == 3:
-        image = image[..., :3].mean(axis=2)  # map_server averages the colour channels
+        image = image[..., :3].mean(axis=2)
     if image.dtype == np.uint16:
         image = image / 257.0
+    return image.astype(float)
+
+
+def read_occupancy(image_path: Path, spec: dict[str, Any]) -> Occupancy:
+    """The image classified with map_server's trinary/scale thresholds of ``spec``."""
+    grey = read_image(image_path)
     mode = spec.get("mode", "trinary")
     if mode not in ("trinary", "scale"):
         raise FloorplanError(f"unsupported mode {mode!r}: use trinary or scale")
-    occupied = _fraction(spec.get("occupied_thresh", 0.65), "occupied_thresh")
+    occupied_thresh = _fraction(spec.get("occupied_thresh", 0.65), "occupied_thresh")
     free_thresh = _fraction(spec.get("free_thresh", 0.196), "free_thresh")
-    value = image.astype(float) / 255.0
+    value = grey / 255.0
     p_occupied = value if int(spec.get("negate", 0)) else 1.0 - value
     free = p_occupied < free_thresh
-    if (p_occupied > occupied).sum() == 0 and free.all():
+    occupied = p_occupied > occupied_thresh
+    if not occupied.any() and free.all():
         raise FloorplanError(f"{image_path}: the image has no walls at all")
-    return free
+    return Occupancy(grey=grey, p_occupied=p_occupied, free=free, occupied=occupied)
 
 
 def _regions(items: Any, key: str) -> list[Region]:

@@ -10,11 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from evac.core.arguments import (add_floorplan_argument, add_json_switch, add_plot_argument, add_quiet_argument,
-                                 add_report_argument, add_step_cost_arguments, int_list, positive_int,
+from evac.core.arguments import (add_allow_leaks_argument, add_floorplan_argument, add_json_switch, add_plot_argument,
+                                 add_quiet_argument, add_report_argument, add_step_cost_arguments, int_list, positive_int,
                                  subcommand_group, write_json)
 from evac.core.errors import EvacError
 from evac.density.kernel import GAMMA
+from evac.floorplan.check import refuse_leaks
 from evac.floorplan.io import load
 from evac.routing.bench import Clock, markdown_table, run_benchmark
 from evac.routing.grid import BETA, build_graph
@@ -77,6 +78,8 @@ def run_route(args: argparse.Namespace) -> int:
     if args.out is None and not args.json:
         raise RouteArgumentError("say where the routes go: --out ROUTES.json, --json (stdout), or both")
     plan = load(args.floorplan)
+    if not args.allow_leaks:
+        refuse_leaks(plan)
     xy = read_agents(args.agents)
     crowd = route_crowd(Planner(build_graph(plan)), xy, algorithm=args.algorithm, beta=args.beta,
                         gamma=args.gamma, use_density=not args.no_density)
@@ -126,6 +129,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "its most time-efficient exit. The density map is built from the agents themselves. The routes "
         "(JSON) go to --out and/or stdout (--json); a one-line summary goes to stderr.")
     add_floorplan_argument(route, positional_alias=True)
+    add_allow_leaks_argument(route)
     route.add_argument("--agents", required=True, type=Path, metavar="AGENTS.csv",
                        help="CSV with header x,y (metres)")
     route.add_argument("--algorithm", choices=[a.value for a in Algorithm], default="field",

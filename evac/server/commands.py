@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from evac.core.arguments import (add_conf_arguments, add_floorplan_argument, add_map_argument, add_step_cost_arguments,
+from evac.core.arguments import (add_allow_leaks_argument, add_conf_arguments, add_floorplan_argument, add_map_argument, add_step_cost_arguments,
                                  positive_float, resolve_conf)
 from evac.density.kernel import GAMMA
 from evac.localize.localizer import LOCALIZER_CONFS
@@ -23,6 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_floorplan_argument(serve, help="floorplan YAML the routes are planned on")
     add_map_argument(serve, required=False,
                      help="map bundle folder for frame localization (without it: poses only)")
+    add_allow_leaks_argument(serve)
     serve.add_argument("--workers", type=int, default=2, help="localization worker processes")
     serve.add_argument("--host", default="127.0.0.1", help="address to listen on")
     serve.add_argument("--port", type=int, default=8000, help="TCP port to listen on")
@@ -39,7 +40,7 @@ def run_serve(args: argparse.Namespace) -> int:
     """Serve until interrupted."""
     from evac.server.launch import build_service, serve
 
-    config = ServerConfig(floorplan=args.floorplan, map_dir=args.map, workers=args.workers,
+    config = ServerConfig(floorplan=args.floorplan, map_dir=args.map, allow_leaks=args.allow_leaks, workers=args.workers,
                           tick_hz=args.tick_hz, client_ttl_s=args.client_ttl, beta=args.beta, gamma=args.gamma,
                           localizer=resolve_conf(args, LOCALIZER_CONFS))
     serve(build_service(config), host=args.host, port=args.port)

@@ -20,6 +20,8 @@ class ServerConfig:
     Attributes:
         floorplan: floorplan YAML the routes are planned on.
         map_dir: map bundle for frame localization; None serves poses only.
+        allow_leaks: serve a floorplan whose walkable space leaks to the outside
+            (:func:`evac.floorplan.check.refuse_leaks`; ``evac serve --allow-leaks``).
         workers: localization worker processes.
         queue_per_worker: frames waiting or running per worker before the server answers 503.
         tick_hz: rate (Hz) at which density map and cost-to-go field are recomputed.
@@ -37,6 +39,7 @@ class ServerConfig:
 
     floorplan: Path
     map_dir: Path | None = None
+    allow_leaks: bool = False
     workers: int = 2
     queue_per_worker: int = 4
     tick_hz: float = 5.0

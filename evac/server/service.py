@@ -12,6 +12,7 @@ import numpy as np
 
 from evac import floorplan
 from evac.core.errors import AlignmentError
+from evac.floorplan.check import refuse_leaks
 from evac.server.config import ServerConfig
 from evac.server.errors import BadImage, InvalidInput, NoMap, NotAligned, OutOfMap, Overloaded
 from evac.server.localization import FrameJob, LocalizationPool, check_image_bytes
@@ -41,6 +42,8 @@ class EvacService:
 
     def __post_init__(self) -> None:
         self.plan = floorplan.load(self.config.floorplan)
+        if not self.config.allow_leaks:
+            refuse_leaks(self.plan)
         self.navigator = Navigator(self.plan, beta=self.config.beta, gamma=self.config.gamma,
                                    max_age_s=self.config.client_ttl_s)
         self.registry = Registry(workers=self.config.workers)
