@@ -128,22 +128,28 @@ def leaks(plan: Floorplan) -> list[Problem]:
 
 def unknown_as_free(plan: Floorplan, occupancy: Occupancy, config: CheckConfig = CheckConfig()) -> list[Problem]:
     """Large uniform mid-grey areas that the thresholds classify as free (unknown space, as SLAM paints it)."""
+    problems = [Problem(
+        Kind.UNKNOWN_AS_FREE, f"uniform grey {level:.0f} over {_m2(plan, area)} is classified free "
+        f"(occupancy {1 - level / 255:.3f} < free_thresh): it looks like unknown space; import the map "
+        "with 'evac floorplan import' (--unknown-as wall) or raise free_thresh above it",
+        _where(plan, area), int(area.sum())) for area, level in grey_areas(plan, occupancy, config)]
+    return _largest_first(problems)
+
+
+def grey_areas(plan: Floorplan, occupancy: Occupancy,
+               config: CheckConfig = CheckConfig()) -> list[tuple[np.ndarray, float]]:
+    """The large uniform mid-grey areas classified free, each as (cell mask, grey level)."""
     grey = occupancy.grey
     mid = occupancy.free & (occupancy.p_occupied >= config.grey_min_p_occupied)
     spread = ndimage.maximum_filter(grey, size=3) - ndimage.minimum_filter(grey, size=3)
     uniform = mid & (spread <= config.grey_uniform_levels)
     labels, count = ndimage.label(mid, structure=FOUR)
     core_cells = np.bincount(labels[uniform], minlength=count + 1)
-    problems = []
+    areas = []
     for label in np.flatnonzero(core_cells >= config.grey_min_area_m2 / plan.resolution**2):
         level = float(np.median(grey[uniform & (labels == label)]))
-        area = (labels == label) & (np.abs(grey - level) <= config.grey_uniform_levels)
-        problems.append(Problem(
-            Kind.UNKNOWN_AS_FREE, f"uniform grey {level:.0f} over {_m2(plan, area)} is classified free "
-            f"(occupancy {1 - level / 255:.3f} < free_thresh): it looks like unknown space; import the map "
-            "with 'evac floorplan import' (--unknown-as wall) or raise free_thresh above it",
-            _where(plan, area), int(area.sum())))
-    return _largest_first(problems)
+        areas.append(((labels == label) & (np.abs(grey - level) <= config.grey_uniform_levels), level))
+    return areas
 
 
 def exit_problems(plan: Floorplan) -> list[Problem]:

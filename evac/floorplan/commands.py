@@ -4,10 +4,17 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
-from evac.core.arguments import add_floorplan_argument, add_json_switch, add_plot_argument, print_result, subcommand_group
+import numpy as np
+
+from evac.core.arguments import (add_floorplan_argument, add_json_switch, add_plot_argument, positive_float,
+                                 print_result, subcommand_group)
+from evac.core.errors import EvacError
 from evac.floorplan import check
-from evac.floorplan.io import read
+from evac.floorplan.importer import ImportConfig, Outside, UnknownAs, import_slam_map
+from evac.floorplan.io import read, save
+from evac.floorplan.model import Region
 
 GROUP_HELP = "floorplans: check and import building maps"
 
@@ -24,6 +31,63 @@ def run_check(args: argparse.Namespace) -> int:
     return 1 if any(p.blocking for p in problems) else 0
 
 
+class ImportSourceError(EvacError):
+    """A source ``evac floorplan import`` cannot read."""
+
+
+def exit_spec(text: str) -> Region:
+    """argparse type: ``NAME:x0,y0,x1,y1`` (a rect in world metres)."""
+    name, _, numbers = text.rpartition(":")
+    try:
+        x0, y0, x1, y1 = (float(v) for v in numbers.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected NAME:x0,y0,x1,y1 (metres), got {text!r}") from None
+    if not name or not (x1 > x0 and y1 > y0) or not np.isfinite([x0, y0, x1, y1]).all():
+        raise argparse.ArgumentTypeError(f"expected NAME:x0,y0,x1,y1 with a name, x1 > x0 and y1 > y0, got {text!r}")
+    return Region(name, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
+
+
+def run_import(args: argparse.Namespace) -> int:
+    """``evac floorplan import``: DIR/map.yaml + map.png, the exits (proposed ones listed), the check."""
+    if args.source.suffix.lower() not in (".yaml", ".yml"):
+        raise ImportSourceError(f"{args.source}: give the map_server YAML of a SLAM map (map.yaml beside its "
+                                "PGM/PNG image); images of plans, DXF and 3D models are not imported yet")
+    config = ImportConfig(unknown_as=UnknownAs(args.unknown_as), outside=Outside(args.outside),
+                          door_width_m=args.door_width)
+    names = [region.name for region in args.exit]
+    if len(set(names)) != len(names):
+        raise ImportSourceError(f"exit names must be unique, got {names}")
+    imported = import_slam_map(args.source, exits=tuple(args.exit), config=config)
+    written = save(imported.plan, args.out / "map.yaml")
+    problems = check.check(imported.plan)
+    if args.plot is not None:
+        check.plot(imported.plan, problems, args.plot)
+    result = {
+        "floorplan": str(written),
+        "exits": [{"name": r.name, "rect": [round(v, 3) for v in r.bounds]} for r in imported.plan.exits],
+        "exits_proposed": imported.proposed,
+        "bridged_gaps_m": round(imported.bridged_m, 3),
+        "outside_free_m2": round(imported.outside_m2, 2),
+        "dropped_specks_m2": round(imported.dropped_m2, 2),
+        "free_m2": round(imported.plan.free_area_m2, 2),
+        "problems": [p.to_json() for p in problems],
+    }
+    print_result(result, as_json=args.json, text="\n".join(_import_lines(result, problems)))
+    return 1 if any(p.blocking for p in problems) else 0
+
+
+def _import_lines(result: dict, problems: list[check.Problem]) -> list[str]:
+    lines = [f"floorplan: {result['floorplan']} ({result['free_m2']} m2 walkable; free space outside the "
+             f"building made wall: {result['outside_free_m2']} m2; wall gaps up to {result['bridged_gaps_m']} m "
+             "bridged for the outline)"]
+    if result["exits_proposed"]:
+        lines.append("exits proposed (openings of the outer wall): check them, then confirm or correct with "
+                     + " ".join(f"--exit {e['name']}:{','.join(f'{v:g}' for v in e['rect'])}" for e in result["exits"]))
+    else:
+        lines += [f"exit {e['name']}: {e['rect']}" for e in result["exits"]]
+    return lines + check.summary(problems)
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``evac floorplan check`` and ``evac floorplan import``."""
     group = subcommand_group(subparsers, "floorplan", help=GROUP_HELP)
@@ -38,3 +102,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     '"blocking"}]} as JSON on stdout')
     add_plot_argument(checker, help="draw free, walls, unknown, exits, doors and the problems to this PNG")
     checker.set_defaults(func=run_check)
+
+    importer = group.add_parser(
+        "import", help="import a SLAM map (ROS map_server YAML + PGM/PNG) as a floorplan",
+        description="Reads a map_server map (grey or colour image), treats large uniform grey areas that the "
+        "thresholds call free as unknown, finds the building's outline (its walls and exits, gaps narrower "
+        "than --door-width bridged), makes everything outside it wall, and writes OUT/map.yaml + map.png with "
+        "the exits. Without --exit, the openings of the outer wall are proposed as exits, for you to confirm. "
+        "Runs 'evac floorplan check' on the result: exit code 1 when it finds a problem that makes routes wrong.")
+    importer.add_argument("source", type=Path, metavar="SOURCE", help="map_server YAML of the SLAM map")
+    importer.add_argument("--out", type=Path, required=True, metavar="DIR",
+                          help="folder for map.yaml and map.png")
+    importer.add_argument("--exit", type=exit_spec, action="append", default=[], metavar="NAME:x0,y0,x1,y1",
+                          help="an exit as a rect in world metres, over the door in the outer wall; repeat for "
+                          "each (default: the source's exits, else proposed openings)")
+    importer.add_argument("--unknown-as", choices=[u.value for u in UnknownAs], default=UnknownAs.WALL.value,
+                          help="what unknown cells inside the building become")
+    importer.add_argument("--outside", choices=[o.value for o in Outside], default=Outside.AUTO.value,
+                          help="auto: everything outside the building's outline becomes wall; none: keep the map")
+    importer.add_argument("--door-width", type=positive_float, default=ImportConfig().door_width_m, metavar="M",
+                          help="wall gaps narrower than this (m) are closed, except at the exits")
+    add_json_switch(importer, help="print the result (floorplan, exits, problems) as JSON on stdout")
+    add_plot_argument(importer, help="draw the imported floorplan, its exits and problems to this PNG")
+    importer.set_defaults(func=run_import)
