@@ -49,6 +49,15 @@ def real_map() -> Path:
 
 
 @pytest.fixture(scope="session")
+def tum_office() -> Path:
+    """The 21 real TUM fr3/long_office_household frames from ../shared; skipped where absent."""
+    path = SHARED / "real" / "tum_fr3_long_office"
+    if not (path / "rgb.txt").is_file():
+        pytest.skip("../shared/real/tum_fr3_long_office is not present")
+    return path
+
+
+@pytest.fixture(scope="session")
 def small_yaml() -> Path:
     """The bundled small floor's YAML."""
     return bundled_path("small")

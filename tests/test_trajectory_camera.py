@@ -74,13 +74,8 @@ def test_camera_formats_read_the_same_intrinsics(tmp_path, text):
     assert np.allclose(back.K, FR3.K) and np.allclose(back.dist, FR3.dist) and (back.width, back.height) == (640, 480)
 
 
-def test_the_tum_dataset_camera_file_reads():
-    from conftest import SHARED
-
-    path = SHARED / "real" / "tum_fr3_long_office" / "camera.yaml"
-    if not path.is_file():
-        pytest.skip("../shared/real/tum_fr3_long_office is not present")
-    back = read_camera(path)
+def test_the_tum_dataset_camera_file_reads(tum_office):
+    back = read_camera(tum_office / "camera.yaml")
     assert (back.fx, back.fy, back.cx, back.cy) == (535.4, 539.2, 320.1, 247.6) and not back.has_distortion
 
 
