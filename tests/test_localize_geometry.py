@@ -154,6 +154,11 @@ def test_evaluation_report_counts_over_all_frames():
     offsets = np.array([0.1, 0.1, 0.3, 0.3, 2.0, 6.0, 0.0, 0.0])  # 8 localized, 2 failed
     estimated = trajectory(np.column_stack([offsets, np.zeros(8), np.zeros(8)]), stamps[:8])
     report = evaluate(estimated, truth, frames=10, ms_per_frame=np.arange(10.0)).to_json()
+    turned = estimated.poses.copy()
+    turned[6, :3, :3] = Rotation.from_euler("z", 12.0, degrees=True).as_matrix()  # on the spot, 12 deg off
+    turned_report = evaluate(Trajectory(timestamps=stamps[:8], poses=turned), truth, frames=10,
+                             ms_per_frame=np.arange(10.0)).to_json()
+    assert turned_report["false_positive_rate"] == pytest.approx(0.3)  # outside (1 m, 10 deg) counts rotation
     assert list(report) == ["frames", "localized", "within_0.25m_2deg", "within_0.5m_5deg", "within_5m_10deg",
                             "median_translation_m", "median_rotation_deg", "false_positive_rate",
                             "ms_per_frame_median", "ms_per_frame_p95"]

@@ -2,7 +2,8 @@
 
 Thresholds are those of the visual localization benchmarks (visuallocalization.net, hloc): camera-centre
 distance and rotation angle. Fractions are over ALL frames of the footage, so failed frames count
-against the figures; a false positive is a frame reported localized with an error above 1 m.
+against the figures; a false positive is a frame reported localized outside (1 m, 10 deg): more than 1 m off,
+or turned more than 10 deg (a pose facing the wrong way sends its user the wrong way).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ THRESHOLDS: tuple[tuple[float, float, str], ...] = (
     (5.0, 10.0, "within_5m_10deg"),
 )
 FALSE_POSITIVE_M = 1.0
+FALSE_POSITIVE_DEG = 10.0
 
 
 @dataclass
@@ -73,6 +75,6 @@ def evaluate(estimated: Trajectory, truth: Trajectory, *, frames: int, ms_per_fr
         frames=frames, localized=len(estimated), within=within,
         median_translation_m=float(np.median(translation)) if len(translation) else None,
         median_rotation_deg=float(np.median(rotation)) if len(rotation) else None,
-        false_positive_rate=float(np.sum(translation > FALSE_POSITIVE_M) / frames),
+        false_positive_rate=float(np.sum((translation > FALSE_POSITIVE_M) | (rotation > FALSE_POSITIVE_DEG)) / frames),
         ms_per_frame_median=float(np.median(times)) if len(times) else 0.0,
         ms_per_frame_p95=float(np.percentile(times, 95)) if len(times) else 0.0)
