@@ -85,6 +85,7 @@ class Alignment(Similarity):
 
     Attributes:
         method: the steps that produced it, e.g. ``camera-up+anchors+floor+wall-icp``.
+        floor_shift_m: height shift applied to put the floor at z = 0 (m; 0 when the heights were kept).
         residual_m: median distance of wall points to the nearest wall face.
         anchors: anchors used.
         anchor_rmse_m: RMS distance of the anchored frames from their anchors after the fit.
@@ -92,6 +93,7 @@ class Alignment(Similarity):
     """
 
     method: str
+    floor_shift_m: float = 0.0
     residual_m: float = float("nan")
     anchors: int = 0
     anchor_rmse_m: float = float("nan")
@@ -256,9 +258,8 @@ def warp_by_anchors(poses: np.ndarray, times: np.ndarray, anchor_times: np.ndarr
     """
     spacing = max(float(np.median(np.diff(np.sort(anchor_times)))), 1e-6)
     duration = float(np.ptp(anchor_times)) + spacing
-    if _spread(anchor_xy, np.ones(len(anchor_xy))) < min_spread_m:
-        raise AlignmentError(f"the anchors lie within {min_spread_m} m of each other; "
-                             "they cannot fix the heading")
+    check_anchor_spread(anchor_source, poses[:, :3, 3])
+    min_spread_m = min(min_spread_m, _spread(anchor_xy, np.ones(len(anchor_xy))))  # at most all anchors' spread
     out = np.empty_like(poses)
     for index, stamp in enumerate(times):
         width = spacing
@@ -269,6 +270,30 @@ def warp_by_anchors(poses: np.ndarray, times: np.ndarray, anchor_times: np.ndarr
         local = similarity_2d(anchor_source[:, :2], anchor_xy, weights=weights)
         out[index] = local.apply_poses(poses[index:index + 1])[0]
     return out
+
+
+ANCHOR_SPREAD_SHARE = 0.5
+"""Anchors must spread (RMS about their centre, in plan) over at least this share of the recording's own
+spread: anchors bunched on part of the walk leave its heading to extrapolation. Three anchors at the start,
+middle and end of a straight walk spread 1.2 times as much as the walk (its frames are evenly spaced)."""
+
+
+def check_anchor_spread(anchor_source: np.ndarray, positions: np.ndarray) -> None:
+    """Refuse anchors that cannot fix the heading: their spread against the recording's, both measured.
+
+    Arguments:
+        anchor_source: (m, 3) trajectory positions at the anchors.
+        positions: (n, 3) all positions of the trajectory (same frame).
+    Raises:
+        AlignmentError: naming both spreads.
+    """
+    anchors = _spread(anchor_source[:, :2], np.ones(len(anchor_source)))
+    recording = _spread(positions[:, :2], np.ones(len(positions)))
+    if recording <= 0 or anchors < ANCHOR_SPREAD_SHARE * recording:
+        raise AlignmentError(
+            f"the anchors spread {anchors:.2f} m about their centre, {anchors / max(recording, 1e-12):.0%} of the "
+            f"recording's {recording:.2f} m (RMS in plan); they cannot fix the heading: place them across the "
+            f"whole walk (at least {ANCHOR_SPREAD_SHARE:.0%} of its spread)")
 
 
 def level_camera_heights(poses: np.ndarray, times: np.ndarray, *, window_s: float = HEIGHT_WINDOW_S) -> np.ndarray:

@@ -121,11 +121,14 @@ class BuildReport:
     alignment_residual_m: float
     build_seconds: float
     frames: int
+    floor_shift_m: float = 0.0
+    warnings: tuple[str, ...] = ()
     plot: Path | None = None
 
 
 def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, out: str | Path, *,
          device_poses: str | Path | None = None, anchors: str | Path | None = None,
+         gravity_aligned: bool = False, floor_height_m: float | None = None,
          config: BuildConfig = BuildConfig(), conf: str | None = None, plot: bool = True,
          progress: bool = True) -> BuildReport:
     """Build a map bundle from footage and write it to ``out``.
@@ -138,6 +141,10 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
         device_poses: TUM poses of the recording device per frame; known-pose triangulation
             when given, structure from motion otherwise.
         anchors: CSV ``frame,x,y`` of floorplan positions at some frames.
+        gravity_aligned: the device poses are metric with z up against gravity (motion capture, a VIO
+            tracker's world): their up and height are kept (no levelling by the cameras, no floor detection).
+        floor_height_m: z of the floor in the device poses' frame: the map is shifted by its negative
+            instead of detecting the floor.
         config: build parameters (e.g. ``resolve(BUILD_CONFS, name, overrides_yaml)``).
         conf: the preset's name and override file, recorded in the manifest with the config.
         plot: write ``out/overview.png``.
@@ -150,6 +157,8 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
     anchor_rows = align.read_anchors(anchors) if anchors is not None else None
     if anchor_rows is None and device_poses is None:
         raise MapBuildError("without --device-poses the map's scale and place are unknown: give --anchors")
+    if gravity_aligned and device_poses is None:
+        raise MapBuildError("gravity-aligned poses are device poses: give --device-poses")
     if anchor_rows is not None and (anchor_rows[:, 0].min() < 0 or anchor_rows[:, 0].max() >= len(frames)):
         raise MapBuildError(f"anchor frames must lie in 0..{len(frames) - 1}")
     laps = _Laps()
@@ -185,14 +194,17 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
                                   for axis in range(3)], axis=1)
     poses, anchor_positions, warped = _placed_poses(raw, timestamps[registered], anchor_rows, anchor_stamps,
                                                     anchor_source, metric=device_poses is not None,
-                                                    height_window_s=config.alignment.height_window_s)
+                                                    height_window_s=config.alignment.height_window_s,
+                                                    gravity_aligned=gravity_aligned)
     cloud, poses, reprojection = _points_from_poses(flat, matches, registered, poses, cam, config,
                                                     refine_poses=device_poses is None)
     laps.lap("reconstruction")
     if len(cloud.xyz) < 50:
         raise MapBuildError(f"only {len(cloud.xyz)} map points could be triangulated")
     transform = _align(poses, cloud.xyz, plan, config.alignment, anchor_rows=anchor_rows,
-                       anchor_positions=anchor_positions, warped=warped)
+                       anchor_positions=anchor_positions, warped=warped, gravity_aligned=gravity_aligned,
+                       floor_height_m=floor_height_m)
+    warnings = _height_warnings(transform.apply_poses(poses), transform)
     bundle = _assemble(keyframes, registered, flat, words, vocabulary, cloud, transform.apply_points(cloud.xyz),
                        transform.apply_poses(poses), cam, plan, config)
     laps.lap("alignment_and_points")
@@ -208,7 +220,8 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
     written = save_bundle(bundle, out)
     report = BuildReport(out=written, keyframes=bundle.num_keyframes, map_points=bundle.num_points,
                          mean_reprojection_px=reprojection, alignment_residual_m=transform.residual_m,
-                         build_seconds=seconds, frames=len(frames))
+                         build_seconds=seconds, frames=len(frames), floor_shift_m=transform.floor_shift_m,
+                         warnings=warnings)
     if plot:
         from evac.mapping.plot import plot_overview
         report.plot = plot_overview(bundle, plan, written / "overview.png")
@@ -254,7 +267,8 @@ def _registered_anchors(anchor_stamps: np.ndarray, registered_stamps: np.ndarray
 
 def _placed_poses(raw: np.ndarray, timestamps: np.ndarray, anchor_rows: np.ndarray | None,
                   anchor_stamps: np.ndarray | None, anchor_source: np.ndarray | None, *, metric: bool,
-                  height_window_s: float = align.HEIGHT_WINDOW_S) -> tuple[np.ndarray, np.ndarray | None, bool]:
+                  height_window_s: float = align.HEIGHT_WINDOW_S,
+                  gravity_aligned: bool = False) -> tuple[np.ndarray, np.ndarray | None, bool]:
     """Keyframe poses levelled, and bent onto the anchors when there are >= 3.
 
     Arguments:
@@ -266,13 +280,14 @@ def _placed_poses(raw: np.ndarray, timestamps: np.ndarray, anchor_rows: np.ndarr
             and placed by the anchors' similarity, so triangulation thresholds in metres hold, and
             SfM poses get their slow height drift removed (:func:`align.level_camera_heights`,
             ``height_window_s``).
+        gravity_aligned: the raw poses are z-up already: not levelled by the cameras' up.
     Returns:
         (poses (K, 4, 4), anchor positions in the poses' frame or None, whether the poses were warped
         onto the floorplan).
     """
     if anchor_rows is None:
         return raw, None, False  # the device frame is taken as the floorplan frame
-    up = align.camera_up(raw)
+    up = align.identity("gravity") if gravity_aligned else align.camera_up(raw)
     poses, positions = up.apply_poses(raw), up.apply_points(anchor_source)
     if len(anchor_rows) >= 3:
         agree = np.ones(len(anchor_rows), dtype=bool) if metric else \
@@ -325,24 +340,49 @@ def _triangulate_and_adjust(tracks: Tracks, flat: FlatFeatures, poses: np.ndarra
 
 
 def _align(poses: np.ndarray, points: np.ndarray, plan: floorplan.Floorplan, config: align.MapAlignmentConfig, *,
-           anchor_rows: np.ndarray | None, anchor_positions: np.ndarray | None, warped: bool) -> align.Alignment:
-    """Place (anchors; identity for warped or floorplan-frame poses), floor at z = 0, then wall ICP."""
+           anchor_rows: np.ndarray | None, anchor_positions: np.ndarray | None, warped: bool,
+           gravity_aligned: bool = False, floor_height_m: float | None = None) -> align.Alignment:
+    """Place (anchors; identity for warped or floorplan-frame poses), floor at z = 0 (detected, given, or the
+    gravity-aligned poses' own), then wall ICP."""
     if warped:
         coarse = align.identity("anchor-warp")
         coarse.anchors = len(anchor_rows)
     elif anchor_rows is None:
         coarse = align.identity("device-frame")
     else:
-        up = align.camera_up(poses)
+        up = align.identity("gravity") if gravity_aligned else align.camera_up(poses)
         placed = align.from_anchors(anchor_rows, up.apply_points(anchor_positions))
         coarse = _keep_anchor_stats(up.then(placed, method="camera-up+anchors"), placed)
-    floor = align.floor(coarse.apply_poses(poses), coarse.apply_points(points), config, plan=plan)
+    if floor_height_m is not None:
+        floor = align.Alignment(scale=1.0, rotation=np.eye(3), translation=np.array([0.0, 0.0, -floor_height_m]),
+                                method="floor-given")
+    elif gravity_aligned:
+        floor = align.identity("device-height")
+    else:
+        floor = align.floor(coarse.apply_poses(poses), coarse.apply_points(points), config, plan=plan)
     coarse = _keep_anchor_stats(coarse.then(floor, method=f"{coarse.method}+{floor.method}"), coarse)
+    coarse.floor_shift_m = float(floor.translation[2])
     placed = coarse.apply_points(points)
     icp = align.wall_check(placed, plan, config) if warped else align.refine_with_walls(placed, plan, config)
     final = _keep_anchor_stats(coarse.then(icp, method=f"{coarse.method}+{icp.method}"), coarse)
     final.residual_m, final.wall_points = icp.residual_m, icp.wall_points
+    final.floor_shift_m = coarse.floor_shift_m
     return final
+
+
+LOW_CAMERA_M = 1.2
+"""A map whose cameras end up lower than this above its floor (median, m) probably took a table top or a
+low shelf for the floor (a person holds a device at 1.2-1.7 m): the build warns."""
+
+
+def _height_warnings(poses: np.ndarray, transform: align.Alignment) -> tuple[str, ...]:
+    """A warning when the floor found leaves the cameras implausibly low."""
+    height = float(np.median(poses[:, 2, 3]))
+    if height >= LOW_CAMERA_M or "floor-plane" not in transform.method:
+        return ()
+    return (f"the floor found leaves the cameras {height:.2f} m above it (median; a hand-held device is "
+            f"1.2-1.7 m high): it may be a table top. The map was shifted {transform.floor_shift_m:+.2f} m; give "
+            "--floor-height, or --gravity-aligned for metric z-up device poses",)
 
 
 def _keep_anchor_stats(alignment: align.Alignment, source: align.Alignment) -> align.Alignment:

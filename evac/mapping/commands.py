@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 
 from evac.core.arguments import (add_conf_arguments, add_floorplan_argument, add_json_switch, add_map_argument,
-                                 add_quiet_argument, print_result, resolve_conf, subcommand_group)
+                                 add_quiet_argument, print_result, resolve_conf, subcommand_group, warn)
 from evac.core.confs import ConfigError, from_dict, to_dict
 from evac.core.trajectory import Trajectory, write_tum
 from evac.mapping.build import BUILD_CONFS, BuildConfig
@@ -26,12 +26,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     build.add_argument("--footage", required=True, type=Path, metavar="VIDEO|DIR",
                        help="video file or folder of frames")
     build.add_argument("--camera", required=True, type=Path, metavar="CAMERA.yaml",
-                       help="intrinsics, OpenCV FileStorage YAML")
+                       help="intrinsics: OpenCV FileStorage, ROS camera_info or plain YAML (fx, fy, cx, cy or K)")
     add_floorplan_argument(build, help="floorplan YAML the map is aligned to")
     build.add_argument("--device-poses", type=Path, metavar="POSES.txt",
                        help="TUM poses of the recording device (known-pose triangulation)")
     build.add_argument("--anchors", type=Path, metavar="ANCHORS.csv",
                        help="CSV frame,x,y: floorplan positions at some frames (>= 2)")
+    build.add_argument("--gravity-aligned", action="store_true",
+                       help="the device poses are metric with z up against gravity (motion capture, a VIO "
+                       "tracker's world frame): keep their up direction and height (no levelling, no floor detection)")
+    build.add_argument("--floor-height", type=float, metavar="Z", default=None,
+                       help="z of the floor in the device poses' frame (m): shift the map by -Z instead of "
+                       "detecting the floor")
     build.add_argument("--out", required=True, type=Path, metavar="DIR", help="map bundle folder to write")
     add_conf_arguments(build, BUILD_CONFS, what="build")
     build.add_argument("--no-plot", action="store_true", help="skip the overview PNG (DIR/overview.png)")
@@ -54,17 +60,22 @@ def run_build(args: argparse.Namespace) -> int:
     config = resolve_conf(args, BUILD_CONFS)
     conf = args.conf if args.config is None else f"{args.conf} + {args.config}"
     report = build_main(args.footage, args.camera, args.floorplan, args.out, device_poses=args.device_poses,
-                        anchors=args.anchors, config=config, conf=conf, plot=not args.no_plot,
+                        anchors=args.anchors, gravity_aligned=args.gravity_aligned,
+                        floor_height_m=args.floor_height, config=config, conf=conf, plot=not args.no_plot,
                         progress=not args.quiet)
+    for message in report.warnings:
+        warn(message)
     summary = {"out": str(report.out), "conf": conf, "frames": report.frames, "keyframes": report.keyframes,
                "map_points": report.map_points, "mean_reprojection_px": _finite(report.mean_reprojection_px),
                "alignment_residual_m": _finite(report.alignment_residual_m),
-               "build_seconds": round(report.build_seconds, 2),
+               "build_seconds": round(report.build_seconds, 2), "floor_shift_m": round(report.floor_shift_m, 4),
+               "warnings": list(report.warnings),
                "plot": str(report.plot) if report.plot else None}
     print_result(summary, as_json=args.json,
                  text=f"map bundle {report.out} ({conf}): {report.keyframes} keyframes from {report.frames} frames, "
                  f"{report.map_points} map points, mean reprojection {report.mean_reprojection_px:.2f} px, "
-                 f"wall alignment residual {report.alignment_residual_m:.3f} m, {report.build_seconds:.1f} s"
+                 f"wall alignment residual {report.alignment_residual_m:.3f} m, floor shift "
+                 f"{report.floor_shift_m:+.3f} m, {report.build_seconds:.1f} s"
                  + (f"; overview {report.plot}" if report.plot else ""))
     return 0
 
