@@ -242,8 +242,9 @@ def warp_by_anchors(poses: np.ndarray, times: np.ndarray, anchor_times: np.ndarr
 
     Each pose gets the weighted similarity of the anchors, weights ``exp(-(dt / width)^2)``;
     ``width`` starts at the median time between anchors and grows (x1.5) until the weighted
-    anchors spread over ``min_spread_m`` (rotation and scale need a baseline: a person who stood
-    still at several anchors fixes no heading). A slowly drifting device trajectory (heading and
+    anchors spread over ``min_spread_m``, or as far as all of them do (rotation and scale need a baseline: a
+    person who stood still at several anchors fixes no heading; :func:`check_anchor_spread` refuses anchors
+    bunched on part of the walk). A slowly drifting device trajectory (heading and
     scale drift) is so corrected locally.
 
     Arguments:
@@ -258,7 +259,6 @@ def warp_by_anchors(poses: np.ndarray, times: np.ndarray, anchor_times: np.ndarr
     """
     spacing = max(float(np.median(np.diff(np.sort(anchor_times)))), 1e-6)
     duration = float(np.ptp(anchor_times)) + spacing
-    check_anchor_spread(anchor_source, poses[:, :3, 3])
     min_spread_m = min(min_spread_m, _spread(anchor_xy, np.ones(len(anchor_xy))))  # at most all anchors' spread
     out = np.empty_like(poses)
     for index, stamp in enumerate(times):

@@ -289,6 +289,7 @@ def _placed_poses(raw: np.ndarray, timestamps: np.ndarray, anchor_rows: np.ndarr
         return raw, None, False  # the device frame is taken as the floorplan frame
     up = align.identity("gravity") if gravity_aligned else align.camera_up(raw)
     poses, positions = up.apply_poses(raw), up.apply_points(anchor_source)
+    align.check_anchor_spread(positions, poses[:, :3, 3])
     if len(anchor_rows) >= 3:
         agree = np.ones(len(anchor_rows), dtype=bool) if metric else \
             align.consistent_anchors(anchor_stamps, positions, anchor_rows[:, 1:3])
