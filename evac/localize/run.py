@@ -53,11 +53,15 @@ def localize_footage(localizer: Localizer, footage: Footage, camera: Camera, *,
         The localized trajectory and the per-frame timings.
     """
     tracker = Tracker(localizer) if mode is LocalizeMode.TRACK else None
-    stamps, poses, times = [], [], []
+    stamps, poses, times, previous = [], [], [], None
     for _, stamp, image in progress_bar(footage.frames(), show=progress, total=len(footage),
                                         desc=f"localize ({mode.value})", unit="frame"):
         start = time.perf_counter()
-        result = tracker.track(image, camera) if tracker is not None else localizer.localize(image, camera)
+        if tracker is not None:
+            result = tracker.track(image, camera, dt_s=None if previous is None else stamp - previous)
+        else:
+            result = localizer.localize(image, camera)
+        previous = stamp
         times.append(1000.0 * (time.perf_counter() - start))
         if result.success:
             stamps.append(stamp)

@@ -18,7 +18,7 @@ from evac.core.camera import Camera
 from evac.localize.localizer import (LocalizationResult, Localizer, PoseHypothesis, extend_by_projection,
                                 refine_with_matches)
 from evac.localize.matching import Matches, ProjectionConfig, QueryFrame, match_by_projection, viewing_keyframes
-from evac.localize.pose import CHI2_2DOF_95, PnPConfig
+from evac.localize.pose import CHI2_2DOF_95, PnPConfig, spatial_support
 from evac.localize.timing import StageTimer
 from evac.mapping.features import Features
 
@@ -56,6 +56,16 @@ class TrackerConfig:
             the relocalizer's 4 x).
         max_step_m: largest camera displacement from the predicted pose accepted as tracking.
         max_turn_deg: largest rotation away from the predicted pose accepted as tracking.
+        verify_step_m: a tracked pose this far (m) from the last frame's is checked against relocalization:
+            the relocalized pose replaces it, and without one it must pass the relocalizer's inlier, support
+            and uncertainty gates. A motion model predicts little across such a step (a low frame rate or a
+            fast move): at 1 frame/s on the real TUM office frames (0.1-0.4 m per frame), tracking accepted
+            poses 0.29-0.97 m and 6-24 deg off on 30-44 inliers where relocalization found 249-375 and < 1 cm.
+            At 30 frames/s walking (1.4 m/s: 5 cm per frame) it does not trigger.
+        verify_turn_deg: the same for a rotation (deg) since the last frame (a head turn of 240 deg/s at 30
+            frames/s stays below).
+        verify_gap_s: the same for a frame that comes this long (s) after the last one (below 4 frames/s; on
+            the TUM frames a pose tracked 1 s after the last moved 0.13 m but was 0.29 m / 5.8 deg off).
     """
 
     motion: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=15.0, ratio=0.8,
@@ -74,6 +84,9 @@ class TrackerConfig:
     blurred_refinement: PnPConfig = field(default_factory=lambda: PnPConfig(chi2_threshold=2.0 * CHI2_2DOF_95))
     max_step_m: float = 0.5
     max_turn_deg: float = 20.0
+    verify_step_m: float = 0.15
+    verify_turn_deg: float = 8.0
+    verify_gap_s: float = 0.25
 
 
 @dataclass
@@ -108,18 +121,21 @@ class Tracker:
         """Drop the last frame's matches."""
         self.tracked, self.tracked_descriptors = Matches.empty(), np.zeros((0, 32), np.uint8)
 
-    def track(self, image: np.ndarray, camera: Camera) -> LocalizationResult:
+    def track(self, image: np.ndarray, camera: Camera, *, dt_s: float | None = None) -> LocalizationResult:
         """Localize the next frame of the stream.
 
         Arguments:
             image: grey or BGR uint8 image of the camera's size.
             camera: its intrinsics.
+            dt_s: time since the previous frame (s), when known: after ``verify_gap_s`` a tracked pose is
+                checked against relocalization.
 
         Returns:
             The frame's result (``success`` False when neither tracking nor relocalization verified).
         """
         timer = StageTimer()
-        return self.track_query(self.localizer.query_frame(image, camera, timer=timer), timer=timer, image=image)
+        return self.track_query(self.localizer.query_frame(image, camera, timer=timer), timer=timer, image=image,
+                                dt_s=dt_s)
 
     def track_features(self, features: Features, camera: Camera) -> LocalizationResult:
         """Localize the next frame from ORB features already extracted (undistorted pixels): as
@@ -127,9 +143,10 @@ class Tracker:
         timer = StageTimer()
         return self.track_query(QueryFrame.from_features(features, camera, self.localizer.world), timer=timer)
 
-    def track_query(self, frame: QueryFrame, *, timer: StageTimer, image: np.ndarray | None = None
-                    ) -> LocalizationResult:
-        """Track a query frame, relocalizing when tracking loses it; ``image`` enables the dense retries."""
+    def track_query(self, frame: QueryFrame, *, timer: StageTimer, image: np.ndarray | None = None,
+                    dt_s: float | None = None) -> LocalizationResult:
+        """Track a query frame, relocalizing when tracking loses it; ``image`` enables the dense retries; a
+        tracked pose after a large motion or a ``dt_s`` gap is checked against relocalization."""
         result, dense = None, None
         if self.state is TrackingState.OK:
             if image is None:
@@ -137,7 +154,9 @@ class Tracker:
             else:
                 result, dense = self.track_blurred(image, frame, timer=timer)
         tracked = result is not None
-        if tracked:
+        if tracked and (self.large_motion(result) or (dt_s is not None and dt_s > self.config.verify_gap_s)):
+            result, frame, tracked = self.verified(result, frame, dense, timer=timer, image=image)
+        elif tracked:
             frame = dense or frame
         elif image is None:
             result = self.localizer.relocalize(frame, timer=timer)
@@ -209,6 +228,38 @@ class Tracker:
                                                                  keyframe=int(seeds[0])), timer=timer)
         return self.localizer.result(hypothesis, timer=timer)
 
+    def large_motion(self, result: LocalizationResult) -> bool:
+        """Whether a tracked pose moved more than ``verify_step_m`` / ``verify_turn_deg`` since the last frame."""
+        step, turn = _motion(np.linalg.inv(result.pose), self.cam_from_world)
+        return step > self.config.verify_step_m or turn > self.config.verify_turn_deg
+
+    def verified(self, result: LocalizationResult, frame: QueryFrame, dense: QueryFrame | None, *,
+                 timer: StageTimer, image: np.ndarray | None) -> tuple[LocalizationResult, QueryFrame, bool]:
+        """A tracked pose after a large motion, checked against relocalization.
+
+        Arguments:
+            frame, dense: the image's frame and its dense frame (when tracking extracted one, then tracked on it).
+
+        Returns:
+            (result, its frame, whether it is the tracked one): the relocalized pose when there is one; else the
+            tracked pose if it passes the relocalizer's gates (inliers, spatial support, uncertainty); else a failure.
+        """
+        localizer = self.localizer
+        if image is None:
+            checked, checked_frame = localizer.relocalize(frame, timer=timer), frame
+        else:
+            checked, checked_frame = localizer.relocalize_image(image, frame, timer=timer, dense=dense)
+        if checked.success:
+            return checked, checked_frame, False
+        frame = dense or frame
+        hypothesis = PoseHypothesis(cam_from_world=np.linalg.inv(result.pose), matches=result.matches,
+                                    keyframe=result.keyframe if result.keyframe is not None else -1,
+                                    position_std_m=result.position_std_m,
+                                    spread=spatial_support(frame.features.xy[result.matches.features], frame.camera))
+        if localizer.acceptable(hypothesis, frame):
+            return result, frame, True
+        return LocalizationResult(success=False, timings_ms=dict(timer.stages)), frame, False
+
     def nearby_map(self, frame: QueryFrame, cam_from_world: np.ndarray) -> np.ndarray:
         """The keyframes that see most of a pose's view, and their best covisible keyframes."""
         world, config = self.localizer.world, self.config
@@ -217,9 +268,7 @@ class Tracker:
 
     def plausible_step(self, predicted: np.ndarray, cam_from_world: np.ndarray) -> bool:
         """Whether a tracked pose stays within a frame's plausible motion of the prediction."""
-        relative = cam_from_world @ np.linalg.inv(predicted)
-        turn = np.degrees(np.arccos(np.clip((np.trace(relative[:3, :3]) - 1) / 2, -1.0, 1.0)))
-        step = np.linalg.norm(relative[:3, :3].T @ relative[:3, 3])
+        step, turn = _motion(cam_from_world, predicted)
         return bool(step <= self.config.max_step_m and turn <= self.config.max_turn_deg)
 
     def update(self, result: LocalizationResult, frame: QueryFrame, *, tracked: bool) -> None:
@@ -232,3 +281,10 @@ class Tracker:
         self.velocity = cam_from_world @ np.linalg.inv(self.cam_from_world) if tracked else None
         self.state, self.cam_from_world, self.tracked = TrackingState.OK, cam_from_world, result.matches
         self.tracked_descriptors = frame.features.descriptors[result.matches.features]
+
+
+def _motion(cam_from_world: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
+    """(camera-centre distance m, rotation deg) between two world-to-camera poses."""
+    relative = cam_from_world @ np.linalg.inv(reference)
+    turn = np.degrees(np.arccos(np.clip((np.trace(relative[:3, :3]) - 1) / 2, -1.0, 1.0)))
+    return float(np.linalg.norm(relative[:3, :3].T @ relative[:3, 3])), float(turn)

@@ -36,7 +36,7 @@ class MapLocalizer:
         if previous is not None and not 0.0 <= timestamp - previous <= MAX_TRACKING_GAP_S:
             tracker.reset()
         self.last_timestamp[client_id] = timestamp
-        result = tracker.track(image, camera)
+        result = tracker.track(image, camera, dt_s=None if previous is None else timestamp - previous)
         return Localized(success=bool(result.success), pose=result.pose if result.success else None,
                          inliers=int(result.inliers))
 
