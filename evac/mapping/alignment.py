@@ -126,7 +126,8 @@ def write_anchors(truth: Trajectory, path: Path, *, every: int) -> Path:
 
 
 def read_anchors(path: str | Path) -> np.ndarray:
-    """Anchors CSV ``frame,x,y`` (header optional) -> (n, 3) float rows; at least two."""
+    """Anchors CSV ``frame,x,y`` or ``frame,x,y,z`` (header optional; z: the camera's height above the floor)
+    -> (n, 3) or (n, 4) float rows; at least two, all with the same columns."""
     path = Path(path)
     if not path.is_file():
         raise AlignmentError(f"anchors file not found: {path}")
@@ -138,13 +139,24 @@ def read_anchors(path: str | Path) -> np.ndarray:
             try:
                 values = [float(v) for v in row]
             except ValueError:
-                raise AlignmentError(f"{path}:{number}: expected 'frame,x,y' numbers, got {row}") from None
-            if len(values) != 3 or not np.isfinite(values).all():
-                raise AlignmentError(f"{path}:{number}: expected 'frame,x,y'")
+                raise AlignmentError(f"{path}:{number}: expected 'frame,x,y[,z]' numbers, got {row}") from None
+            if len(values) not in (3, 4) or not np.isfinite(values).all() or (rows and len(values) != len(rows[0])):
+                raise AlignmentError(f"{path}:{number}: expected 'frame,x,y' or 'frame,x,y,z' on every row")
             rows.append(values)
     if len(rows) < 2:
         raise AlignmentError(f"{path}: need at least 2 anchors (frame,x,y), got {len(rows)}")
     return np.array(rows)
+
+
+def from_anchors_3d(anchors: np.ndarray, frame_positions: np.ndarray, *, with_scale: bool) -> Alignment:
+    """3D similarity from anchor rows ``(frame, x, y, z)`` and the map positions (n, 3) of those frames: fixes
+    the up direction and height as well (a pose source with another origin, heading or up axis)."""
+    fit = umeyama(frame_positions, anchors[:, 1:4], with_scale=with_scale)
+    alignment = Alignment(scale=fit.scale, rotation=fit.rotation, translation=fit.translation, method="anchors-3d",
+                          anchors=len(anchors))
+    residual = alignment.apply_points(frame_positions) - anchors[:, 1:4]
+    alignment.anchor_rmse_m = float(np.sqrt(np.mean(np.sum(residual**2, axis=1))))
+    return alignment
 
 
 def camera_up(poses: np.ndarray) -> Alignment:

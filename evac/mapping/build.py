@@ -281,12 +281,18 @@ def _placed_poses(raw: np.ndarray, timestamps: np.ndarray, anchor_rows: np.ndarr
             SfM poses get their slow height drift removed (:func:`align.level_camera_heights`,
             ``height_window_s``).
         gravity_aligned: the raw poses are z-up already: not levelled by the cameras' up.
+    With >= 3 anchors ``frame,x,y,z`` one 3D similarity (:func:`align.from_anchors_3d`) places the poses,
+    up direction and height included.
+
     Returns:
         (poses (K, 4, 4), anchor positions in the poses' frame or None, whether the poses were warped
         onto the floorplan).
     """
     if anchor_rows is None:
         return raw, None, False  # the device frame is taken as the floorplan frame
+    if _anchors_3d(anchor_rows):
+        placed = align.from_anchors_3d(anchor_rows, anchor_source, with_scale=not metric)
+        return placed.apply_poses(raw), None, True
     up = align.identity("gravity") if gravity_aligned else align.camera_up(raw)
     poses, positions = up.apply_poses(raw), up.apply_points(anchor_source)
     align.check_anchor_spread(positions, poses[:, :3, 3])
@@ -346,7 +352,7 @@ def _align(poses: np.ndarray, points: np.ndarray, plan: floorplan.Floorplan, con
     """Place (anchors; identity for warped or floorplan-frame poses), floor at z = 0 (detected, given, or the
     gravity-aligned poses' own), then wall ICP."""
     if warped:
-        coarse = align.identity("anchor-warp")
+        coarse = align.identity("anchors-3d" if _anchors_3d(anchor_rows) else "anchor-warp")
         coarse.anchors = len(anchor_rows)
     elif anchor_rows is None:
         coarse = align.identity("device-frame")
@@ -359,6 +365,8 @@ def _align(poses: np.ndarray, points: np.ndarray, plan: floorplan.Floorplan, con
                                 method="floor-given")
     elif gravity_aligned:
         floor = align.identity("device-height")
+    elif anchor_rows is not None and _anchors_3d(anchor_rows):
+        floor = align.identity("anchor-heights")
     else:
         floor = align.floor(coarse.apply_poses(poses), coarse.apply_points(points), config, plan=plan)
     coarse = _keep_anchor_stats(coarse.then(floor, method=f"{coarse.method}+{floor.method}"), coarse)
@@ -369,6 +377,11 @@ def _align(poses: np.ndarray, points: np.ndarray, plan: floorplan.Floorplan, con
     final.residual_m, final.wall_points = icp.residual_m, icp.wall_points
     final.floor_shift_m = coarse.floor_shift_m
     return final
+
+
+def _anchors_3d(anchor_rows: np.ndarray) -> bool:
+    """Anchors with heights (``frame,x,y,z``), enough of them (3) for a 3D similarity."""
+    return anchor_rows.shape[1] == 4 and len(anchor_rows) >= 3
 
 
 LOW_CAMERA_M = 1.2

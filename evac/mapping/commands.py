@@ -31,7 +31,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     build.add_argument("--device-poses", type=Path, metavar="POSES.txt",
                        help="TUM poses of the recording device (known-pose triangulation)")
     build.add_argument("--anchors", type=Path, metavar="ANCHORS.csv",
-                       help="CSV frame,x,y: floorplan positions at some frames (>= 2)")
+                       help="CSV frame,x,y (or frame,x,y,z with the camera's height above the floor: >= 3 of "
+                       "them place the map in 3D, up direction and height included): floorplan positions at some "
+                       "frames (>= 2)")
     build.add_argument("--gravity-aligned", action="store_true",
                        help="the device poses are metric with z up against gravity (motion capture, a VIO "
                        "tracker's world frame): keep their up direction and height (no levelling, no floor detection)")
