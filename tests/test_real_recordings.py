@@ -1,0 +1,92 @@
+"""Real recordings through the CLI, as a user would give them: the 21 TUM fr3/long_office_household frames
+(a small set: 17 frames mapped at about 1 frame/s, 4 held out) with their motion-capture ground truth."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from evac.cli import main
+from evac.core.errors import AlignmentError
+from evac.core.trajectory import read_tum
+from evac.floorplan import Floorplan, Region, save
+from evac.mapping.alignment import check_anchor_spread, read_anchors
+
+HELD_OUT = ("1341847983.534806", "1341847984.106759", "1341847987.458620", "1341847990.710795")
+"""The 4 frames between the one-per-second ones (see ../shared/real/README.md)."""
+
+
+def test_anchor_spread_is_judged_against_the_recording():
+    walk = np.column_stack([np.linspace(0, 4, 17), np.zeros(17), np.full(17, 1.6)])  # 4 m, RMS spread 1.2 m
+    check_anchor_spread(walk[[0, 8, 16]], walk)  # start, middle, end: 1.6 m spread passes
+    with pytest.raises(AlignmentError, match=r"spread 0\.20 m .* 17% of the recording's 1\.22 m"):
+        check_anchor_spread(walk[[0, 1, 2]], walk)
+
+
+def test_anchors_with_heights_read(tmp_path):
+    (tmp_path / "a.csv").write_text("frame,x,y,z\n0,1,2,1.6\n5,2,3,1.5\n")
+    assert read_anchors(tmp_path / "a.csv").shape == (2, 4)
+    (tmp_path / "b.csv").write_text("frame,x,y,z\n0,1,2,1.6\n5,2,3\n")
+    with pytest.raises(AlignmentError, match="every row"):
+        read_anchors(tmp_path / "b.csv")
+
+
+def listing(tum_office, folder, keep) -> str:
+    """A folder whose rgb.txt lists some of the dataset's frames (by absolute path)."""
+    folder.mkdir()
+    lines = [line.split() for line in (tum_office / "rgb.txt").read_text().splitlines() if not line.startswith("#")]
+    (folder / "rgb.txt").write_text("".join(f"{t} {tum_office / p}\n" for t, p in lines if keep(t)))
+    return str(folder)
+
+
+@pytest.fixture(scope="module")
+def office(tum_office, tmp_path_factory):
+    """The map, query and full footage folders, an empty room around the walk, anchors at 3 frames."""
+    root = tmp_path_factory.mktemp("office")
+    free = np.zeros((70, 70), dtype=bool)
+    free[1:-1, 1:-1] = True  # 6.8 m x 6.8 m around the walk, in the motion-capture frame
+    room = save(Floorplan(free=free, resolution=0.1, origin=(-3.0, -2.0), name="office",
+                          exits=[Region("A", np.array([[-2.9, 1.0], [-2.8, 1.0], [-2.8, 2.0], [-2.9, 2.0]]))]),
+                root / "room" / "map.yaml")
+    truth = read_tum(tum_office / "groundtruth.txt")
+    mapped = [i for i, t in enumerate(truth.timestamps) if f"{t:.6f}" not in HELD_OUT]
+    anchors = root / "anchors.csv"
+    anchors.write_text("frame,x,y\n" + "".join(f"{frame},{truth.poses[mapped[frame], 0, 3]:.4f},"
+                                                f"{truth.poses[mapped[frame], 1, 3]:.4f}\n" for frame in (0, 8, 16)))
+    return {"root": root, "room": str(room), "anchors": str(anchors), "camera": str(tum_office / "camera.yaml"),
+            "gt": str(tum_office / "groundtruth.txt"),
+            "map": listing(tum_office, root / "map", lambda t: t not in HELD_OUT),
+            "query": listing(tum_office, root / "query", lambda t: t in HELD_OUT),
+            "all": listing(tum_office, root / "all", lambda t: True)}
+
+
+def build(office, name, *extra) -> list[str]:
+    return ["map", "build", "--footage", office["map"], "--camera", office["camera"], "--floorplan", office["room"],
+            "--device-poses", office["gt"], "--anchors", office["anchors"], "--out", str(office["root"] / name),
+            "--no-plot", "--quiet", "--json", *extra]
+
+
+def localize(office, bundle, footage, *extra) -> list[str]:
+    return ["localize", "--map", str(office["root"] / bundle), "--footage", office[footage], "--camera",
+            office["camera"], "--gt", office["gt"], "--out", str(office["root"] / f"{bundle}_{footage}.txt"),
+            "--json", *extra]
+
+
+@pytest.mark.slow
+def test_the_real_office_frames_map_and_relocalize_through_the_cli(office, capsys):
+    assert main(build(office, "guessed")) == 0  # the floor is never in view: the desk top is taken for it
+    out = capsys.readouterr()
+    assert "may be a table top" in out.err and json.loads(out.out)["floor_shift_m"] < -0.5
+
+    assert main(build(office, "gravity", "--gravity-aligned")) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["floor_shift_m"] == 0.0 and summary["keyframes"] >= 10
+    assert main(localize(office, "gravity", "query")) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["frames"] == 4 and report["within_0.25m_2deg"] == 1.0, report  # measured 0.9 cm, 0.40 deg median
+    assert main(localize(office, "gravity", "all", "--mode", "track")) == 0
+    track = json.loads(capsys.readouterr().out)
+    accepted_outside = track["localized"] - round(track["within_0.25m_2deg"] * track["frames"])
+    assert accepted_outside == 0 and track["false_positive_rate"] == 0.0, track  # measured 21 of 21 within
