@@ -56,6 +56,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                       help="export keyframe poses as TUM (source-frame timestamps)")
     info.set_defaults(func=run_info)
 
+    export = commands.add_parser("export", help="write a map bundle as a COLMAP model (and a PLY point cloud)",
+                                 description="Writes the keyframes (PINHOLE camera, undistorted keypoints, poses in "
+                                 "the floorplan frame) and map points with their tracks as a binary COLMAP model "
+                                 "(cameras.bin, images.bin, points3D.bin) that COLMAP and pycolmap open.")
+    add_map_argument(export)
+    export.add_argument("--colmap", required=True, type=Path, metavar="OUT",
+                        help="folder for the COLMAP model (created)")
+    export.add_argument("--ply", type=Path, metavar="FILE.ply", default=None, help="also write the points as PLY")
+    export.set_defaults(func=run_export)
+
 
 def run_build(args: argparse.Namespace) -> int:
     """Build a map and print its summary."""
@@ -79,6 +89,16 @@ def run_build(args: argparse.Namespace) -> int:
                  f"wall alignment residual {report.alignment_residual_m:.3f} m, floor shift "
                  f"{report.floor_shift_m:+.3f} m, {report.build_seconds:.1f} s"
                  + (f"; overview {report.plot}" if report.plot else ""))
+    return 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    """Write a bundle as a COLMAP model (and a PLY point cloud)."""
+    from evac.mapping.export import export_colmap
+
+    model = export_colmap(load_bundle(args.map), args.colmap, ply=args.ply)
+    print(f"exported {model.num_images()} keyframes and {model.num_points3D()} points to the COLMAP model "
+          f"{args.colmap}" + (f" and {args.ply}" if args.ply else ""))
     return 0
 
 

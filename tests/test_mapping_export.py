@@ -1,0 +1,32 @@
+"""``evac map export``: a COLMAP model that pycolmap reads back with the bundle's poses and points."""
+
+from __future__ import annotations
+
+import numpy as np
+import pycolmap
+
+from evac.cli import main
+from evac.mapping.bundle import save_bundle
+
+
+def test_colmap_export_round_trips_through_pycolmap(toy_bundle, tmp_path, capsys):
+    bundle_dir = save_bundle(toy_bundle, tmp_path / "bundle")
+    out, ply = tmp_path / "colmap", tmp_path / "points.ply"
+    assert main(["map", "export", "--map", str(bundle_dir), "--colmap", str(out), "--ply", str(ply)]) == 0
+    model = pycolmap.Reconstruction(str(out))
+    assert model.num_images() == toy_bundle.num_keyframes and model.num_cameras() == 1
+    camera = model.camera(1)
+    assert np.allclose(camera.params, [toy_bundle.camera.fx, toy_bundle.camera.fy, toy_bundle.camera.cx,
+                                       toy_bundle.camera.cy])
+    for k, pose in enumerate(toy_bundle.keyframe_poses):
+        image = model.image(k + 1)
+        assert np.allclose(image.cam_from_world().matrix(), np.linalg.inv(pose)[:3], atol=1e-9)
+        offsets = toy_bundle.keyframe_offsets
+        assert np.allclose(np.array([p.xy for p in image.points2D]), toy_bundle.feature_xy[offsets[k]:offsets[k + 1]])
+    observed = np.bincount(toy_bundle.feature_point[toy_bundle.feature_point >= 0], minlength=len(toy_bundle.points_xyz))
+    xyz = np.array([model.point3D(i).xyz for i in sorted(model.point3D_ids())])
+    lengths = np.array([model.point3D(i).track.length() for i in sorted(model.point3D_ids())])
+    assert np.allclose(xyz, toy_bundle.points_xyz[observed > 0]) and np.array_equal(lengths, observed[observed > 0])
+    assert model.compute_mean_reprojection_error() < 1e-3  # the toy's features are exact projections
+    assert ply.read_bytes().startswith(b"ply")
+    assert "exported" in capsys.readouterr().out
