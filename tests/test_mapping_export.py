@@ -27,7 +27,12 @@ def test_colmap_export_round_trips_through_pycolmap(toy_bundle, tmp_path, capsys
     xyz = np.array([model.point3D(i).xyz for i in sorted(model.point3D_ids())])
     lengths = np.array([model.point3D(i).track.length() for i in sorted(model.point3D_ids())])
     assert np.allclose(xyz, toy_bundle.points_xyz[observed > 0]) and np.array_equal(lengths, observed[observed > 0])
-    model.update_point_3d_errors()
-    assert model.compute_mean_reprojection_error() < 1e-3  # the toy's features are exact projections
+    for point_id in model.point3D_ids():  # each track element is the keypoint the point projects to
+        point = model.point3D(point_id)
+        for element in point.track.elements:
+            image = model.image(element.image_id)
+            local = image.cam_from_world() * point.xyz
+            projected = camera.calibration_matrix() @ (local / local[2])
+            assert np.allclose(projected[:2], image.points2D[element.point2D_idx].xy, atol=1e-3)
     assert ply.read_bytes().startswith(b"ply")
     assert "exported" in capsys.readouterr().out
