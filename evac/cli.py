@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, ...]] = {
     "route": ("evac.routing.commands",),
     "bench": ("evac.routing.commands", "evac.synth.commands"),
     "map": ("evac.mapping.commands",),
+    "calibrate": ("evac.mapping.commands",),
     "localize": ("evac.localize.commands",),
     "simulate": ("evac.sim.commands",),
     "serve": ("evac.server.commands",),

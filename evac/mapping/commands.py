@@ -1,4 +1,4 @@
-"""``evac map build`` and ``evac map info``."""
+"""``evac map build``, ``evac map info``, ``evac map export`` and ``evac calibrate``."""
 
 from __future__ import annotations
 
@@ -6,8 +6,11 @@ import argparse
 import math
 from pathlib import Path
 
+import numpy as np
+
 from evac.core.arguments import (add_conf_arguments, add_floorplan_argument, add_json_switch, add_map_argument,
-                                 add_quiet_argument, print_result, resolve_conf, subcommand_group, warn)
+                                 add_quiet_argument, positive_float, positive_int, print_result, resolve_conf,
+                                 subcommand_group, warn)
 from evac.core.confs import ConfigError, from_dict, to_dict
 from evac.core.trajectory import Trajectory, write_tum
 from evac.mapping.build import BUILD_CONFS, BuildConfig
@@ -16,7 +19,21 @@ from evac.mapping.bundle import load_bundle, read_manifest
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``map`` command group."""
+    """Add the ``map`` command group and ``calibrate``."""
+    calibrate = subparsers.add_parser(
+        "calibrate", help="intrinsics from footage of an OpenCV chessboard",
+        description="Finds the chessboard's inner corners in up to --max-frames evenly spaced frames of a video "
+        "or image folder, fits the pinhole intrinsics and distortion (OpenCV), and writes the OpenCV FileStorage "
+        "YAML the other commands take as --camera.")
+    calibrate.add_argument("footage", type=Path, metavar="VIDEO|DIR", help="video file or folder of frames")
+    calibrate.add_argument("--board", default="9x6", metavar="COLSxROWS", help="inner corners along the two sides")
+    calibrate.add_argument("--square", type=positive_float, default=0.025, metavar="M", help="square side (m)")
+    calibrate.add_argument("--max-frames", type=positive_int, default=60, metavar="N",
+                           help="frames looked at, evenly spaced over the footage")
+    calibrate.add_argument("--out", required=True, type=Path, metavar="CAMERA.yaml", help="intrinsics file to write")
+    add_json_switch(calibrate, help="print the intrinsics and fit as JSON on stdout")
+    calibrate.set_defaults(func=run_calibrate)
+
     commands = subcommand_group(subparsers, "map", help="build and inspect visual maps of a building")
 
     build = commands.add_parser("build", help="footage -> map bundle aligned to the floorplan",
@@ -89,6 +106,29 @@ def run_build(args: argparse.Namespace) -> int:
                  f"wall alignment residual {report.alignment_residual_m:.3f} m, floor shift "
                  f"{report.floor_shift_m:+.3f} m, {report.build_seconds:.1f} s"
                  + (f"; overview {report.plot}" if report.plot else ""))
+    return 0
+
+
+def run_calibrate(args: argparse.Namespace) -> int:
+    """Calibrate a camera from chessboard footage; write OpenCV FileStorage intrinsics."""
+    from evac.core.calibration import Board, calibrate, parse_board
+    from evac.core.camera import write_camera
+    from evac.mapping.frames import open_footage
+
+    columns, rows = parse_board(args.board)
+    footage = open_footage(args.footage)
+    step = max(1, math.ceil(len(footage) / args.max_frames))
+    images = (image for index, _, image in footage.frames() if index % step == 0)
+    result = calibrate(images, Board(columns=columns, rows=rows, square_m=args.square))
+    write_camera(args.out, result.camera)
+    camera = result.camera
+    summary = {"out": str(args.out), "views": result.views, "frames": result.frames, "rms_px": round(result.rms_px, 4),
+               "width": camera.width, "height": camera.height, "fx": camera.fx, "fy": camera.fy, "cx": camera.cx,
+               "cy": camera.cy, "dist": camera.dist.tolist()}
+    print_result(summary, as_json=args.json,
+                 text=f"{args.out}: fx {camera.fx:.2f} fy {camera.fy:.2f} cx {camera.cx:.2f} cy {camera.cy:.2f} px, "
+                 f"dist {np.round(camera.dist, 4).tolist()}, from {result.views} of {result.frames} frames, "
+                 f"RMS reprojection {result.rms_px:.3f} px")
     return 0
 
 
