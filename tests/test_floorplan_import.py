@@ -75,7 +75,7 @@ def test_routes_on_the_raw_authors_map_with_exits_run_outside(real_map):
     raw, _ = floorplan.read(real_map)
     raw.exits = [rect(name, bounds) for name, bounds in AUTHORS_EXITS.items()]
     outside = outside_route_cells(raw, outside_of(real_map))
-    assert len(outside) > 1000  # what the import fixes: routes through the unknown grey
+    assert len(outside) > 30000  # what the import fixes: routes through the unknown grey (measured 39,674 cells)
 
 
 def test_the_openings_proposed_without_exits_are_the_authors_doors(real_map):
