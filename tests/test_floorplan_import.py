@@ -133,3 +133,33 @@ def test_import_errors_are_one_line(tmp_path, capsys):
         main(["floorplan", "import", source, "--out", str(tmp_path / "o"), "--exit", "a:1,2,0,3"])
     assert stop.value.code == 2
     assert main(["floorplan", "import", str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "o")]) == 2
+
+
+def drawn_plan(tmp_path) -> str:
+    """A 20 m x 15 m plan at 0.05 m per pixel: outer walls, an inner wall with a 1 m door, a grey room, a label,
+    and a 1 m door in the right outer wall at y 6.0..7.0 m."""
+    image = np.full((300, 400, 3), 255, dtype=np.uint8)
+    image[24:150, 24:196] = (200, 200, 200)  # a room coloured grey, as plans do
+    cv2.rectangle(image, (20, 20), (380, 280), (0, 0, 0), 4)
+    cv2.line(image, (200, 20), (200, 280), (0, 0, 0), 3)
+    image[140:160, 198:203] = 255  # inner door
+    image[160:180, 376:384] = 255  # outer door, rows 160..179
+    cv2.putText(image, "OFFICE", (240, 100), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (40, 40, 40), 2)
+    cv2.imwrite(str(tmp_path / "plan.png"), image)
+    return str(tmp_path / "plan.png")
+
+
+def test_an_image_of_a_plan_imports_with_its_door_proposed(tmp_path, capsys):
+    source = drawn_plan(tmp_path)
+    assert main(["floorplan", "import", source, "--out", str(tmp_path / "o")]) == 2
+    assert "--scale" in capsys.readouterr().err
+    assert main(["floorplan", "import", source, "--scale", "0.05", "--out", str(tmp_path / "o"), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["exits_proposed"] and len(result["exits"]) == 1
+    x0, y0, x1, y1 = result["exits"][0]["rect"]
+    assert x0 <= 19.0 <= x1 and y0 <= 6.0 and y1 >= 7.0  # the door: x 18.8..19.2, y 6.0..7.0
+    plan = floorplan.load(tmp_path / "o" / "map.yaml")
+    assert plan.free[30:140, 30:190].all()  # the grey room is floor
+    assert not plan.free[:18].any() and not plan.free[:, :18].any()  # outside the walls: wall
+    assert 215 < plan.free_area_m2 < 226  # 17.8 m x 12.8 m inside (227.8 m2), less the inner wall (1.9 m2) and label (measured 221.8)
+    assert set(np.unique(compute_field(build_graph(plan)).exit_index)) == {0}

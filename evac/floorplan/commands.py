@@ -12,11 +12,13 @@ from evac.core.arguments import (add_floorplan_argument, add_json_switch, add_pl
                                  print_result, subcommand_group)
 from evac.core.errors import EvacError
 from evac.floorplan import check
-from evac.floorplan.importer import ImportConfig, Outside, UnknownAs, import_slam_map
+from evac.floorplan.importer import ImportConfig, Outside, UnknownAs, import_plan_image, import_slam_map
 from evac.floorplan.io import read, save
 from evac.floorplan.model import Region
 
 GROUP_HELP = "floorplans: check and import building maps"
+PLAN_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
+"""Images of plans ``evac floorplan import`` takes (with ``--scale``)."""
 
 
 def run_check(args: argparse.Namespace) -> int:
@@ -49,15 +51,22 @@ def exit_spec(text: str) -> Region:
 
 def run_import(args: argparse.Namespace) -> int:
     """``evac floorplan import``: DIR/map.yaml + map.png, the exits (proposed ones listed), the check."""
-    if args.source.suffix.lower() not in (".yaml", ".yml"):
-        raise ImportSourceError(f"{args.source}: give the map_server YAML of a SLAM map (map.yaml beside its "
-                                "PGM/PNG image); images of plans, DXF and 3D models are not imported yet")
+    suffix = args.source.suffix.lower()
     config = ImportConfig(unknown_as=UnknownAs(args.unknown_as), outside=Outside(args.outside),
                           door_width_m=args.door_width)
     names = [region.name for region in args.exit]
     if len(set(names)) != len(names):
         raise ImportSourceError(f"exit names must be unique, got {names}")
-    imported = import_slam_map(args.source, exits=tuple(args.exit), config=config)
+    if suffix in (".yaml", ".yml"):
+        imported = import_slam_map(args.source, exits=tuple(args.exit), config=config)
+    elif suffix in PLAN_SUFFIXES:
+        if args.scale is None:
+            raise ImportSourceError(f"{args.source}: an image of a plan needs --scale (metres per pixel)")
+        imported = import_plan_image(args.source, scale_m=args.scale, exits=tuple(args.exit), config=config)
+    else:
+        raise ImportSourceError(f"{args.source}: give a SLAM map's map_server YAML, or an image of a plan "
+                                f"({', '.join(sorted(PLAN_SUFFIXES))}) with --scale; DXF and 3D models are not "
+                                "imported yet")
     written = save(imported.plan, args.out / "map.yaml")
     problems = check.check(imported.plan)
     if args.plot is not None:
@@ -104,13 +113,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     checker.set_defaults(func=run_check)
 
     importer = group.add_parser(
-        "import", help="import a SLAM map (ROS map_server YAML + PGM/PNG) as a floorplan",
-        description="Reads a map_server map (grey or colour image), treats large uniform grey areas that the "
-        "thresholds call free as unknown, finds the building's outline (its walls and exits, gaps narrower "
+        "import", help="import a SLAM map (ROS map_server YAML + PGM/PNG) or an image of a plan as a floorplan",
+        description="Reads a map_server map (grey or colour image; large uniform grey areas that the "
+        "thresholds call free count as unknown) or an image of a plan (dark lines are walls; --scale), finds the building's outline (its walls and exits, gaps narrower "
         "than --door-width bridged), makes everything outside it wall, and writes OUT/map.yaml + map.png with "
         "the exits. Without --exit, the openings of the outer wall are proposed as exits, for you to confirm. "
         "Runs 'evac floorplan check' on the result: exit code 1 when it finds a problem that makes routes wrong.")
-    importer.add_argument("source", type=Path, metavar="SOURCE", help="map_server YAML of the SLAM map")
+    importer.add_argument("source", type=Path, metavar="SOURCE",
+                          help="map_server YAML of a SLAM map, or an image of a plan (PNG/JPEG, with --scale)")
+    importer.add_argument("--scale", type=positive_float, default=None, metavar="M",
+                          help="metres per pixel of an image of a plan (its lower-left corner is the origin)")
     importer.add_argument("--out", type=Path, required=True, metavar="DIR",
                           help="folder for map.yaml and map.png")
     importer.add_argument("--exit", type=exit_spec, action="append", default=[], metavar="NAME:x0,y0,x1,y1",

@@ -1,4 +1,5 @@
-"""Import a building map made elsewhere (a ROS map_server SLAM map) into the project's floorplan.
+"""Import a building map made elsewhere (a ROS map_server SLAM map, an image of a plan) into the project's
+floorplan.
 
 SLAM maps leak: unknown space painted in a grey the thresholds call free, walls with gaps, specks of
 free space outside. The import
@@ -27,7 +28,7 @@ import numpy as np
 from scipy import ndimage
 
 from evac.floorplan.check import EIGHT, FOUR, CheckConfig, grey_areas
-from evac.floorplan.io import Occupancy, read
+from evac.floorplan.io import Occupancy, read, read_image
 from evac.floorplan.model import Floorplan, FloorplanError, Region
 
 
@@ -106,15 +107,42 @@ def import_slam_map(yaml_path: str | Path, *, exits: tuple[Region, ...] = (),
         FloorplanError: unreadable map, or no outline / no exits found.
     """
     source, occupancy = read(yaml_path)
-    exits = tuple(exits) or tuple(source.exits)
     wall, free, unknown = _classify(source, occupancy, config)
+    return _imported(source, wall, free, unknown, exits=tuple(exits) or tuple(source.exits), config=config)
+
+
+def import_plan_image(image_path: str | Path, *, scale_m: float, exits: tuple[Region, ...] = (),
+                      config: ImportConfig = ImportConfig()) -> Imported:
+    """Import an image of a plan (a fire-escape plan: dark lines on a light ground) as a floorplan.
+
+    Walls are the pixels darker than Otsu's threshold; everything else is floor (room colours and
+    labels included); the lower-left corner is the origin.
+
+    Arguments:
+        image_path: PNG/JPEG/... of the plan.
+        scale_m: metres per pixel.
+        exits: exit regions in world metres, else the openings of the outline are proposed.
+    """
+    grey = read_image(Path(image_path))
+    threshold, _ = cv2.threshold(np.clip(grey, 0, 255).astype(np.uint8), 0, 255,
+                                 cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    wall = grey <= threshold
+    if not wall.any() or wall.all():
+        raise FloorplanError(f"{image_path}: no dark lines on a light ground (walls) found")
+    source = Floorplan(free=~wall, resolution=scale_m, origin=(0.0, 0.0), name=Path(image_path).stem)
+    return _imported(source, wall, ~wall, np.zeros_like(wall), exits=tuple(exits), config=config)
+
+
+def _imported(source: Floorplan, wall: np.ndarray, free: np.ndarray, unknown: np.ndarray, *,
+              exits: tuple[Region, ...], config: ImportConfig) -> Imported:
+    """Outline, outside, unknown and specks, exits given or proposed (the steps of the module docstring)."""
     proposed = not exits
     if proposed:  # a first pass finds the openings, the second takes them as exits
         inside, _ = _outline(source, wall, free, config)
         draft = Floorplan(free=free & inside & ~wall, resolution=source.resolution, origin=source.origin)
         exits = tuple(openings(draft, inside, wall, config))
         if not exits:
-            raise FloorplanError(f"{yaml_path}: no exit given and no opening of the outer wall at least "
+            raise FloorplanError(f"{source.name}: no exit given and no opening of the outer wall at least "
                                  f"{config.exit_min_m:g} m wide found: give them with --exit NAME:x0,y0,x1,y1")
     at_exits = _region_mask(source, exits)
     if config.outside is Outside.AUTO:
