@@ -163,3 +163,28 @@ def test_an_image_of_a_plan_imports_with_its_door_proposed(tmp_path, capsys):
     assert not plan.free[:18].any() and not plan.free[:, :18].any()  # outside the walls: wall
     assert 215 < plan.free_area_m2 < 226  # 17.8 m x 12.8 m inside (227.8 m2), less the inner wall (1.9 m2) and label (measured 221.8)
     assert set(np.unique(compute_field(build_graph(plan)).exit_index)) == {0}
+
+
+@pytest.mark.parametrize("up", ["z", "y"])
+def test_a_3d_model_sliced_at_a_height_imports_with_its_door(tmp_path, capsys, up):
+    import trimesh
+
+    def wall(x0, y0, x1, y1):  # a 2.5 m high wall box
+        box = trimesh.creation.box(extents=[x1 - x0, y1 - y0, 2.5])
+        return box.apply_translation([(x0 + x1) / 2, (y0 + y1) / 2, 1.25])
+
+    room = trimesh.util.concatenate([wall(0, 0, 10, 0.2), wall(0, 7.8, 10, 8), wall(0, 0, 0.2, 8),
+                                     wall(9.8, 0, 10, 3), wall(9.8, 4, 10, 8)])  # a 1 m door at x 10, y 3..4
+    if up == "y":
+        room.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))  # z up -> y up
+    room.export(tmp_path / "room.ply")
+    argv = ["floorplan", "import", str(tmp_path / "room.ply"), "--out", str(tmp_path / "o"), "--json", "--up", up]
+    assert main(argv) == 2 and "--slice-height" in capsys.readouterr().err
+    assert main(argv + ["--slice-height", "1.0", "--scale", "0.1"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["exits_proposed"] and len(result["exits"]) == 1
+    x0, y0, x1, y1 = result["exits"][0]["rect"]
+    assert x0 <= 9.8 <= x1 and y0 <= 3.0 and y1 >= 4.0, result["exits"]
+    plan = floorplan.load(tmp_path / "o" / "map.yaml")
+    assert 68 < plan.free_area_m2 < 73  # 9.6 m x 7.6 m inside (73.0 m2), less the cells the faces cross
+    assert set(np.unique(compute_field(build_graph(plan)).exit_index)) == {0}

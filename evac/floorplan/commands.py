@@ -12,13 +12,18 @@ from evac.core.arguments import (add_floorplan_argument, add_json_switch, add_pl
                                  print_result, subcommand_group)
 from evac.core.errors import EvacError
 from evac.floorplan import check
-from evac.floorplan.importer import ImportConfig, Outside, UnknownAs, import_plan_image, import_slam_map
+from evac.floorplan.importer import (ImportConfig, Outside, UnknownAs, import_model, import_plan_image,
+                                    import_slam_map)
 from evac.floorplan.io import read, save
 from evac.floorplan.model import Region
 
 GROUP_HELP = "floorplans: check and import building maps"
 PLAN_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 """Images of plans ``evac floorplan import`` takes (with ``--scale``)."""
+MODEL_SUFFIXES = {".glb", ".gltf", ".obj", ".ply", ".stl", ".off"}
+"""3D models it slices (with ``--slice-height``; trimesh reads them)."""
+MODEL_SCALE_M = 0.1
+"""Metres per cell of a sliced model's floorplan unless ``--scale`` says otherwise."""
 
 
 def run_check(args: argparse.Namespace) -> int:
@@ -59,14 +64,19 @@ def run_import(args: argparse.Namespace) -> int:
         raise ImportSourceError(f"exit names must be unique, got {names}")
     if suffix in (".yaml", ".yml"):
         imported = import_slam_map(args.source, exits=tuple(args.exit), config=config)
+    elif suffix in MODEL_SUFFIXES:
+        if args.slice_height is None:
+            raise ImportSourceError(f"{args.source}: a 3D model needs --slice-height (m above its floor)")
+        imported = import_model(args.source, slice_height_m=args.slice_height, scale_m=args.scale or MODEL_SCALE_M,
+                                up=args.up, exits=tuple(args.exit), config=config)
     elif suffix in PLAN_SUFFIXES:
         if args.scale is None:
             raise ImportSourceError(f"{args.source}: an image of a plan needs --scale (metres per pixel)")
         imported = import_plan_image(args.source, scale_m=args.scale, exits=tuple(args.exit), config=config)
     else:
-        raise ImportSourceError(f"{args.source}: give a SLAM map's map_server YAML, or an image of a plan "
-                                f"({', '.join(sorted(PLAN_SUFFIXES))}) with --scale; DXF and 3D models are not "
-                                "imported yet")
+        raise ImportSourceError(f"{args.source}: give a SLAM map's map_server YAML, an image of a plan "
+                                f"({', '.join(sorted(PLAN_SUFFIXES))}) with --scale, or a 3D model "
+                                f"({', '.join(sorted(MODEL_SUFFIXES))}) with --slice-height; DXF is not imported yet")
     written = save(imported.plan, args.out / "map.yaml")
     problems = check.check(imported.plan)
     if args.plot is not None:
@@ -120,9 +130,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "the exits. Without --exit, the openings of the outer wall are proposed as exits, for you to confirm. "
         "Runs 'evac floorplan check' on the result: exit code 1 when it finds a problem that makes routes wrong.")
     importer.add_argument("source", type=Path, metavar="SOURCE",
-                          help="map_server YAML of a SLAM map, or an image of a plan (PNG/JPEG, with --scale)")
+                          help="map_server YAML of a SLAM map, an image of a plan (PNG/JPEG, with --scale), or a 3D "
+                          "model (glTF/OBJ/PLY/STL, with --slice-height)")
     importer.add_argument("--scale", type=positive_float, default=None, metavar="M",
-                          help="metres per pixel of an image of a plan (its lower-left corner is the origin)")
+                          help="metres per pixel of an image of a plan (its lower-left corner is the origin), or per "
+                          f"cell of a sliced 3D model (default for models: {MODEL_SCALE_M})")
+    importer.add_argument("--slice-height", type=positive_float, default=None, metavar="M",
+                          help="cut a 3D model (glTF/OBJ/PLY/STL) this high above its lowest point; the cut is the walls")
+    importer.add_argument("--up", choices=["z", "y"], default="z",
+                          help="the 3D model's up axis (glTF files are y-up)")
     importer.add_argument("--out", type=Path, required=True, metavar="DIR",
                           help="folder for map.yaml and map.png")
     importer.add_argument("--exit", type=exit_spec, action="append", default=[], metavar="NAME:x0,y0,x1,y1",

@@ -1,5 +1,5 @@
-"""Import a building map made elsewhere (a ROS map_server SLAM map, an image of a plan) into the project's
-floorplan.
+"""Import a building map made elsewhere (a ROS map_server SLAM map, an image of a plan, a 3D model sliced
+at a height) into the project's floorplan.
 
 SLAM maps leak: unknown space painted in a grey the thresholds call free, walls with gaps, specks of
 free space outside. The import
@@ -131,6 +131,62 @@ def import_plan_image(image_path: str | Path, *, scale_m: float, exits: tuple[Re
         raise FloorplanError(f"{image_path}: no dark lines on a light ground (walls) found")
     source = Floorplan(free=~wall, resolution=scale_m, origin=(0.0, 0.0), name=Path(image_path).stem)
     return _imported(source, wall, ~wall, np.zeros_like(wall), exits=tuple(exits), config=config)
+
+
+MODEL_MARGIN_M = 1.0
+"""Free margin (m) around a sliced model's bounds, so the outside surrounds the building."""
+
+
+def import_model(model_path: str | Path, *, slice_height_m: float, scale_m: float, up: str = "z",
+                 exits: tuple[Region, ...] = (), config: ImportConfig = ImportConfig()) -> Imported:
+    """Import a 3D model of the building (glTF/OBJ/PLY/STL, e.g. exported from BIM) sliced at a height.
+
+    The mesh is cut by the horizontal plane ``slice_height_m`` above its lowest point (trimesh); the cut's
+    segments drawn at ``scale_m`` metres per cell, and the space between a wall's faces (free areas too
+    narrow for a person), are the walls; the model's own x, y (for
+    ``up`` z; x, -z for ``up`` y, glTF's convention) are the floorplan's.
+
+    Raises:
+        FloorplanError: unreadable model, or a slice that cuts nothing.
+    """
+    import trimesh
+
+    try:
+        mesh = trimesh.load(str(model_path), force="mesh")
+    except (ValueError, OSError) as err:  # trimesh's errors for unknown or broken files
+        raise FloorplanError(f"{model_path}: cannot read the 3D model ({err})") from None
+    if not isinstance(mesh, trimesh.Trimesh) or mesh.is_empty:
+        raise FloorplanError(f"{model_path}: no mesh in the file")
+    to_z_up = np.eye(4) if up == "z" else np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1.0]])
+    mesh = mesh.copy().apply_transform(to_z_up)
+    lowest = float(mesh.bounds[0, 2])
+    section = mesh.section(plane_origin=[0.0, 0.0, lowest + slice_height_m], plane_normal=[0.0, 0.0, 1.0])
+    if section is None:
+        raise FloorplanError(f"{model_path}: the plane {slice_height_m:g} m above the model's lowest point cuts "
+                             f"nothing (the model is {float(mesh.extents[2]):.2f} m high)")
+    low = mesh.bounds[0, :2] - MODEL_MARGIN_M
+    cols, rows = np.ceil((mesh.bounds[1, :2] + MODEL_MARGIN_M - low) / scale_m).astype(int)
+    wall = np.zeros((rows, cols), dtype=np.uint8)
+    for segment in section.vertices[section.vertex_nodes][:, :, :2]:
+        (c0, r0), (c1, r1) = np.round((segment - low) / scale_m * [1, -1] + [0, rows]).astype(int)
+        cv2.line(wall, (int(c0), int(r0)), (int(c1), int(r1)), 1, 1)
+    wall = _fill_narrow(wall.astype(bool), scale_m)
+    source = Floorplan(free=~wall, resolution=scale_m, origin=(float(low[0]), float(low[1])),
+                       name=Path(model_path).stem)
+    return _imported(source, wall, ~wall, np.zeros_like(wall), exits=tuple(exits), config=config)
+
+
+PERSON_HALF_WIDTH_M = 0.25
+"""Free areas nobody fits into (every cell nearer a wall than this, m) are the insides of walls, not floor."""
+
+
+def _fill_narrow(wall: np.ndarray, resolution: float) -> np.ndarray:
+    """The walls with the space between their faces filled: enclosed free areas too narrow for a person."""
+    labels, count = ndimage.label(~wall, structure=FOUR)
+    clearance = ndimage.distance_transform_edt(~wall) * resolution
+    widest = ndimage.maximum(clearance, labels, index=np.arange(1, count + 1))
+    narrow = np.flatnonzero(np.asarray(widest) < PERSON_HALF_WIDTH_M) + 1
+    return wall | np.isin(labels, narrow)
 
 
 def _imported(source: Floorplan, wall: np.ndarray, free: np.ndarray, unknown: np.ndarray, *,
