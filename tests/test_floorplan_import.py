@@ -188,3 +188,27 @@ def test_a_3d_model_sliced_at_a_height_imports_with_its_door(tmp_path, capsys, u
     plan = floorplan.load(tmp_path / "o" / "map.yaml")
     assert 68 < plan.free_area_m2 < 73  # 9.6 m x 7.6 m inside (73.0 m2), less the cells the faces cross
     assert set(np.unique(compute_field(build_graph(plan)).exit_index)) == {0}
+
+
+def test_a_dxf_drawing_imports_from_its_wall_layer(tmp_path, capsys):
+    import ezdxf
+
+    document = ezdxf.new()
+    document.header["$INSUNITS"] = 4  # millimetres
+    space = document.modelspace()
+    walls = {"layer": "A-WALL"}
+    space.add_lwpolyline([(6000, 3000), (6000, 0), (0, 0), (0, 5000), (6000, 5000), (6000, 4000)], dxfattribs=walls)
+    space.add_line((3000, 0), (3000, 2000), dxfattribs=walls)  # a partition
+    space.add_arc((1500, 2500), 300, 0, 360, dxfattribs=walls)  # a round column, 0.6 m across
+    space.add_line((-5000, -5000), (20000, 20000), dxfattribs={"layer": "DIMENSIONS"})  # not a wall
+    document.saveas(tmp_path / "plan.dxf")
+    argv = ["floorplan", "import", str(tmp_path / "plan.dxf"), "--out", str(tmp_path / "o"), "--json"]
+    assert main(argv) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["exits_proposed"] and len(result["exits"]) == 1  # the 1 m gap at x 6 m, y 3..4 m
+    x0, y0, x1, y1 = result["exits"][0]["rect"]
+    assert x0 <= 6.0 <= x1 and y0 <= 3.0 and y1 >= 4.0, result["exits"]
+    plan = floorplan.load(tmp_path / "o" / "map.yaml")
+    assert 26 < plan.free_area_m2 < 30  # 6 m x 5 m, less the column (0.3 m2) and the cells the lines cross
+    assert not plan.is_free(np.array([[1.5, 2.5]]))[0] and plan.is_free(np.array([[4.5, 2.5]]))[0]
+    assert main(argv + ["--layers", "nothing"]) == 2 and "A-WALL" in capsys.readouterr().err

@@ -12,8 +12,8 @@ from evac.core.arguments import (add_floorplan_argument, add_json_switch, add_pl
                                  print_result, subcommand_group)
 from evac.core.errors import EvacError
 from evac.floorplan import check
-from evac.floorplan.importer import (ImportConfig, Outside, UnknownAs, import_model, import_plan_image,
-                                    import_slam_map)
+from evac.floorplan.importer import (ImportConfig, Outside, UnknownAs, import_dxf, import_model,
+                                    import_plan_image, import_slam_map)
 from evac.floorplan.io import read, save
 from evac.floorplan.model import Region
 
@@ -23,7 +23,7 @@ PLAN_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 MODEL_SUFFIXES = {".glb", ".gltf", ".obj", ".ply", ".stl", ".off"}
 """3D models it slices (with ``--slice-height``; trimesh reads them)."""
 MODEL_SCALE_M = 0.1
-"""Metres per cell of a sliced model's floorplan unless ``--scale`` says otherwise."""
+"""Metres per cell of a sliced model's or a DXF drawing's floorplan unless ``--scale`` says otherwise."""
 
 
 def run_check(args: argparse.Namespace) -> int:
@@ -64,6 +64,9 @@ def run_import(args: argparse.Namespace) -> int:
         raise ImportSourceError(f"exit names must be unique, got {names}")
     if suffix in (".yaml", ".yml"):
         imported = import_slam_map(args.source, exits=tuple(args.exit), config=config)
+    elif suffix == ".dxf":
+        imported = import_dxf(args.source, scale_m=args.scale or MODEL_SCALE_M, layers=tuple(args.layers),
+                              exits=tuple(args.exit), config=config)
     elif suffix in MODEL_SUFFIXES:
         if args.slice_height is None:
             raise ImportSourceError(f"{args.source}: a 3D model needs --slice-height (m above its floor)")
@@ -76,7 +79,7 @@ def run_import(args: argparse.Namespace) -> int:
     else:
         raise ImportSourceError(f"{args.source}: give a SLAM map's map_server YAML, an image of a plan "
                                 f"({', '.join(sorted(PLAN_SUFFIXES))}) with --scale, or a 3D model "
-                                f"({', '.join(sorted(MODEL_SUFFIXES))}) with --slice-height; DXF is not imported yet")
+                                f"({', '.join(sorted(MODEL_SUFFIXES))}) with --slice-height, or a DXF drawing")
     written = save(imported.plan, args.out / "map.yaml")
     problems = check.check(imported.plan)
     if args.plot is not None:
@@ -130,8 +133,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "the exits. Without --exit, the openings of the outer wall are proposed as exits, for you to confirm. "
         "Runs 'evac floorplan check' on the result: exit code 1 when it finds a problem that makes routes wrong.")
     importer.add_argument("source", type=Path, metavar="SOURCE",
-                          help="map_server YAML of a SLAM map, an image of a plan (PNG/JPEG, with --scale), or a 3D "
-                          "model (glTF/OBJ/PLY/STL, with --slice-height)")
+                          help="map_server YAML of a SLAM map, an image of a plan (PNG/JPEG, with --scale), a DXF "
+                          "drawing, or a 3D model (glTF/OBJ/PLY/STL, with --slice-height)")
     importer.add_argument("--scale", type=positive_float, default=None, metavar="M",
                           help="metres per pixel of an image of a plan (its lower-left corner is the origin), or per "
                           f"cell of a sliced 3D model (default for models: {MODEL_SCALE_M})")
@@ -139,6 +142,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                           help="cut a 3D model (glTF/OBJ/PLY/STL) this high above its lowest point; the cut is the walls")
     importer.add_argument("--up", choices=["z", "y"], default="z",
                           help="the 3D model's up axis (glTF files are y-up)")
+    importer.add_argument("--layers", type=lambda text: [v for v in text.split(",") if v], default=[],
+                          metavar="NAME,...", help="the DXF layers that hold walls (default: those named *wall*, "
+                          "else all)")
     importer.add_argument("--out", type=Path, required=True, metavar="DIR",
                           help="folder for map.yaml and map.png")
     importer.add_argument("--exit", type=exit_spec, action="append", default=[], metavar="NAME:x0,y0,x1,y1",

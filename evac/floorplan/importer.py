@@ -1,5 +1,5 @@
-"""Import a building map made elsewhere (a ROS map_server SLAM map, an image of a plan, a 3D model sliced
-at a height) into the project's floorplan.
+"""Import a building map made elsewhere (a ROS map_server SLAM map, an image of a plan, a DXF drawing, a 3D
+model sliced at a height) into the project's floorplan.
 
 SLAM maps leak: unknown space painted in a grey the thresholds call free, walls with gaps, specks of
 free space outside. The import
@@ -134,7 +134,7 @@ def import_plan_image(image_path: str | Path, *, scale_m: float, exits: tuple[Re
 
 
 MODEL_MARGIN_M = 1.0
-"""Free margin (m) around a sliced model's bounds, so the outside surrounds the building."""
+"""Free margin (m) around a sliced model's or drawing's walls, so the outside surrounds the building."""
 
 
 def import_model(model_path: str | Path, *, slice_height_m: float, scale_m: float, up: str = "z",
@@ -164,15 +164,64 @@ def import_model(model_path: str | Path, *, slice_height_m: float, scale_m: floa
     if section is None:
         raise FloorplanError(f"{model_path}: the plane {slice_height_m:g} m above the model's lowest point cuts "
                              f"nothing (the model is {float(mesh.extents[2]):.2f} m high)")
-    low = mesh.bounds[0, :2] - MODEL_MARGIN_M
-    cols, rows = np.ceil((mesh.bounds[1, :2] + MODEL_MARGIN_M - low) / scale_m).astype(int)
+    segments = list(section.vertices[section.vertex_nodes][:, :, :2])
+    return _imported_lines(segments, scale_m=scale_m, name=Path(model_path).stem, exits=exits, config=config)
+
+
+DXF_UNITS_M = {1: 0.0254, 2: 0.3048, 4: 0.001, 5: 0.01, 6: 1.0}
+"""Metres per drawing unit by the DXF header's ``$INSUNITS`` (inches, feet, mm, cm, m); others: metres."""
+DXF_FLATTEN_M = 0.01
+"""Arcs and splines are drawn as polylines this close to the curve (m)."""
+
+
+def import_dxf(dxf_path: str | Path, *, scale_m: float, layers: tuple[str, ...] = (),
+               exits: tuple[Region, ...] = (), config: ImportConfig = ImportConfig()) -> Imported:
+    """Import a DXF drawing: the lines, polylines, arcs (blocks exploded) of the wall layers are the walls.
+
+    Arguments:
+        layers: the wall layers (names, case-insensitive); default: every layer whose name holds "wall",
+            else all.
+        scale_m: metres per cell of the floorplan.
+
+    Raises:
+        FloorplanError: unreadable file, or no wall geometry on the layers.
+    """
+    import ezdxf
+    from ezdxf import disassemble, path
+
+    try:
+        document = ezdxf.readfile(str(dxf_path))
+    except (OSError, ezdxf.DXFError) as err:
+        raise FloorplanError(f"{dxf_path}: cannot read the DXF file ({err})") from None
+    unit_m = DXF_UNITS_M.get(int(document.header.get("$INSUNITS", 6)), 1.0)
+    entities = [e for e in disassemble.recursive_decompose(document.modelspace())
+                if e.dxftype() in ("LINE", "LWPOLYLINE", "POLYLINE", "ARC", "CIRCLE", "ELLIPSE", "SPLINE")]
+    names = {e.dxf.layer for e in entities}
+    wanted = {n.lower() for n in layers} or {n.lower() for n in names if "wall" in n.lower()} or \
+        {n.lower() for n in names}
+    polylines = [np.array([(v.x, v.y) for v in path.make_path(e).flattening(DXF_FLATTEN_M / unit_m)]) * unit_m
+                 for e in entities if e.dxf.layer.lower() in wanted]
+    polylines = [p for p in polylines if len(p) >= 2]
+    if not polylines:
+        raise FloorplanError(f"{dxf_path}: no lines on the layer(s) {sorted(wanted) or '(none)'}; layers in the "
+                             f"file: {sorted(names)}")
+    segments = [pair for line in polylines for pair in np.stack([line[:-1], line[1:]], axis=1)]
+    return _imported_lines(segments, scale_m=scale_m, name=Path(dxf_path).stem, exits=exits, config=config)
+
+
+def _imported_lines(segments: list[np.ndarray], *, scale_m: float, name: str, exits: tuple[Region, ...],
+                    config: ImportConfig) -> Imported:
+    """Import wall segments ((2, 2) world metres each): drawn one cell wide on a grid around them with a
+    margin, the space between a wall's faces filled."""
+    ends = np.concatenate(segments)
+    low = ends.min(axis=0) - MODEL_MARGIN_M
+    cols, rows = np.ceil((ends.max(axis=0) + MODEL_MARGIN_M - low) / scale_m).astype(int)
     wall = np.zeros((rows, cols), dtype=np.uint8)
-    for segment in section.vertices[section.vertex_nodes][:, :, :2]:
+    for segment in segments:
         (c0, r0), (c1, r1) = np.round((segment - low) / scale_m * [1, -1] + [0, rows]).astype(int)
         cv2.line(wall, (int(c0), int(r0)), (int(c1), int(r1)), 1, 1)
     wall = _fill_narrow(wall.astype(bool), scale_m)
-    source = Floorplan(free=~wall, resolution=scale_m, origin=(float(low[0]), float(low[1])),
-                       name=Path(model_path).stem)
+    source = Floorplan(free=~wall, resolution=scale_m, origin=(float(low[0]), float(low[1])), name=name)
     return _imported(source, wall, ~wall, np.zeros_like(wall), exits=tuple(exits), config=config)
 
 
