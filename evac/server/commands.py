@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from evac.core.arguments import (add_allow_leaks_argument, add_conf_arguments, add_floorplan_argument, add_map_argument, add_step_cost_arguments,
-                                 positive_float, resolve_conf)
+from evac.core.arguments import (add_allow_leaks_argument, add_conf_arguments, add_floorplan_argument,
+                                 add_map_argument, add_step_cost_arguments, positive_float, resolve_conf)
 from evac.density.kernel import GAMMA
 from evac.localize.localizer import LOCALIZER_CONFS
 from evac.routing.grid import BETA
@@ -40,8 +40,8 @@ def run_serve(args: argparse.Namespace) -> int:
     """Serve until interrupted."""
     from evac.server.launch import build_service, serve
 
-    config = ServerConfig(floorplan=args.floorplan, map_dir=args.map, allow_leaks=args.allow_leaks, workers=args.workers,
-                          tick_hz=args.tick_hz, client_ttl_s=args.client_ttl, beta=args.beta, gamma=args.gamma,
+    config = ServerConfig(floorplan=args.floorplan, map_dir=args.map, allow_leaks=args.allow_leaks,
+                          workers=args.workers, tick_hz=args.tick_hz, client_ttl_s=args.client_ttl, beta=args.beta, gamma=args.gamma,
                           localizer=resolve_conf(args, LOCALIZER_CONFS))
     serve(build_service(config), host=args.host, port=args.port)
     return 0
