@@ -41,7 +41,8 @@ def run_serve(args: argparse.Namespace) -> int:
     from evac.server.launch import build_service, serve
 
     config = ServerConfig(floorplan=args.floorplan, map_dir=args.map, allow_leaks=args.allow_leaks,
-                          workers=args.workers, tick_hz=args.tick_hz, client_ttl_s=args.client_ttl, beta=args.beta, gamma=args.gamma,
+                          workers=args.workers, tick_hz=args.tick_hz, client_ttl_s=args.client_ttl, beta=args.beta,
+                          gamma=args.gamma,
                           localizer=resolve_conf(args, LOCALIZER_CONFS))
     serve(build_service(config), host=args.host, port=args.port)
     return 0
