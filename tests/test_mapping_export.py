@@ -36,3 +36,19 @@ def test_colmap_export_round_trips_through_pycolmap(toy_bundle, tmp_path, capsys
             assert np.allclose(projected[:2], image.points2D[element.point2D_idx].xy, atol=1e-3)
     assert ply.read_bytes().startswith(b"ply")
     assert "exported" in capsys.readouterr().out
+
+
+def test_a_colmap_model_gives_poses_by_file_name_or_timestamp(toy_bundle, tmp_path):
+    from evac.mapping.colmap import export_colmap, model_poses
+    from evac.mapping.frames import Footage
+
+    export_colmap(toy_bundle, tmp_path / "model")
+    stamps = np.r_[toy_bundle.keyframe_timestamps, 9.0]  # one frame the model does not hold
+    by_time = Footage(path=tmp_path, timestamps=stamps)
+    found, poses = model_poses(tmp_path / "model", by_time, np.arange(len(stamps)), tolerance_s=0.01)
+    assert found.tolist() == [True] * toy_bundle.num_keyframes + [False]
+    assert np.allclose(poses[:-1], toy_bundle.keyframe_poses)
+    names = tuple(tmp_path / f"kf{k:05d}_{t:.6f}" for k, t in enumerate(toy_bundle.keyframe_timestamps))
+    by_name = Footage(path=tmp_path, timestamps=np.arange(6) + 100.0, images=names)  # timestamps all off
+    found, poses = model_poses(tmp_path / "model", by_name, np.arange(6), tolerance_s=0.01)
+    assert found.all() and np.allclose(poses, toy_bundle.keyframe_poses)

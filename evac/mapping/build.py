@@ -23,6 +23,7 @@ from evac.core.errors import EvacError
 from evac.core.trajectory import read_tum
 from evac.mapping import alignment as align
 from evac.mapping.bundle import MapBundle, save_bundle
+from evac.mapping.colmap import model_poses
 from evac.mapping.features import OrbConfig
 from evac.mapping.frames import open_footage
 from evac.mapping.keyframes import Keyframe, KeyframePolicy, select_keyframes
@@ -138,8 +139,9 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
         camera: OpenCV YAML intrinsics.
         floorplan_path: floorplan YAML the map is aligned to.
         out: bundle folder to write (replaced atomically).
-        device_poses: TUM poses of the recording device per frame; known-pose triangulation
-            when given, structure from motion otherwise.
+        device_poses: TUM poses of the recording device per frame (known-pose triangulation), or a COLMAP
+            model folder (its image poses, placed by the anchors like structure from motion's); structure
+            from motion when None.
         anchors: CSV ``frame,x,y`` of floorplan positions at some frames.
         gravity_aligned: the device poses are metric with z up against gravity (motion capture, a VIO
             tracker's world): their up and height are kept (no levelling by the cameras, no floor detection).
@@ -157,8 +159,13 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
     anchor_rows = align.read_anchors(anchors) if anchors is not None else None
     if anchor_rows is None and device_poses is None:
         raise MapBuildError("without --device-poses the map's scale and place are unknown: give --anchors")
-    if gravity_aligned and device_poses is None:
-        raise MapBuildError("gravity-aligned poses are device poses: give --device-poses")
+    colmap = device_poses is not None and Path(device_poses).is_dir()
+    metric = device_poses is not None and not colmap
+    if gravity_aligned and not metric:
+        raise MapBuildError("gravity-aligned poses are device poses: give --device-poses as a TUM trajectory")
+    if colmap and anchor_rows is None:
+        raise MapBuildError(f"{device_poses}: a COLMAP model's poses have their own origin, heading, up and scale: "
+                            "give --anchors to place them")
     if anchor_rows is not None and (anchor_rows[:, 0].min() < 0 or anchor_rows[:, 0].max() >= len(frames)):
         raise MapBuildError(f"anchor frames must lie in 0..{len(frames) - 1}")
     laps = _Laps()
@@ -179,25 +186,33 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
     laps.lap("matching")
     timestamps = np.array([k.timestamp for k in keyframes])
     anchor_stamps = None if anchor_rows is None else frames.timestamps[anchor_rows[:, 0].astype(int)]
-    if device_poses is not None:
+    if metric:
         raw = _poses_at(device_poses, timestamps, tolerance=config.pose_tolerance_s)
         registered, sfm_models, sfm_reprojection = np.arange(len(keyframes)), None, None
         anchor_source = None if anchor_rows is None else \
             _poses_at(device_poses, anchor_stamps, tolerance=config.pose_tolerance_s)[:, :3, 3]
     else:
-        recovered = reconstruct_without_poses(flat, matches, cam, config=config.sfm)
-        registered, raw, sfm_models = recovered.registered, recovered.poses, recovered.models
-        sfm_reprojection = recovered.reprojection_px
+        if colmap:  # another tool's structure from motion: placed like ours
+            found, raw = model_poses(device_poses, frames, np.array([k.frame_index for k in keyframes]),
+                                     tolerance_s=config.pose_tolerance_s)
+            registered, raw, sfm_models, sfm_reprojection = np.flatnonzero(found), raw[found], None, None
+            if len(registered) < 3:
+                raise MapBuildError(f"{device_poses}: the model holds poses of only {len(registered)} of the "
+                                    f"{len(keyframes)} keyframes (matched by file name or timestamp)")
+        else:
+            recovered = reconstruct_without_poses(flat, matches, cam, config=config.sfm)
+            registered, raw, sfm_models = recovered.registered, recovered.poses, recovered.models
+            sfm_reprojection = recovered.reprojection_px
         usable = _registered_anchors(anchor_stamps, timestamps[registered], config)
         anchor_rows, anchor_stamps = anchor_rows[usable], anchor_stamps[usable]
         anchor_source = np.stack([np.interp(anchor_stamps, timestamps[registered], raw[:, axis, 3])
                                   for axis in range(3)], axis=1)
     poses, anchor_positions, warped = _placed_poses(raw, timestamps[registered], anchor_rows, anchor_stamps,
-                                                    anchor_source, metric=device_poses is not None,
+                                                    anchor_source, metric=metric,
                                                     height_window_s=config.alignment.height_window_s,
                                                     gravity_aligned=gravity_aligned)
     cloud, poses, reprojection = _points_from_poses(flat, matches, registered, poses, cam, config,
-                                                    refine_poses=device_poses is None)
+                                                    refine_poses=not metric)
     laps.lap("reconstruction")
     if len(cloud.xyz) < 50:
         raise MapBuildError(f"only {len(cloud.xyz)} map points could be triangulated")
@@ -210,7 +225,8 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
     laps.lap("alignment_and_points")
     seconds = time.perf_counter() - started
     bundle.alignment = transform.summary()
-    bundle.build = {"footage": str(footage), "frames": len(frames), "device_poses": device_poses is not None,
+    bundle.build = {"footage": str(footage), "frames": len(frames), "device_poses": metric,
+                    "colmap_poses": colmap,
                     "anchors": 0 if anchor_rows is None else len(anchor_rows),
                     "conf": conf, "config": to_dict(config)}
     bundle.stats = {"mean_reprojection_px": reprojection, "alignment_residual_m": transform.residual_m,

@@ -45,8 +45,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     build.add_argument("--camera", required=True, type=Path, metavar="CAMERA.yaml",
                        help="intrinsics: OpenCV FileStorage, ROS camera_info or plain YAML (fx, fy, cx, cy or K)")
     add_floorplan_argument(build, help="floorplan YAML the map is aligned to")
-    build.add_argument("--device-poses", type=Path, metavar="POSES.txt",
-                       help="TUM poses of the recording device (known-pose triangulation)")
+    build.add_argument("--device-poses", type=Path, metavar="POSES.txt|COLMAP_DIR",
+                       help="TUM poses of the recording device (known-pose triangulation), or a COLMAP model "
+                       "folder whose image poses (matched by file name or timestamp) the anchors place")
     build.add_argument("--anchors", type=Path, metavar="ANCHORS.csv",
                        help="CSV frame,x,y (or frame,x,y,z with the camera's height above the floor: >= 3 of "
                        "them place the map in 3D, up direction and height included): floorplan positions at some "
@@ -134,7 +135,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
 
 def run_export(args: argparse.Namespace) -> int:
     """Write a bundle as a COLMAP model (and a PLY point cloud)."""
-    from evac.mapping.export import export_colmap
+    from evac.mapping.colmap import export_colmap
 
     model = export_colmap(load_bundle(args.map), args.colmap, ply=args.ply)
     print(f"exported {model.num_images()} keyframes and {model.num_points3D()} points to the COLMAP model "
