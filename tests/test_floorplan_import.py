@@ -163,6 +163,9 @@ def test_an_image_of_a_plan_imports_with_its_door_proposed(tmp_path, capsys):
     assert not plan.free[:18].any() and not plan.free[:, :18].any()  # outside the walls: wall
     assert 215 < plan.free_area_m2 < 226  # 17.8 m x 12.8 m inside (227.8 m2), less the inner wall (1.9 m2) and label (measured 221.8)
     assert set(np.unique(compute_field(build_graph(plan)).exit_index)) == {0}
+    by_points = ["floorplan", "import", source, "--scale-by", "20,20,380,20,18", "--out", str(tmp_path / "p")]
+    assert main(by_points) == 0  # the outer wall's 360 px are 18 m: 0.05 m per pixel
+    assert np.array_equal(floorplan.load(tmp_path / "p" / "map.yaml").free, plan.free)
 
 
 @pytest.mark.parametrize("up", ["z", "y"])

@@ -54,6 +54,18 @@ def exit_spec(text: str) -> Region:
     return Region(name, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
 
 
+def scale_by_points(text: str) -> float:
+    """argparse type: ``u0,v0,u1,v1,METRES`` (two pixels of a plan a known distance apart) -> metres per pixel."""
+    try:
+        u0, v0, u1, v1, metres = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected u0,v0,u1,v1,METRES (pixels and metres), got {text!r}") from None
+    pixels = float(np.hypot(u1 - u0, v1 - v0))
+    if not (pixels > 0 and metres > 0 and np.isfinite(metres)):
+        raise argparse.ArgumentTypeError(f"the two points must differ and the distance be > 0, got {text!r}")
+    return metres / pixels
+
+
 def run_import(args: argparse.Namespace) -> int:
     """``evac floorplan import``: DIR/map.yaml + map.png, the exits (proposed ones listed), the check."""
     suffix = args.source.suffix.lower()
@@ -73,9 +85,11 @@ def run_import(args: argparse.Namespace) -> int:
         imported = import_model(args.source, slice_height_m=args.slice_height, scale_m=args.scale or MODEL_SCALE_M,
                                 up=args.up, exits=tuple(args.exit), config=config)
     elif suffix in PLAN_SUFFIXES:
-        if args.scale is None:
-            raise ImportSourceError(f"{args.source}: an image of a plan needs --scale (metres per pixel)")
-        imported = import_plan_image(args.source, scale_m=args.scale, exits=tuple(args.exit), config=config)
+        scale = args.scale or args.scale_by
+        if scale is None:
+            raise ImportSourceError(f"{args.source}: an image of a plan needs --scale (metres per pixel) or "
+                                    "--scale-by (two pixels a known distance apart)")
+        imported = import_plan_image(args.source, scale_m=scale, exits=tuple(args.exit), config=config)
     else:
         raise ImportSourceError(f"{args.source}: give a SLAM map's map_server YAML, an image of a plan "
                                 f"({', '.join(sorted(PLAN_SUFFIXES))}) with --scale, or a 3D model "
@@ -138,6 +152,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     importer.add_argument("--scale", type=positive_float, default=None, metavar="M",
                           help="metres per pixel of an image of a plan (its lower-left corner is the origin), or per "
                           f"cell of a sliced 3D model (default for models: {MODEL_SCALE_M})")
+    importer.add_argument("--scale-by", type=scale_by_points, default=None, metavar="u0,v0,u1,v1,M",
+                          help="the scale of an image of a plan from two of its pixels (column, row) M metres apart")
     importer.add_argument("--slice-height", type=positive_float, default=None, metavar="M",
                           help="cut a 3D model (glTF/OBJ/PLY/STL) this high above its lowest point; the cut is the walls")
     importer.add_argument("--up", choices=["z", "y"], default="z",
