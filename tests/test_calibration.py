@@ -66,3 +66,33 @@ def test_calibration_errors():
         parse_board("nine by six")
     with pytest.raises(CalibrationError, match="found whole in 0 of 3"):
         calibrate([np.full((480, 640), 128, np.uint8)] * 3, BOARD)
+
+
+def test_a_rendered_charuco_board_in_part_of_the_views_gives_back_its_intrinsics(tmp_path, capsys):
+    board = Board(columns=9, rows=6, square_m=0.025, charuco="DICT_5X5_100")
+    texture = board.charuco_board().generateImage((int(10 * 0.025 * PX_PER_M), int(7 * 0.025 * PX_PER_M)))
+    texture = np.pad(texture, 50, constant_values=255)
+    texture_from_board = np.array([[PX_PER_M, 0, 50], [0, PX_PER_M, 50], [0, 0, 1.0]])  # board origin: a corner
+    rng = np.random.default_rng(4)
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for index in range(14):
+        rotation = Rotation.from_euler("xyz", rng.uniform([-35, -35, -20], [35, 35, 20]), degrees=True).as_matrix()
+        shift = [0.12, 0.0] if index % 3 == 0 else [0.0, 0.0]  # every third view shows part of the board only
+        translation = np.array([*(rng.uniform(-0.03, 0.03, 2) + shift), rng.uniform(0.3, 0.45)]) \
+            - rotation @ np.array([0.125, 0.0875, 0.0])
+        homography = TRUE_K @ np.column_stack([rotation[:, 0], rotation[:, 1], translation]) @ np.linalg.inv(
+            texture_from_board)
+        cv2.imwrite(str(folder / f"{index:03d}.png"),
+                    cv2.warpPerspective(texture, homography, SIZE, flags=cv2.INTER_AREA, borderValue=160))
+    out = tmp_path / "camera.yaml"
+    assert main(["calibrate", str(folder), "--board", "9x6", "--charuco", "DICT_5X5_100", "--out", str(out),
+                 "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    camera = read_camera(out)
+    found = np.array([camera.fx, camera.fy, camera.cx, camera.cy])
+    truth = np.array([TRUE_K[0, 0], TRUE_K[1, 1], TRUE_K[0, 2], TRUE_K[1, 2]])
+    assert np.all(np.abs(found / truth - 1) < 0.01), (found, truth, summary)  # measured 0.07-0.41 % off
+    assert summary["views"] == 14  # the part views (25-48 of 54 corners) count too
+    with pytest.raises(CalibrationError, match="unknown ArUco dictionary"):
+        Board(columns=9, rows=6, square_m=0.025, charuco="DICT_NOPE").charuco_board()

@@ -21,13 +21,17 @@ from evac.mapping.bundle import load_bundle, read_manifest
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``map`` command group and ``calibrate``."""
     calibrate = subparsers.add_parser(
-        "calibrate", help="intrinsics from footage of an OpenCV chessboard",
-        description="Finds the chessboard's inner corners in up to --max-frames evenly spaced frames of a video "
+        "calibrate", help="intrinsics from footage of an OpenCV chessboard or ChArUco board",
+        description="Finds the board's inner corners in up to --max-frames evenly spaced frames of a video "
         "or image folder, fits the pinhole intrinsics and distortion (OpenCV), and writes the OpenCV FileStorage "
         "YAML the other commands take as --camera.")
     calibrate.add_argument("footage", type=Path, metavar="VIDEO|DIR", help="video file or folder of frames")
     calibrate.add_argument("--board", default="9x6", metavar="COLSxROWS", help="inner corners along the two sides")
     calibrate.add_argument("--square", type=positive_float, default=0.025, metavar="M", help="square side (m)")
+    calibrate.add_argument("--charuco", metavar="DICT", default=None,
+                           help="a ChArUco board with this ArUco dictionary (e.g. DICT_5X5_100) instead of a chessboard")
+    calibrate.add_argument("--marker", type=positive_float, default=None, metavar="M",
+                           help="ChArUco marker side (m; default 0.7 of the square)")
     calibrate.add_argument("--max-frames", type=positive_int, default=60, metavar="N",
                            help="frames looked at, evenly spaced over the footage")
     calibrate.add_argument("--out", required=True, type=Path, metavar="CAMERA.yaml", help="intrinsics file to write")
@@ -120,7 +124,8 @@ def run_calibrate(args: argparse.Namespace) -> int:
     footage = open_footage(args.footage)
     step = max(1, math.ceil(len(footage) / args.max_frames))
     images = (image for index, _, image in footage.frames() if index % step == 0)
-    result = calibrate(images, Board(columns=columns, rows=rows, square_m=args.square))
+    result = calibrate(images, Board(columns=columns, rows=rows, square_m=args.square, charuco=args.charuco,
+                                     marker_m=args.marker))
     write_camera(args.out, result.camera)
     camera = result.camera
     summary = {"out": str(args.out), "views": result.views, "frames": result.frames, "rms_px": round(result.rms_px, 4),
