@@ -61,9 +61,9 @@ class TrackerConfig:
             and uncertainty gates. A motion model predicts little across such a step (a low frame rate or a
             fast move): at 1 frame/s on the real TUM office frames (0.1-0.4 m per frame), tracking accepted
             poses 0.29-0.97 m and 6-24 deg off on 30-44 inliers where relocalization found 249-375 and < 1 cm.
-            At 30 frames/s walking (1.4 m/s: 5 cm per frame) it does not trigger.
+            Walking at 1.4 m/s, a 5 Hz stream (0.28 m per frame, the demo's headsets) stays below.
         verify_turn_deg: the same for a rotation (deg) since the last frame (a head turn of 240 deg/s at 30
-            frames/s stays below).
+            frames/s stays below; at 5 Hz, 50 deg/s).
         verify_gap_s: the same for a frame that comes this long (s) after the last one (below 4 frames/s; on
             the TUM frames a pose tracked 1 s after the last moved 0.13 m but was 0.29 m / 5.8 deg off).
     """
@@ -84,8 +84,8 @@ class TrackerConfig:
     blurred_refinement: PnPConfig = field(default_factory=lambda: PnPConfig(chi2_threshold=2.0 * CHI2_2DOF_95))
     max_step_m: float = 0.5
     max_turn_deg: float = 20.0
-    verify_step_m: float = 0.15
-    verify_turn_deg: float = 8.0
+    verify_step_m: float = 0.3
+    verify_turn_deg: float = 10.0
     verify_gap_s: float = 0.25
 
 
