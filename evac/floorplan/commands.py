@@ -151,7 +151,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                           "drawing, or a 3D model (glTF/OBJ/PLY/STL, with --slice-height)")
     importer.add_argument("--scale", type=positive_float, default=None, metavar="M",
                           help="metres per pixel of an image of a plan (its lower-left corner is the origin), or per "
-                          f"cell of a sliced 3D model (default for models: {MODEL_SCALE_M})")
+                          f"cell of a DXF drawing's or sliced 3D model's floorplan (default for those: {MODEL_SCALE_M})")
     importer.add_argument("--scale-by", type=scale_by_points, default=None, metavar="u0,v0,u1,v1,M",
                           help="the scale of an image of a plan from two of its pixels (column, row) M metres apart")
     importer.add_argument("--slice-height", type=positive_float, default=None, metavar="M",
