@@ -215,3 +215,7 @@ def test_a_dxf_drawing_imports_from_its_wall_layer(tmp_path, capsys):
     assert 26 < plan.free_area_m2 < 30  # 6 m x 5 m, less the column (0.3 m2) and the cells the lines cross
     assert not plan.is_free(np.array([[1.5, 2.5]]))[0] and plan.is_free(np.array([[4.5, 2.5]]))[0]
     assert main(argv + ["--layers", "nothing"]) == 2 and "A-WALL" in capsys.readouterr().err
+    document.header["$INSUNITS"] = 6  # the same numbers read as metres: a 20 km drawing
+    document.saveas(tmp_path / "metres.dxf")
+    assert main(["floorplan", "import", str(tmp_path / "metres.dxf"), "--out", str(tmp_path / "m")]) == 2
+    assert "check the drawing's units" in capsys.readouterr().err

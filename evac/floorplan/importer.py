@@ -133,6 +133,8 @@ def import_plan_image(image_path: str | Path, *, scale_m: float, exits: tuple[Re
     return _imported(source, wall, ~wall, np.zeros_like(wall), exits=tuple(exits), config=config)
 
 
+MAX_CELLS = 25_000_000
+"""Largest floorplan grid a drawing or model is rasterized to (a 500 m x 500 m site at 0.1 m per cell)."""
 MODEL_MARGIN_M = 1.0
 """Free margin (m) around a sliced model's or drawing's walls, so the outside surrounds the building."""
 
@@ -216,6 +218,11 @@ def _imported_lines(segments: list[np.ndarray], *, scale_m: float, name: str, ex
     ends = np.concatenate(segments)
     low = ends.min(axis=0) - MODEL_MARGIN_M
     cols, rows = np.ceil((ends.max(axis=0) + MODEL_MARGIN_M - low) / scale_m).astype(int)
+    if rows * cols > MAX_CELLS:
+        width, height = (ends.max(axis=0) - ends.min(axis=0)).tolist()
+        raise FloorplanError(f"{name}: the walls span {width:.0f} m x {height:.0f} m, {rows * cols:,} cells at "
+                             f"{scale_m:g} m per cell (at most {MAX_CELLS:,}): check the drawing's units, or raise "
+                             "--scale")
     wall = np.zeros((rows, cols), dtype=np.uint8)
     for segment in segments:
         (c0, r0), (c1, r1) = np.round((segment - low) / scale_m * [1, -1] + [0, rows]).astype(int)
