@@ -153,7 +153,9 @@ def test_evac_route_on_the_authors_map(real_floorplan, tmp_path, capsys):
     agents = tmp_path / "agents.csv"
     np.savetxt(agents, random_agents(plan, 300, seed=1), delimiter=",", header="x,y", comments="")
     out = tmp_path / "routes.json"
-    assert cli_main(["route", "--floorplan", str(real_floorplan), "--agents", str(agents), "--out", str(out)]) == 0
+    route = ["route", "--floorplan", str(real_floorplan), "--agents", str(agents), "--out", str(out)]
+    assert cli_main(route) == 2 and "leaks" in capsys.readouterr().err  # the raw map's unknown grey reads as free
+    assert cli_main(route + ["--allow-leaks"]) == 0  # routing the fine raw grid is what this measures
     routes = json.loads(out.read_text())["routes"]
     assert len(routes) == 300 and all("exit" in r for r in routes)
     assert {r["exit"] for r in routes} == set(REAL_EXITS)
