@@ -1,4 +1,4 @@
-"""``evac map build`` and ``evac map info``."""
+"""``evac map build``, ``evac map info``, ``evac map export`` and ``evac calibrate``."""
 
 from __future__ import annotations
 
@@ -6,8 +6,11 @@ import argparse
 import math
 from pathlib import Path
 
+import numpy as np
+
 from evac.core.arguments import (add_conf_arguments, add_floorplan_argument, add_json_switch, add_map_argument,
-                                 add_quiet_argument, print_result, resolve_conf, subcommand_group)
+                                 add_quiet_argument, positive_float, positive_int, print_result, resolve_conf,
+                                 subcommand_group, warn)
 from evac.core.confs import ConfigError, from_dict, to_dict
 from evac.core.trajectory import Trajectory, write_tum
 from evac.mapping.build import BUILD_CONFS, BuildConfig
@@ -16,7 +19,25 @@ from evac.mapping.bundle import load_bundle, read_manifest
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``map`` command group."""
+    """Add the ``map`` command group and ``calibrate``."""
+    calibrate = subparsers.add_parser(
+        "calibrate", help="intrinsics from footage of an OpenCV chessboard or ChArUco board",
+        description="Finds the board's inner corners in up to --max-frames evenly spaced frames of a video "
+        "or image folder, fits the pinhole intrinsics and distortion (OpenCV), and writes the OpenCV FileStorage "
+        "YAML the other commands take as --camera.")
+    calibrate.add_argument("footage", type=Path, metavar="VIDEO|DIR", help="video file or folder of frames")
+    calibrate.add_argument("--board", default="9x6", metavar="COLSxROWS", help="inner corners along the two sides")
+    calibrate.add_argument("--square", type=positive_float, default=0.025, metavar="M", help="square side (m)")
+    calibrate.add_argument("--charuco", metavar="DICT", default=None,
+                           help="a ChArUco board with this ArUco dictionary (e.g. DICT_5X5_100) instead of a chessboard")
+    calibrate.add_argument("--marker", type=positive_float, default=None, metavar="M",
+                           help="ChArUco marker side (m; default 0.7 of the square)")
+    calibrate.add_argument("--max-frames", type=positive_int, default=60, metavar="N",
+                           help="frames looked at, evenly spaced over the footage")
+    calibrate.add_argument("--out", required=True, type=Path, metavar="CAMERA.yaml", help="intrinsics file to write")
+    add_json_switch(calibrate, help="print the intrinsics and fit as JSON on stdout")
+    calibrate.set_defaults(func=run_calibrate)
+
     commands = subcommand_group(subparsers, "map", help="build and inspect visual maps of a building")
 
     build = commands.add_parser("build", help="footage -> map bundle aligned to the floorplan",
@@ -26,12 +47,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     build.add_argument("--footage", required=True, type=Path, metavar="VIDEO|DIR",
                        help="video file or folder of frames")
     build.add_argument("--camera", required=True, type=Path, metavar="CAMERA.yaml",
-                       help="intrinsics, OpenCV FileStorage YAML")
+                       help="intrinsics: OpenCV FileStorage, ROS camera_info or plain YAML (fx, fy, cx, cy or K)")
     add_floorplan_argument(build, help="floorplan YAML the map is aligned to")
-    build.add_argument("--device-poses", type=Path, metavar="POSES.txt",
-                       help="TUM poses of the recording device (known-pose triangulation)")
+    build.add_argument("--device-poses", type=Path, metavar="POSES.txt|COLMAP_DIR",
+                       help="TUM poses of the recording device (known-pose triangulation), or a COLMAP model "
+                       "folder whose image poses (matched by file name or timestamp) the anchors place")
     build.add_argument("--anchors", type=Path, metavar="ANCHORS.csv",
-                       help="CSV frame,x,y: floorplan positions at some frames (>= 2)")
+                       help="CSV frame,x,y (or frame,x,y,z with the camera's height above the floor: >= 3 of "
+                       "them place the map in 3D, up direction and height included): floorplan positions at some "
+                       "frames (>= 2)")
+    build.add_argument("--gravity-aligned", action="store_true",
+                       help="the device poses are metric with z up against gravity (motion capture, a VIO "
+                       "tracker's world frame): keep their up direction and height (no levelling, no floor detection)")
+    build.add_argument("--floor-height", type=float, metavar="Z", default=None,
+                       help="z of the floor in the device poses' frame (m): shift the map by -Z instead of "
+                       "detecting the floor")
     build.add_argument("--out", required=True, type=Path, metavar="DIR", help="map bundle folder to write")
     add_conf_arguments(build, BUILD_CONFS, what="build")
     build.add_argument("--no-plot", action="store_true", help="skip the overview PNG (DIR/overview.png)")
@@ -48,24 +78,73 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                       help="export keyframe poses as TUM (source-frame timestamps)")
     info.set_defaults(func=run_info)
 
+    export = commands.add_parser("export", help="write a map bundle as a COLMAP model (and a PLY point cloud)",
+                                 description="Writes the keyframes (PINHOLE camera, undistorted keypoints, poses in "
+                                 "the floorplan frame) and map points with their tracks as a binary COLMAP model "
+                                 "(cameras.bin, images.bin, points3D.bin) that COLMAP and pycolmap open.")
+    add_map_argument(export)
+    export.add_argument("--colmap", required=True, type=Path, metavar="OUT",
+                        help="folder for the COLMAP model (created)")
+    export.add_argument("--ply", type=Path, metavar="FILE.ply", default=None, help="also write the points as PLY")
+    export.set_defaults(func=run_export)
+
 
 def run_build(args: argparse.Namespace) -> int:
     """Build a map and print its summary."""
     config = resolve_conf(args, BUILD_CONFS)
     conf = args.conf if args.config is None else f"{args.conf} + {args.config}"
     report = build_main(args.footage, args.camera, args.floorplan, args.out, device_poses=args.device_poses,
-                        anchors=args.anchors, config=config, conf=conf, plot=not args.no_plot,
+                        anchors=args.anchors, gravity_aligned=args.gravity_aligned,
+                        floor_height_m=args.floor_height, config=config, conf=conf, plot=not args.no_plot,
                         progress=not args.quiet)
+    for message in report.warnings:
+        warn(message)
     summary = {"out": str(report.out), "conf": conf, "frames": report.frames, "keyframes": report.keyframes,
                "map_points": report.map_points, "mean_reprojection_px": _finite(report.mean_reprojection_px),
                "alignment_residual_m": _finite(report.alignment_residual_m),
-               "build_seconds": round(report.build_seconds, 2),
+               "build_seconds": round(report.build_seconds, 2), "floor_shift_m": round(report.floor_shift_m, 4),
+               "warnings": list(report.warnings),
                "plot": str(report.plot) if report.plot else None}
     print_result(summary, as_json=args.json,
                  text=f"map bundle {report.out} ({conf}): {report.keyframes} keyframes from {report.frames} frames, "
                  f"{report.map_points} map points, mean reprojection {report.mean_reprojection_px:.2f} px, "
-                 f"wall alignment residual {report.alignment_residual_m:.3f} m, {report.build_seconds:.1f} s"
+                 f"wall alignment residual {report.alignment_residual_m:.3f} m, floor shift "
+                 f"{report.floor_shift_m:+.3f} m, {report.build_seconds:.1f} s"
                  + (f"; overview {report.plot}" if report.plot else ""))
+    return 0
+
+
+def run_calibrate(args: argparse.Namespace) -> int:
+    """Calibrate a camera from chessboard footage; write OpenCV FileStorage intrinsics."""
+    from evac.core.calibration import Board, calibrate, parse_board
+    from evac.core.camera import write_camera
+    from evac.mapping.frames import open_footage
+
+    columns, rows = parse_board(args.board)
+    footage = open_footage(args.footage)
+    step = max(1, math.ceil(len(footage) / args.max_frames))
+    images = (image for index, _, image in footage.frames() if index % step == 0)
+    result = calibrate(images, Board(columns=columns, rows=rows, square_m=args.square, charuco=args.charuco,
+                                     marker_m=args.marker))
+    write_camera(args.out, result.camera)
+    camera = result.camera
+    summary = {"out": str(args.out), "views": result.views, "frames": result.frames, "rms_px": round(result.rms_px, 4),
+               "width": camera.width, "height": camera.height, "fx": camera.fx, "fy": camera.fy, "cx": camera.cx,
+               "cy": camera.cy, "dist": camera.dist.tolist()}
+    print_result(summary, as_json=args.json,
+                 text=f"{args.out}: fx {camera.fx:.2f} fy {camera.fy:.2f} cx {camera.cx:.2f} cy {camera.cy:.2f} px, "
+                 f"dist {np.round(camera.dist, 4).tolist()}, from {result.views} of {result.frames} frames, "
+                 f"RMS reprojection {result.rms_px:.3f} px")
+    return 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    """Write a bundle as a COLMAP model (and a PLY point cloud)."""
+    from evac.mapping.colmap import export_colmap
+
+    model = export_colmap(load_bundle(args.map), args.colmap, ply=args.ply)
+    print(f"exported {model.num_images()} keyframes and {model.num_points3D()} points to the COLMAP model "
+          f"{args.colmap}" + (f" and {args.ply}" if args.ply else ""))
     return 0
 
 
