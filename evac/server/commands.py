@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from evac.core.arguments import (add_conf_arguments, add_floorplan_argument, add_map_argument, add_step_cost_arguments,
-                                 positive_float, positive_int, resolve_conf)
+from evac.core.arguments import (add_allow_leaks_argument, add_conf_arguments, add_floorplan_argument,
+                                 add_map_argument, add_step_cost_arguments, positive_float, positive_int, resolve_conf)
 from evac.core.errors import EvacError
 from evac.density.kernel import GAMMA
 from evac.localize.localizer import LOCALIZER_CONFS
@@ -24,6 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_floorplan_argument(serve, help="floorplan YAML the routes are planned on")
     add_map_argument(serve, required=False,
                      help="map bundle folder for frame localization (without it: poses only)")
+    add_allow_leaks_argument(serve)
     serve.add_argument("--workers", type=positive_int, default=2, help="localization workers (processes, or Ray replicas)")
     serve.add_argument("--backend", choices=BACKENDS, default="process",
                        help="where localization runs: local worker processes, or Ray actors (pip install .[ray])")
@@ -52,9 +53,9 @@ def run_serve(args: argparse.Namespace) -> int:
 
     if args.backend != "ray" and (args.replicas is not None or args.ray_address is not None):
         raise EvacError("--replicas and --ray-address need --backend ray")
-    config = ServerConfig(floorplan=args.floorplan, map_dir=args.map, workers=args.replicas or args.workers,
-                          tick_hz=args.tick_hz, client_ttl_s=args.client_ttl, beta=args.beta, gamma=args.gamma,
-                          localizer=resolve_conf(args, LOCALIZER_CONFS), backend=args.backend,
-                          ray_address=args.ray_address, pin_clients=not args.no_pinning)
+    config = ServerConfig(floorplan=args.floorplan, map_dir=args.map, allow_leaks=args.allow_leaks,
+                          workers=args.replicas or args.workers, tick_hz=args.tick_hz, client_ttl_s=args.client_ttl,
+                          beta=args.beta, gamma=args.gamma, localizer=resolve_conf(args, LOCALIZER_CONFS),
+                          backend=args.backend, ray_address=args.ray_address, pin_clients=not args.no_pinning)
     serve(build_service(config), host=args.host, port=args.port)
     return 0
