@@ -121,11 +121,18 @@ def create_app(service: EvacService) -> FastAPI:
                          device_pose: str | None = Form(None, description="the device's own pose of this "
                                                         "frame: tx,ty,tz,qx,qy,qz,qw (aligns its frame)"),
                          convention: ConventionName = Form("opencv", description=CONVENTION_HELP),
+                         prior_pose: str | None = Form(None, description="the pose of the device's last "
+                                                       "localized reply: tx,ty,tz,qx,qy,qz,qw (any worker "
+                                                       "can then track this frame)"),
+                         prior_ts: float | None = Form(None, description="that reply's frame_ts"),
+                         prior_device_pose: str | None = Form(None, description="the device's own pose at "
+                                                              "prior_ts: tx,ty,tz,qx,qy,qz,qw"),
                          client: Client = Depends(current_client)) -> Response:
         """Localize a camera frame; the reply's pose refers to the frame's timestamp."""
         data = await image.read(service.config.max_image_bytes + 1)
         fields = {"fx": fx, "fy": fy, "cx": cx, "cy": cy, "timestamp": timestamp, "dist": dist,
-                  "device_pose": device_pose, "convention": convention}
+                  "device_pose": device_pose, "convention": convention, "prior_pose": prior_pose,
+                  "prior_ts": prior_ts, "prior_device_pose": prior_device_pose}
         return json_response(await service.handle_frame(client, parse_frame_upload(fields, data)))
 
     @app.post("/v1/poses", response_model=Reply, tags=["devices"])

@@ -12,6 +12,9 @@ from evac.routing.grid import BETA
 if TYPE_CHECKING:
     from evac.localize.localizer import LocalizerConfig
 
+BACKENDS = ("process", "ray")
+"""Where localization workers can run (:attr:`ServerConfig.backend`)."""
+
 
 @dataclass(frozen=True, kw_only=True)
 class ServerConfig:
@@ -22,7 +25,7 @@ class ServerConfig:
         map_dir: map bundle for frame localization; None serves poses only.
         allow_leaks: serve a floorplan whose walkable space leaks to the outside
             (:func:`evac.floorplan.check.refuse_leaks`; ``evac serve --allow-leaks``).
-        workers: localization worker processes.
+        workers: localization workers (processes, or Ray replicas).
         queue_per_worker: frames waiting or running per worker before the server answers 503.
         tick_hz: rate (Hz) at which density map and cost-to-go field are recomputed.
         client_ttl_s: a client that has not reported for this long (s) expires.
@@ -35,6 +38,12 @@ class ServerConfig:
         retry_after_s: the Retry-After (s) a client is told when the server is overloaded.
         alignment_interval_s: a device's frame alignment is refitted at most this often (s; a robust refit
             costs tens of milliseconds of the master's time; device drift is slow).
+        backend: where the localization workers run: ``process`` (local processes) or ``ray`` (Ray actors,
+            :mod:`evac.server.ray_backend`).
+        ray_address: the Ray cluster to join (``ray start``'s address, or ``auto``); None starts a local
+            one inside the server with ``workers`` CPUs.
+        pin_clients: a client's frames always go to the same worker (its tracker keeps the last frame's
+            matches); False: to the least busy worker, which tracks from the prior the frame carries.
     """
 
     floorplan: Path
@@ -50,3 +59,6 @@ class ServerConfig:
     localizer: LocalizerConfig | None = None
     retry_after_s: int = 1
     alignment_interval_s: float = 1.0
+    backend: str = "process"
+    ray_address: str | None = None
+    pin_clients: bool = True
