@@ -85,6 +85,7 @@ class Alignment(Similarity):
 
     Attributes:
         method: the steps that produced it, e.g. ``camera-up+anchors+floor+wall-icp``.
+        floor_shift_m: height shift applied to put the floor at z = 0 (m; 0 when the heights were kept).
         residual_m: median distance of wall points to the nearest wall face.
         anchors: anchors used.
         anchor_rmse_m: RMS distance of the anchored frames from their anchors after the fit.
@@ -92,6 +93,7 @@ class Alignment(Similarity):
     """
 
     method: str
+    floor_shift_m: float = 0.0
     residual_m: float = float("nan")
     anchors: int = 0
     anchor_rmse_m: float = float("nan")
@@ -124,7 +126,8 @@ def write_anchors(truth: Trajectory, path: Path, *, every: int) -> Path:
 
 
 def read_anchors(path: str | Path) -> np.ndarray:
-    """Anchors CSV ``frame,x,y`` (header optional) -> (n, 3) float rows; at least two."""
+    """Anchors CSV ``frame,x,y`` or ``frame,x,y,z`` (header optional; z: the camera's height above the floor)
+    -> (n, 3) or (n, 4) float rows; at least two, all with the same columns."""
     path = Path(path)
     if not path.is_file():
         raise AlignmentError(f"anchors file not found: {path}")
@@ -136,13 +139,24 @@ def read_anchors(path: str | Path) -> np.ndarray:
             try:
                 values = [float(v) for v in row]
             except ValueError:
-                raise AlignmentError(f"{path}:{number}: expected 'frame,x,y' numbers, got {row}") from None
-            if len(values) != 3 or not np.isfinite(values).all():
-                raise AlignmentError(f"{path}:{number}: expected 'frame,x,y'")
+                raise AlignmentError(f"{path}:{number}: expected 'frame,x,y[,z]' numbers, got {row}") from None
+            if len(values) not in (3, 4) or not np.isfinite(values).all() or (rows and len(values) != len(rows[0])):
+                raise AlignmentError(f"{path}:{number}: expected 'frame,x,y' or 'frame,x,y,z' on every row")
             rows.append(values)
     if len(rows) < 2:
         raise AlignmentError(f"{path}: need at least 2 anchors (frame,x,y), got {len(rows)}")
     return np.array(rows)
+
+
+def from_anchors_3d(anchors: np.ndarray, frame_positions: np.ndarray, *, with_scale: bool) -> Alignment:
+    """3D similarity from anchor rows ``(frame, x, y, z)`` and the map positions (n, 3) of those frames: fixes
+    the up direction and height as well (a pose source with another origin, heading or up axis)."""
+    fit = umeyama(frame_positions, anchors[:, 1:4], with_scale=with_scale)
+    alignment = Alignment(scale=fit.scale, rotation=fit.rotation, translation=fit.translation, method="anchors-3d",
+                          anchors=len(anchors))
+    residual = alignment.apply_points(frame_positions) - anchors[:, 1:4]
+    alignment.anchor_rmse_m = float(np.sqrt(np.mean(np.sum(residual**2, axis=1))))
+    return alignment
 
 
 def camera_up(poses: np.ndarray) -> Alignment:
@@ -240,8 +254,9 @@ def warp_by_anchors(poses: np.ndarray, times: np.ndarray, anchor_times: np.ndarr
 
     Each pose gets the weighted similarity of the anchors, weights ``exp(-(dt / width)^2)``;
     ``width`` starts at the median time between anchors and grows (x1.5) until the weighted
-    anchors spread over ``min_spread_m`` (rotation and scale need a baseline: a person who stood
-    still at several anchors fixes no heading). A slowly drifting device trajectory (heading and
+    anchors spread over ``min_spread_m``, or as far as all of them do (rotation and scale need a baseline: a
+    person who stood still at several anchors fixes no heading; :func:`check_anchor_spread` refuses anchors
+    bunched on part of the walk). A slowly drifting device trajectory (heading and
     scale drift) is so corrected locally.
 
     Arguments:
@@ -256,9 +271,7 @@ def warp_by_anchors(poses: np.ndarray, times: np.ndarray, anchor_times: np.ndarr
     """
     spacing = max(float(np.median(np.diff(np.sort(anchor_times)))), 1e-6)
     duration = float(np.ptp(anchor_times)) + spacing
-    if _spread(anchor_xy, np.ones(len(anchor_xy))) < min_spread_m:
-        raise AlignmentError(f"the anchors lie within {min_spread_m} m of each other; "
-                             "they cannot fix the heading")
+    min_spread_m = min(min_spread_m, _spread(anchor_xy, np.ones(len(anchor_xy))))  # at most all anchors' spread
     out = np.empty_like(poses)
     for index, stamp in enumerate(times):
         width = spacing
@@ -269,6 +282,30 @@ def warp_by_anchors(poses: np.ndarray, times: np.ndarray, anchor_times: np.ndarr
         local = similarity_2d(anchor_source[:, :2], anchor_xy, weights=weights)
         out[index] = local.apply_poses(poses[index:index + 1])[0]
     return out
+
+
+ANCHOR_SPREAD_SHARE = 0.5
+"""Anchors must spread (RMS about their centre, in plan) over at least this share of the recording's own
+spread: anchors bunched on part of the walk leave its heading to extrapolation. Three anchors at the start,
+middle and end of a straight walk spread 1.2 times as much as the walk (its frames are evenly spaced)."""
+
+
+def check_anchor_spread(anchor_source: np.ndarray, positions: np.ndarray) -> None:
+    """Refuse anchors that cannot fix the heading: their spread against the recording's, both measured.
+
+    Arguments:
+        anchor_source: (m, 3) trajectory positions at the anchors.
+        positions: (n, 3) all positions of the trajectory (same frame).
+    Raises:
+        AlignmentError: naming both spreads.
+    """
+    anchors = _spread(anchor_source[:, :2], np.ones(len(anchor_source)))
+    recording = _spread(positions[:, :2], np.ones(len(positions)))
+    if recording <= 0 or anchors < ANCHOR_SPREAD_SHARE * recording:
+        raise AlignmentError(
+            f"the anchors spread {anchors:.2f} m about their centre, {anchors / max(recording, 1e-12):.0%} of the "
+            f"recording's {recording:.2f} m (RMS in plan); they cannot fix the heading: place them across the "
+            f"whole walk (at least {ANCHOR_SPREAD_SHARE:.0%} of its spread)")
 
 
 def level_camera_heights(poses: np.ndarray, times: np.ndarray, *, window_s: float = HEIGHT_WINDOW_S) -> np.ndarray:
