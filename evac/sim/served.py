@@ -11,7 +11,6 @@ messages, one ``reply`` each.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import threading
 import time
 
