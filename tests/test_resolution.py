@@ -120,18 +120,21 @@ def test_the_navigator_plans_on_the_people_grid_and_answers_on_the_fine_grid(sma
     assert navigator.grid.shape == navigator.density.plan.shape == (28, 48)
     plan = navigator.route(np.array([3.0, 2.0]))
     assert plan.exit_name in ("W", "E")
-    nodes = np.flatnonzero(navigator.field.exit_index >= 0)
     exits = fine.exit_mask()
-    for tick in range(3):  # a crowd in the corridor changes the field; legs carried over must stay right
-        navigator.routes.warm(nodes[tick::5])
-        for node in nodes[::3]:  # warmed and cold routes alike: every leg clear on the fine grid
-            waypoints = np.array(navigator.routes.plan(int(node)).waypoints)
-            assert segments_clear(fine, waypoints)
-            row, col = fine.world_to_cell(waypoints[-1])
-            assert exits[row, col] >= 0
-        for i, x in enumerate(np.linspace(2.0, 22.0, 40 * (tick + 1))):
-            navigator.report(f"p{i}", np.array([x, 7.0 + 0.5 * tick]))
+    for tick in range(3):  # a crowd in the corridor changes the ETAs; legs carried over must stay right
+        for routes in navigator.tables:  # the route table of every exit
+            nodes = np.flatnonzero(routes.field.exit_index >= 0)
+            routes.warm(nodes[tick::5])
+            for node in nodes[::3]:  # warmed and cold routes alike: every leg clear on the fine grid
+                waypoints = np.array(routes.plan(int(node)).waypoints)
+                assert segments_clear(fine, waypoints)
+                row, col = fine.world_to_cell(waypoints[-1])
+                assert exits[row, col] >= 0
+        crowd = {f"p{i}": np.array([x, 7.0 + 0.5 * tick]) for i, x in enumerate(np.linspace(2.0, 22.0, 40 * (tick + 1)))}
+        for client_id, xy in crowd.items():
+            navigator.report(client_id, xy)
         asyncio.run(navigator.tick())
+        asyncio.run(navigator.replan(crowd))
 
 
 @pytest.fixture()

@@ -5,25 +5,25 @@ nearest wall), so region borders fall on the necks: doors and corridor
 narrowings. The width of a border gives its capacity, ``specific_flow`` persons
 per metre per second; walking between region centres takes ``distance / speed``.
 
-On this network, :func:`quickest_egress_s` computes the quickest-flow
-(earliest-arrival flow) evacuation time by time-expanded max-flow with a binary
-search over the horizon, and :func:`ccrp_exits` routes everyone by capacity
-reservation over time (CCRP) — the core of the ``reserve`` strategy.
+On this network :func:`ccrp_exits` routes everyone by capacity
+reservation over time (CCRP) — the core of the ``reserve`` policy. Hazards close
+links: a closed exit leaves the network, and no link leads into a region that is
+mostly a closed area (people inside can still leave it).
 """
 
 from __future__ import annotations
 
-import heapq
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy import ndimage, sparse
-from scipy.sparse.csgraph import dijkstra, maximum_flow
+from scipy.sparse.csgraph import dijkstra
 from skimage.feature import peak_local_max
 from skimage.segmentation import watershed
 
 from evac.floorplan.model import Floorplan
-from evac.sim.gait import MAX_WALK_SPEED_MPS, SPECIFIC_FLOW
+from evac.routing.gait import MAX_WALK_SPEED_MPS, SPECIFIC_FLOW
 
 STEP_S = 1.0
 """Time step of the time-expanded network, seconds."""
@@ -130,7 +130,13 @@ def build_network(plan: Floorplan, *, specific_flow: float = SPECIFIC_FLOW, spee
     exit_region, exit_capacity, exit_steps = [], [], []
     for index, region in enumerate(plan.exits):
         cells = np.argwhere(plan.exit_mask() == index)
-        holder = np.bincount(labels[cells[:, 0], cells[:, 1]]).argmax()
+        under = labels[cells[:, 0], cells[:, 1]]
+        if (under >= 0).any():
+            holder = np.bincount(under[under >= 0]).argmax()  # the region most of its free cells lie in
+        else:  # an exit thinner than a cell of a coarsened plan: the region of the free cell nearest to it
+            free_rc = np.argwhere(labels >= 0)
+            nearest = np.argmin(np.linalg.norm(plan.cell_to_world(free_rc[:, 0], free_rc[:, 1]) - region.centre, axis=1))
+            holder = labels[free_rc[nearest, 0], free_rc[nearest, 1]]
         xmin, ymin, xmax, ymax = region.bounds
         exit_region.append(holder)
         exit_capacity.append(specific_flow * max(xmax - xmin, ymax - ymin) * STEP_S)
@@ -160,96 +166,175 @@ class Flow:
     arrival_s: float
 
 
-def _links_by_region(net: FloorNetwork) -> list[list[int]]:
-    """Outgoing link indices of every region; exits are links ``L + e`` into the sink."""
+@dataclass(frozen=True)
+class Closed:
+    """What hazards take out of the network.
+
+    Attributes:
+        exits: (E,) True for closed exits.
+        regions: (K,) True for regions that are mostly a closed area (nothing enters them).
+    """
+
+    exits: np.ndarray
+    regions: np.ndarray
+
+
+def closed_parts(net: FloorNetwork, closed_exits: np.ndarray, node_xy: np.ndarray, blocked: np.ndarray) -> Closed:
+    """The network's share of a closure: closed exits, and regions with most of their nodes blocked.
+
+    Arguments:
+        net: the floor network.
+        closed_exits: (E,) True for closed exits.
+        node_xy: (n, 2) world position of every node of the grid the closure was compiled on.
+        blocked: (n,) True for the nodes in closed areas.
+    """
+    region = net.region_of(node_xy)
+    inside = region >= 0
+    nodes = np.bincount(region[inside], minlength=net.regions)
+    closed = np.bincount(region[inside], blocked[inside].astype(float), minlength=net.regions)
+    return Closed(exits=np.asarray(closed_exits, dtype=bool), regions=closed > 0.5 * np.maximum(nodes, 1))
+
+
+def _links_by_region(net: FloorNetwork, closed: Closed | None) -> list[list[int]]:
+    """Outgoing link indices of every region that are open; exits are links ``L + e`` into the sink."""
     out: list[list[int]] = [[] for _ in range(net.regions)]
-    for link, region in enumerate(net.src):
-        out[region].append(link)
+    for link, (region, into) in enumerate(zip(net.src, net.dst)):
+        if closed is None or not closed.regions[into]:
+            out[region].append(link)
     for index, region in enumerate(net.exit_region):
-        out[region].append(len(net.src) + index)
+        if closed is None or not closed.exits[index]:
+            out[region].append(len(net.src) + index)
     return out
 
 
-class _Reservations:
-    """Residual capacity of every link over time, stored sparsely (only touched steps).
+@numba.njit(cache=True, nogil=True)
+def _first_free(skip: np.ndarray, link: int, t: int) -> int:
+    """The first step >= t at which ``link`` has capacity left (``skip[t, link]`` points past full
+    steps; the jumps taken are compressed)."""
+    free = t
+    while skip[free, link] != free:
+        free = skip[free, link]
+    while skip[t, link] != free:
+        ahead = skip[t, link]
+        skip[t, link] = free
+        t = ahead
+    return free
 
-    ``first_free(link, t)`` jumps over full steps with path-compressed pointers.
+
+@numba.njit(cache=True, nogil=True)
+def _ccrp_kernel(ptr, out_links, head, tail, steps, capacity, supply, sink, horizon):
+    """CCRP on the region network: (source, link into the sink, amount, arrival step) per group, and
+    whether ``horizon`` steps sufficed (if not, the caller retries with more).
+
+    ``ptr``/``out_links`` list each region's open outgoing links (CSR); links into the sink have
+    ``head == sink``. Each search is a multi-source Dijkstra on whole steps with a bucket queue.
     """
+    links = len(capacity)
+    used = np.zeros((horizon + 1, links))  # time-major: a search touches the links of one step together
+    skip = np.empty((horizon + 1, links), dtype=np.int64)
+    for t in range(horizon + 1):
+        skip[t, :] = t
+    bucket = np.full(horizon + 1, -1, dtype=np.int64)
+    left = supply.copy()
+    never = np.iinfo(np.int64).max
+    arrival = np.empty(sink + 1, dtype=np.int64)
+    via_link = np.empty(sink + 1, dtype=np.int64)
+    via_depart = np.empty(sink + 1, dtype=np.int64)
+    done = np.zeros(sink + 1, dtype=np.bool_)
+    entry_node = np.empty(len(out_links) + sink + 1, dtype=np.int64)
+    entry_next = np.empty(len(out_links) + sink + 1, dtype=np.int64)
+    out_source, out_link, out_amount, out_arrival = [0], [0], [0.0], [0]
+    out_source.pop(); out_link.pop(); out_amount.pop(); out_arrival.pop()
+    remaining = left.sum()
+    while remaining > 1e-6:
+        arrival[:] = never
+        via_link[:] = -1
+        done[:] = False
+        entries, latest = 0, 0
+        for region in range(sink - 1, -1, -1):
+            if left[region] > 1e-6:
+                arrival[region] = 0
+                entry_node[entries], entry_next[entries] = region, bucket[0]
+                bucket[0] = entries
+                entries += 1
+        t = 0
+        while t <= latest and not done[sink]:
+            while bucket[t] >= 0 and not done[sink]:
+                entry = bucket[t]
+                bucket[t] = entry_next[entry]
+                u = entry_node[entry]
+                if done[u] or arrival[u] != t:
+                    continue
+                done[u] = True
+                if u == sink:
+                    break
+                for k in range(ptr[u], ptr[u + 1]):
+                    link = out_links[k]
+                    depart = _first_free(skip, link, t)
+                    reach, v = depart + steps[link], head[link]
+                    if reach >= horizon:
+                        return out_source, out_link, out_amount, out_arrival, False
+                    if reach < arrival[v]:
+                        arrival[v] = reach
+                        via_link[v] = link
+                        via_depart[v] = depart
+                        entry_node[entries], entry_next[entries] = v, bucket[reach]
+                        bucket[reach] = entries
+                        entries += 1
+                        latest = max(latest, reach)
+            t += 1
+        bucket[:latest + 1] = -1
+        if not done[sink]:  # the rest cannot get out on open links (walled in by closed areas)
+            break
+        amount, node = np.inf, sink
+        while via_link[node] >= 0:
+            link = via_link[node]
+            amount = min(amount, capacity[link] - used[via_depart[node], link])
+            node = tail[link]
+        amount = min(amount, left[node])
+        source, node = node, sink
+        exit_link = via_link[sink]
+        while via_link[node] >= 0:
+            link, depart = via_link[node], via_depart[node]
+            used[depart, link] += amount
+            if used[depart, link] >= capacity[link] - 1e-9:
+                skip[depart, link] = depart + 1
+            node = tail[link]
+        left[source] -= amount
+        remaining -= amount
+        out_source.append(source); out_link.append(exit_link)
+        out_amount.append(amount); out_arrival.append(arrival[sink])
+    return out_source, out_link, out_amount, out_arrival, True
 
-    def __init__(self, capacity: np.ndarray) -> None:
-        self.capacity = capacity.tolist()
-        self.used: list[dict[int, float]] = [{} for _ in self.capacity]
-        self.full: list[dict[int, int]] = [{} for _ in self.capacity]
 
-    def first_free(self, link: int, t: int) -> int:
-        """The first step >= t at which ``link`` has capacity left."""
-        full = self.full[link]
-        start = t
-        while t in full:
-            t = full[t]
-        while start in full and full[start] != t:  # compress the jumps just taken
-            full[start], start = t, full[start]
-        return t
-
-    def residual(self, link: int, t: int) -> float:
-        """Capacity left on ``link`` at step t."""
-        return self.capacity[link] - self.used[link].get(t, 0.0)
-
-    def reserve(self, link: int, t: int, amount: float) -> None:
-        """Use ``amount`` of ``link`` at step t."""
-        used = self.used[link][t] = self.used[link].get(t, 0.0) + amount
-        if used >= self.capacity[link] - 1e-9:
-            self.full[link][t] = t + 1
-
-
-def ccrp(net: FloorNetwork, supply: np.ndarray) -> list[Flow]:
-    """Capacity-constrained route planning: repeatedly the earliest-arriving path, reserved over time.
+def ccrp(net: FloorNetwork, supply: np.ndarray, *, closed: Closed | None = None) -> list[Flow]:
+    """Capacity-constrained route planning: repeatedly the earliest-arriving path, reserved over time
+    (compiled).
 
     Arguments:
         net: the floor network.
         supply: (K,) people waiting in each region at t = 0.
+        closed: links that hazards close, or None.
     Returns:
         The routed groups, in routing order.
     """
     links = len(net.src)
-    head = np.concatenate([net.dst, np.full(len(net.exit_region), net.regions)]).tolist()
-    tail = np.concatenate([net.src, net.exit_region]).tolist()
-    steps = np.concatenate([net.steps, net.exit_steps]).tolist()
-    table = _Reservations(np.concatenate([net.capacity, net.exit_capacity]))
-    out = _links_by_region(net)
-    left = np.asarray(supply, dtype=float).copy()
-    flows: list[Flow] = []
-    sink = net.regions
-    while left.sum() > 1e-6:
-        sources = np.flatnonzero(left > 1e-6).tolist()
-        arrival = dict.fromkeys(sources, 0)
-        via: dict[int, tuple[int, int]] = {}
-        heap = [(0, s) for s in sources]
-        while heap:
-            t, u = heapq.heappop(heap)
-            if u == sink:
-                break
-            if t > arrival[u]:
-                continue
-            for link in out[u]:
-                depart = table.first_free(link, t)
-                reach, v = depart + steps[link], head[link]
-                if reach < arrival.get(v, np.inf):
-                    arrival[v] = reach
-                    via[v] = (link, depart)
-                    heapq.heappush(heap, (reach, v))
-        path, node = [], sink
-        while node in via:
-            link, depart = via[node]
-            path.append((link, depart))
-            node = tail[link]
-        amount = min(left[node], min(table.residual(link, depart) for link, depart in path))
-        for link, depart in path:
-            table.reserve(link, depart, amount)
-        left[node] -= amount
-        flows.append(Flow(source=node, exit=path[0][0] - links, people=float(amount),
-                          arrival_s=float(arrival[sink]) * STEP_S))
-    return flows
+    head = np.concatenate([net.dst, np.full(len(net.exit_region), net.regions)]).astype(np.int64)
+    tail = np.concatenate([net.src, net.exit_region]).astype(np.int64)
+    steps = np.concatenate([net.steps, net.exit_steps]).astype(np.int64)
+    capacity = np.concatenate([net.capacity, net.exit_capacity]).astype(float)
+    out = _links_by_region(net, closed)
+    ptr = np.concatenate([[0], np.cumsum([len(o) for o in out])]).astype(np.int64)
+    out_links = np.array([link for o in out for link in o], dtype=np.int64)
+    horizon = 256
+    while True:
+        sources, exit_links, amounts, arrivals, complete = _ccrp_kernel(
+            ptr, out_links, head, tail, steps, capacity, np.asarray(supply, dtype=float), net.regions, horizon)
+        if complete:
+            break
+        horizon *= 4
+    return [Flow(source=int(s), exit=int(e) - links, people=float(a), arrival_s=float(t) * STEP_S)
+            for s, e, a, t in zip(sources, exit_links, amounts, arrivals)]
 
 
 def free_flow_s(net: FloorNetwork) -> np.ndarray:
@@ -274,7 +359,7 @@ def _quotas(people: int, shares: dict[int, float]) -> dict[int, int]:
 
 
 def ccrp_exits(net: FloorNetwork, xy: np.ndarray, exit_cost: np.ndarray, *,
-               current: np.ndarray | None = None) -> np.ndarray:
+               current: np.ndarray | None = None, closed: Closed | None = None) -> np.ndarray:
     """An exit for each person from a CCRP plan of the crowd at ``xy``.
 
     Each region's people are split over exits as CCRP's groups are; within a
@@ -286,13 +371,14 @@ def ccrp_exits(net: FloorNetwork, xy: np.ndarray, exit_cost: np.ndarray, *,
         net: the floor network.
         xy: (N, 2) positions.
         exit_cost: (E, N) walking distance from each person to each exit.
-        current: (N,) exits people are heading to now, or None.
+        current: (N,) exits people are heading to now (-1: none yet), or None.
+        closed: links that hazards close, or None.
     Returns:
         (N,) exit index per person.
     """
     region = net.region_of(xy)
     shares: dict[int, dict[int, float]] = {}
-    flows = ccrp(net, net.supply(xy))
+    flows = ccrp(net, net.supply(xy), closed=closed)
     for flow in flows:
         shares.setdefault(flow.source, {}).setdefault(flow.exit, 0.0)
         shares[flow.source][flow.exit] += flow.people
@@ -309,7 +395,9 @@ def ccrp_exits(net: FloorNetwork, xy: np.ndarray, exit_cost: np.ndarray, *,
             free = members[exits[members] < 0]
             chosen = free[np.argsort(exit_cost[exit_index, free])[: quota[exit_index]]]
             exits[chosen] = exit_index
-    return _within_predicted_egress(net, flows, exit_cost, exits)
+    unplanned = exits < 0  # people CCRP could not route, in a region walled in by closed areas
+    exits[unplanned] = exit_cost[:, unplanned].argmin(axis=0)
+    return _within_predicted_egress(net, flows, exit_cost, exits) if flows else exits
 
 
 def _within_predicted_egress(net: FloorNetwork, flows: list[Flow], exit_cost: np.ndarray,
@@ -323,50 +411,3 @@ def _within_predicted_egress(net: FloorNetwork, flows: list[Flow], exit_cost: np
     longest_m = exit_cost.min(axis=0).max() + max(queueing_s, 0.0) * MAX_WALK_SPEED_MPS
     too_far = exit_cost[exits, np.arange(len(exits))] > longest_m + 1e-9
     return np.where(too_far, exit_cost.argmin(axis=0), exits)
-
-
-def _time_expanded_max_flow(net: FloorNetwork, supply: np.ndarray, horizon: int, scale: float) -> int:
-    """Max flow (scaled persons) out of the building within ``horizon`` steps."""
-    K, T = net.regions, horizon + 1
-    source, sink = K * T, K * T + 1
-    big = int(scale * supply.sum()) + 1
-    node = lambda region, t: region * T + t  # noqa: E731
-    rows, cols, caps = [], [], []
-    starts = np.flatnonzero(supply > 0)
-    rows.append(np.full(len(starts), source)); cols.append(node(starts, 0))
-    caps.append(np.round(supply[starts] * scale).astype(np.int64))
-    t = np.arange(T - 1)
-    regions = np.arange(K)
-    rows.append(node(regions[:, None], t).ravel()); cols.append(node(regions[:, None], t + 1).ravel())
-    caps.append(np.full(K * (T - 1), big, dtype=np.int64))
-    for a, b, cap, tau in zip(net.src, net.dst, net.capacity, net.steps):
-        t = np.arange(0, T - tau)
-        rows.append(node(a, t)); cols.append(node(b, t + tau))
-        caps.append(np.full(len(t), int(cap * scale), dtype=np.int64))
-    for region, cap, tau in zip(net.exit_region, net.exit_capacity, net.exit_steps):
-        t = np.arange(0, T - tau)
-        rows.append(node(region, t)); cols.append(np.full(len(t), sink))
-        caps.append(np.full(len(t), int(cap * scale), dtype=np.int64))
-    rows, cols, caps = np.concatenate(rows), np.concatenate(cols), np.concatenate(caps)
-    graph = sparse.coo_matrix((caps, (rows, cols)), shape=(K * T + 2, K * T + 2)).tocsr()
-    graph.sum_duplicates()
-    return int(maximum_flow(graph.astype(np.int64), source, sink).flow_value)
-
-
-def quickest_egress_s(net: FloorNetwork, xy: np.ndarray, *, scale: float = 100.0) -> float:
-    """Quickest-flow egress time of the crowd at ``xy`` on the network (a lower bound for context).
-
-    Binary search for the shortest horizon in which the time-expanded network
-    carries everyone out; people start at their region's centre at t = 0.
-    """
-    supply = net.supply(xy)
-    need = int(np.round(supply[supply > 0] * scale).sum())
-    upper = int(np.ceil(max(f.arrival_s for f in ccrp(net, supply)) / STEP_S))
-    lower = 0
-    while lower < upper:
-        middle = (lower + upper) // 2
-        if _time_expanded_max_flow(net, supply, middle, scale) >= need:
-            upper = middle
-        else:
-            lower = middle + 1
-    return upper * STEP_S
