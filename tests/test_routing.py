@@ -13,7 +13,8 @@ from evac.density.sightline import line_is_clear
 from evac.floorplan.model import Floorplan, Region
 from evac.routing import (Algorithm, ExitHysteresis, Planner, build_graph, compute_field, exit_fields,
                      route_of, sticky_plans)
-from evac.routing.eta import WalkingModel, walk_eta_s
+from evac.routing.eta import eta_speed, walk_eta_s
+from evac.routing.gait import Weidmann
 from evac.routing.planners import octile_m
 from evac.routing.route import route_crowd
 
@@ -146,7 +147,7 @@ def test_eta_is_distance_over_free_speed_in_an_empty_corridor(small_plan):
     plans = planner.plan(start, None)
     route = route_of(graph, plans, 0)
     walked = np.linalg.norm(np.diff(graph.node_xy(plans.nodes(0)), axis=0), axis=1).sum()
-    assert route.eta_s == pytest.approx(walked / WalkingModel().free_speed, rel=1e-9)
+    assert route.eta_s == pytest.approx(walked / Weidmann().free_speed_mps, rel=1e-9)
     assert route.cost == pytest.approx(0.5 * walked, rel=1e-9)
 
 
@@ -156,8 +157,8 @@ def test_eta_grows_with_crowd_density(small_plan):
     crowd = np.full(graph.nodes, 2.0)  # 2 people/m^2 everywhere
     empty = walk_eta_s(graph, plans.walk, plans.length, None)
     jammed = walk_eta_s(graph, plans.walk, plans.length, crowd)
-    speed = WalkingModel().speed(np.array([2.0]))[0]
-    assert jammed[0] == pytest.approx(empty[0] * WalkingModel().free_speed / speed)
+    speed = eta_speed(Weidmann(), np.array([2.0]))[0]
+    assert jammed[0] == pytest.approx(empty[0] * Weidmann().free_speed_mps / speed)
     assert 0.3 < speed < 1.0
 
 

@@ -8,7 +8,8 @@ import numpy as np
 
 from evac.density import GAMMA, density_grid, people_per_m2
 from evac.core.errors import EvacError
-from evac.routing.eta import WalkingModel, walk_eta_s
+from evac.routing.eta import walk_eta_s
+from evac.routing.gait import Weidmann
 from evac.routing.grid import BETA, GridGraph
 from evac.routing.planners import Planner
 from evac.routing.plans import Plans
@@ -70,7 +71,7 @@ def start_nodes(graph: GridGraph, positions_xy: np.ndarray) -> tuple[np.ndarray,
 
 
 def route_of(graph: GridGraph, plans: Plans, i: int, *, people_per_m2: np.ndarray | None = None,
-             model: WalkingModel = WalkingModel(), people: PeopleGrid | None = None,
+             model: Weidmann = Weidmann(), people: PeopleGrid | None = None,
              start_xy: np.ndarray | None = None) -> Route:
     """The :class:`Route` of user ``i`` of ``plans``.
 
@@ -114,7 +115,7 @@ class CrowdRoutes:
 
 def route_crowd(planner: Planner, positions_xy: np.ndarray, *, algorithm: str = "field",
                 beta: float = BETA, gamma: float = GAMMA, use_density: bool = True,
-                model: WalkingModel = WalkingModel(), people: PeopleGrid | None = None) -> CrowdRoutes:
+                model: Weidmann = Weidmann(), people: PeopleGrid | None = None) -> CrowdRoutes:
     """Route everyone at ``positions_xy`` (N, 2), the density map built from the crowd itself.
 
     People in walls or off the map get an error message instead of a route and do

@@ -19,7 +19,8 @@ import numba
 import numpy as np
 
 from evac.density.sightline import line_is_clear
-from evac.routing.eta import WalkingModel
+from evac.routing.eta import eta_speed
+from evac.routing.gait import Weidmann
 from evac.routing.field import CostField
 from evac.routing.grid import GridGraph
 
@@ -96,7 +97,7 @@ def _move_times(next_node, cell_rc, resolution, speed):
 
 
 def step_times(graph: GridGraph, field: CostField, crowd: np.ndarray, *,
-               model: WalkingModel = WalkingModel()) -> np.ndarray:
+               model: Weidmann = Weidmann()) -> np.ndarray:
     """Seconds of every node's move to its next node on the field (0 at exits and where unreachable).
 
     A move costs ``length / speed(crowd density of the cell entered)``, as in :func:`routing.eta.walk_eta_s`,
@@ -108,7 +109,7 @@ def step_times(graph: GridGraph, field: CostField, crowd: np.ndarray, *,
         crowd: (n,) people/m^2 per node.
         model: the speed-density model.
     """
-    return _move_times(field.next_node, graph.cell_rc, float(graph.plan.resolution), model.speed(crowd))
+    return _move_times(field.next_node, graph.cell_rc, float(graph.plan.resolution), eta_speed(model, crowd))
 
 
 @numba.njit(cache=True, nogil=True)
