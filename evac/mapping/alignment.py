@@ -2,7 +2,11 @@
 
 1. Up: the normal of the plane of the cameras' right vectors (a walking person holds the
    device with little roll; trackers keep gravity); the floor plane (open3d ``segment_plane`` on the
-   points below the cameras) gives the height: the floor becomes z = 0.
+   points below the cameras) gives the height: the floor becomes z = 0. When no floor plane is
+   found the height falls back (never silently to z = 0 under the cameras): poses given in the
+   floorplan frame keep their own, gravity-aligned heights (``device-z``); anchored maps put the
+   median camera at ``camera_height_m`` (``camera-height-prior``), or, with that set to None, the
+   build stops with an :class:`AlignmentError`. Both fallbacks are named in the bundle's method.
 2. Plan position: a 2D similarity (Umeyama) from anchors ``frame, x, y`` (where the
    recording person stood), or the identity when the poses are already floorplan poses.
 3. Refinement: 2D point-to-line ICP of the wall points (map points between ``wall_band``
@@ -18,6 +22,7 @@ The residual reported is the median distance of wall points to the nearest wall 
 from __future__ import annotations
 
 import csv
+import logging
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -31,6 +36,11 @@ from evac.core.trajectory import Trajectory
 from evac.floorplan import Floorplan
 
 
+LOG = logging.getLogger(__name__)
+CAMERA_HEIGHT_M = 1.6
+"""Median height (m) of a device carried by a walking person, looking ahead: the height fallback when no
+floor plane is found (the synthetic walks draw eye heights in 1.5-1.8 m, :class:`evac.synth.motion.MotionConfig`;
+a phone held in front of the face sits a little below the eyes)."""
 HEIGHT_WINDOW_S = 10.0
 """Window (s) of the running-median camera height that removes slow vertical drift from SfM poses
 (:func:`level_camera_heights`, ``MapAlignmentConfig.height_window_s``)."""
@@ -53,6 +63,8 @@ class MapAlignmentConfig:
         floor_min_inliers: fewest slab points and plane inliers for a floor.
         height_window_s: window of the running-median camera height that removes slow vertical drift.
         max_floor_tilt_deg: a plane tilted more than this is no floor.
+        camera_height_m: median camera height (m) an anchored map gets when no floor plane is found
+            (:data:`CAMERA_HEIGHT_M`); None: such a build stops with an error instead.
         wall_band: heights (m) between which map points count as wall points.
         icp_distances_m: correspondence distances of the wall ICP rounds.
         icp_iterations: iterations per ICP round.
@@ -72,6 +84,7 @@ class MapAlignmentConfig:
     floor_min_inliers: int = 30
     height_window_s: float = HEIGHT_WINDOW_S
     max_floor_tilt_deg: float = 10.0
+    camera_height_m: float | None = CAMERA_HEIGHT_M
     wall_band: tuple[float, float] = (0.3, 2.0)
     icp_distances_m: tuple[float, ...] = (0.5, 0.15, 0.05)
     icp_iterations: int = 30
@@ -162,7 +175,7 @@ def camera_up(poses: np.ndarray) -> Alignment:
 
 
 def floor(poses: np.ndarray, points: np.ndarray, config: MapAlignmentConfig = MapAlignmentConfig(), *,
-          plan: Floorplan | None = None) -> Alignment:
+          plan: Floorplan | None = None, floorplan_frame: bool = False) -> Alignment:
     """Height shift putting the floor plane under the cameras at z = 0 (metric, z-up input).
 
     With ``plan`` (points already placed on it) only points at least ``floor_wall_clearance_m``
@@ -171,15 +184,38 @@ def floor(poses: np.ndarray, points: np.ndarray, config: MapAlignmentConfig = Ma
 
     The tilt stays that of the cameras' up vectors: a floor seen along a narrow corridor
     fixes its height well but its tilt across the corridor poorly (measured 1.5 deg off).
-    Identity (method "no-floor") when no floor plane is found among the points.
+    When no floor plane is found among the points: :func:`no_floor_fallback`.
+
+    Arguments:
+        floorplan_frame: the poses were given in the floorplan frame (device poses without anchors), so
+            their heights are already measured from the floor.
     """
     if plan is not None:
         points = points[wall_distances(points, plan, samples=4) >= config.floor_wall_clearance_m]
     height = _floor_height(points, poses[:, :3, 3], config)
     if height is None:
-        return identity("no-floor")
+        return no_floor_fallback(poses, config, floorplan_frame=floorplan_frame)
     return Alignment(scale=1.0, rotation=np.eye(3), translation=np.array([0.0, 0.0, -height]),
                      method="floor-plane")
+
+
+def no_floor_fallback(poses: np.ndarray, config: MapAlignmentConfig, *, floorplan_frame: bool) -> Alignment:
+    """The height shift of a map whose floor plane was not found (logged as a warning).
+
+    Floorplan-frame poses keep their heights (method ``device-z``); otherwise the median camera goes to
+    ``config.camera_height_m`` (method ``camera-height-prior``). AlignmentError when that is None.
+    """
+    if floorplan_frame:
+        LOG.warning("no floor plane found in the map points: keeping the device poses' own heights")
+        return identity("device-z")
+    if config.camera_height_m is None:
+        raise AlignmentError("no floor plane found in the map points (too few points below the cameras, or none "
+                             "level); record more of the floor, or set alignment.camera_height_m for a fallback")
+    median = float(np.median(poses[:, 2, 3]))
+    LOG.warning("no floor plane found in the map points: the median camera height is set to %.2f m "
+                "(alignment.camera_height_m)", config.camera_height_m)
+    return Alignment(scale=1.0, rotation=np.eye(3), translation=np.array([0.0, 0.0, config.camera_height_m - median]),
+                     method="camera-height-prior")
 
 
 def _floor_height(points: np.ndarray, centres: np.ndarray, config: MapAlignmentConfig) -> float | None:

@@ -336,7 +336,8 @@ def _align(poses: np.ndarray, points: np.ndarray, plan: floorplan.Floorplan, con
         up = align.camera_up(poses)
         placed = align.from_anchors(anchor_rows, up.apply_points(anchor_positions))
         coarse = _keep_anchor_stats(up.then(placed, method="camera-up+anchors"), placed)
-    floor = align.floor(coarse.apply_poses(poses), coarse.apply_points(points), config, plan=plan)
+    floor = align.floor(coarse.apply_poses(poses), coarse.apply_points(points), config, plan=plan,
+                        floorplan_frame=anchor_rows is None)
     coarse = _keep_anchor_stats(coarse.then(floor, method=f"{coarse.method}+{floor.method}"), coarse)
     placed = coarse.apply_points(points)
     icp = align.wall_check(placed, plan, config) if warped else align.refine_with_walls(placed, plan, config)
