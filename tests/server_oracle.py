@@ -7,7 +7,9 @@ set time per frame like a real localizer, and says ``success=False`` for any ima
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,9 +17,22 @@ from pathlib import Path
 import numpy as np
 from evac.core.camera import Camera
 from evac.core.trajectory import read_tum
+from evac.server.auth import KEYS_FILE, Keys, bearer_headers, write_keys
 from evac.server.config import ServerConfig
 from evac.server.launch import BackgroundServer, build_service
 from evac.server.localization import Localized
+
+TEST_KEYS = Keys(enrolment="enrolment-key-of-the-test-servers", operator="operator-key-of-the-test-servers")
+"""The keys of every test server (``keys_path()``)."""
+OPERATOR = bearer_headers(TEST_KEYS.operator)
+"""Headers of an operator request."""
+
+
+@functools.cache
+def keys_path() -> Path:
+    """A keys.json holding :data:`TEST_KEYS` (written once per test session)."""
+    return write_keys(Path(tempfile.mkdtemp(prefix="evac-test-keys-")) / KEYS_FILE, TEST_KEYS)
+
 
 def digest(data: bytes) -> str:
     """Identity of an encoded image."""
@@ -61,13 +76,14 @@ def decoded_digests(footage: Path) -> dict[str, np.ndarray]:
 
 def oracle_server(floorplan: Path, footage: Path, *, delay_s: float, **config) -> BackgroundServer:
     """A loopback server whose worker localizes ``footage``'s frames by oracle."""
+    config.setdefault("keys_file", keys_path())
     service = build_service(ServerConfig(floorplan=floorplan, **config), backend=oracle_backend,
                             backend_args=(decoded_digests(footage), delay_s))
     return BackgroundServer(service)
 
 
-def register(http, name: str = "test") -> dict[str, str]:
-    """Register a client; its Authorization header."""
-    response = http.post("/v1/clients", json={"name": name})
+def register(http, name: str = "test", *, enrolment: str = TEST_KEYS.enrolment) -> dict[str, str]:
+    """Enrol a client with the (test servers') enrolment key; its Authorization header."""
+    response = http.post("/v1/clients", json={"name": name}, headers=bearer_headers(enrolment))
     assert response.status_code == 200, response.text
     return {"Authorization": f"Bearer {response.json()['token']}"}

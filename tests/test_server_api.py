@@ -18,7 +18,7 @@ from evac.core.trajectory import quaternion_xyzw, read_tum
 from evac.floorplan.io import load
 from evac.server.config import ServerConfig
 from evac.server.launch import BackgroundServer, build_service
-from server_oracle import oracle_server, register
+from server_oracle import OPERATOR, keys_path, oracle_server, register
 
 DELAY_S = 0.15
 MAX_IMAGE_BYTES = 400_000
@@ -204,20 +204,20 @@ def test_route_density_state_health_metrics_and_docs(http, walk, small_yaml):
     headers = register(http, "state-probe")
     http.post("/v1/poses", headers=headers, json=pose_body(truth.poses[0]))
     x, y = truth.poses[0][:2, 3]
-    route = http.get("/v1/route", params={"x": x, "y": y}).json()["route"]
+    route = http.get("/v1/route", params={"x": x, "y": y}, headers=headers).json()["route"]
     assert route["exit"] in {"W", "E"} and route["instructions"][0].startswith("Walk")
-    assert http.get("/v1/route", params={"x": -50, "y": 3}).status_code == 422
-    assert http.get("/v1/route", params={"x": "nan", "y": 3}).status_code == 422
+    assert http.get("/v1/route", params={"x": -50, "y": 3}, headers=headers).status_code == 422
+    assert http.get("/v1/route", params={"x": "nan", "y": 3}, headers=OPERATOR).status_code == 422
     time.sleep(0.5)  # a tick
-    density = http.get("/v1/density").json()
+    density = http.get("/v1/density", headers=OPERATOR).json()
     plan = load(small_yaml)
     grid = np.array(density["grid"])
     assert grid.shape == plan.shape and grid.max() > 0 and (grid[~plan.free] == 0).all()
     row, col = plan.world_to_cell(np.array([x, y]))
     assert grid[row, col] > 0
-    png = http.get("/v1/density", params={"format": "png"})
+    png = http.get("/v1/density", params={"format": "png"}, headers=OPERATOR)
     assert png.headers["content-type"] == "image/png" and png.content.startswith(b"\x89PNG")
-    state = http.get("/v1/state").json()
+    state = http.get("/v1/state", headers=OPERATOR).json()
     probe = next(c for c in state["clients"] if c["name"] == "state-probe")
     assert probe["exit"] == route["exit"] and probe["source"] == "pose"
     assert sum(e["assigned"] for e in state["exits"]) == sum(1 for c in state["clients"] if c["exit"])
@@ -289,8 +289,8 @@ def test_stream_refuses_a_wrong_token(server, http, walk):
 
 
 def test_silent_clients_expire_and_leave_the_density_map(small_yaml):
-    service = build_service(ServerConfig(floorplan=small_yaml, client_ttl_s=0.6, tick_hz=10))
-    with BackgroundServer(service) as url, httpx.Client(base_url=url) as http:
+    service = build_service(ServerConfig(floorplan=small_yaml, client_ttl_s=0.6, tick_hz=10, keys_file=keys_path()))
+    with BackgroundServer(service) as url, httpx.Client(base_url=url, headers=OPERATOR) as http:
         body = {"timestamp": 0, "position": [3.0, 7.0, 1.6], "orientation": [0.5, -0.5, 0.5, -0.5]}
         assert http.post("/v1/poses", headers=register(http), json=body).status_code == 200
         time.sleep(0.3)

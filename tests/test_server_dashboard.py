@@ -13,6 +13,7 @@ from evac.harness.crowd import pose_walks
 from evac.server.launch import BackgroundServer, build_service
 from evac.harness.replay import ReplayConfig, replay
 from evac.harness.screenshot import BrowserError, chromium_path, dashboard_screenshot
+from server_oracle import TEST_KEYS, keys_path
 
 CLIENTS = 12
 
@@ -25,14 +26,15 @@ def test_dashboard_draws_every_streaming_client_with_its_route():
         pytest.skip(str(err))
     school = bundled_path("school")
     walks = pose_walks(school, count=4, seed=21)
-    with BackgroundServer(build_service(ServerConfig(floorplan=school))) as url:
+    with BackgroundServer(build_service(ServerConfig(floorplan=school, keys_file=keys_path()))) as url:
         reports = []
         streaming = threading.Thread(target=lambda: reports.append(replay(ReplayConfig(
-            server=url, footage=walks, clients=CLIENTS, rate_hz=2, mode="poses", seconds=12.0))))
+            server=url, footage=walks, clients=CLIENTS, rate_hz=2, mode="poses", seconds=12.0,
+            enrolment_key=TEST_KEYS.enrolment))))
         streaming.start()
         try:
             shot = cache_dir("server") / "dashboard-test.png"
-            state = dashboard_screenshot(url, shot, min_clients=CLIENTS, timeout_s=30)
+            state = dashboard_screenshot(url, shot, operator_key=TEST_KEYS.operator, min_clients=CLIENTS, timeout_s=30)
         finally:
             streaming.join()
     assert state["clientsDrawn"] == CLIENTS and state["canvasMarkers"] == CLIENTS

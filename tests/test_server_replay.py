@@ -11,7 +11,7 @@ from evac.server.config import ServerConfig
 from evac.harness.crowd import pose_walks
 from evac.server.launch import BackgroundServer, build_service, free_port
 from evac.harness.replay import ReplayConfig, replay
-from server_oracle import oracle_server
+from server_oracle import TEST_KEYS, keys_path, oracle_server
 
 
 @pytest.fixture(scope="module")
@@ -21,14 +21,14 @@ def walks(small_yaml):
 
 @pytest.fixture(scope="module")
 def pose_server(small_yaml):
-    with BackgroundServer(build_service(ServerConfig(floorplan=small_yaml))) as url:
+    with BackgroundServer(build_service(ServerConfig(floorplan=small_yaml, keys_file=keys_path()))) as url:
         yield url
 
 
 @pytest.mark.parametrize("transport, clients", [("ws", 30), ("http", 5)])
 def test_pose_replay_is_answered_in_full(pose_server, walks, transport, clients):
     config = ReplayConfig(server=pose_server, footage=walks, clients=clients, rate_hz=5, mode="poses",
-                          transport=transport, seconds=2.0)
+                          transport=transport, seconds=2.0, enrolment_key=TEST_KEYS.enrolment)
     report = replay(config)
     assert report["sent"] == clients * 10
     assert report["replies"] == report["sent"] and report["unanswered"] == 0
@@ -45,9 +45,9 @@ def test_pose_replay_is_answered_in_full(pose_server, walks, transport, clients)
 def test_frame_replay_localizes_every_known_frame(small_yaml, query_footage):
     with oracle_server(small_yaml, query_footage, delay_s=0.02, workers=1) as url:
         report = replay(ReplayConfig(server=url, footage=[query_footage], clients=2, rate_hz=4, mode="frames",
-                                     transport="ws", seconds=2.0))
+                                     transport="ws", seconds=2.0, enrolment_key=TEST_KEYS.enrolment))
         http_report = replay(ReplayConfig(server=url, footage=[query_footage], clients=1, rate_hz=4, mode="frames",
-                                          transport="http", seconds=1.0))
+                                          transport="http", seconds=1.0, enrolment_key=TEST_KEYS.enrolment))
     assert report["sent"] == 16 and report["errors_total"] == 0
     assert report["replies"] + report["dropped"] == report["sent"]
     assert report["localized_fraction"] == 1.0
@@ -57,7 +57,7 @@ def test_frame_replay_localizes_every_known_frame(small_yaml, query_footage):
 def test_replay_cli_writes_its_json_and_refuses_an_unreachable_server(pose_server, walks, tmp_path, capsys):
     out = tmp_path / "report.json"
     command = ["replay", "--server", pose_server, "--footage", *map(str, walks), "--clients", "3", "--rate", "5",
-               "--mode", "poses", "--seconds", "1", "--report", str(out), "--json"]
+               "--mode", "poses", "--seconds", "1", "--report", str(out), "--json", "--keys", str(keys_path())]
     assert main(command) == 0
     report = json.loads(out.read_text())
     assert json.loads(capsys.readouterr().out) == report

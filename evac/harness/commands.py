@@ -45,6 +45,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     replay.add_argument("--transport", choices=["ws", "http"], default="ws",
                         help="WebSocket /v1/stream or HTTP POST per message")
     replay.add_argument("--seconds", type=float, default=10.0, help="streaming time (s)")
+    replay.add_argument("--keys", type=Path, default=None, metavar="FILE",
+                        help="the server's keys.json: its enrolment key enrols the headsets (default: none sent)")
     add_report_argument(replay, help="also write the report as JSON to this file")
     add_json_switch(replay, help="print the report as JSON on stdout", path_alias=True)
     add_quiet_argument(replay, help="accepted like on every long command (replay draws no progress bars)")
@@ -61,9 +63,12 @@ def run_demo(args: argparse.Namespace) -> int:
 def run_replay(args: argparse.Namespace) -> int:
     """Replay and print the report (replay draws no progress bars: ``--quiet`` changes nothing)."""
     from evac.harness.replay import ReplayConfig, replay
+    from evac.server.auth import read_keys
 
+    enrolment = read_keys(args.keys).enrolment if args.keys is not None else None
     report = replay(ReplayConfig(server=args.server, footage=args.footage, clients=args.clients, rate_hz=args.rate,
-                                 mode=args.mode, transport=args.transport, seconds=args.seconds))
+                                 mode=args.mode, transport=args.transport, seconds=args.seconds,
+                                 enrolment_key=enrolment))
     if args.report is not None:
         write_json(args.report, report)
     print_result(report, as_json=args.json)

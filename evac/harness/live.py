@@ -19,6 +19,7 @@ from evac.core.errors import EvacError
 from evac.floorplan.bundled import path as bundled_path
 from evac.server.config import ServerConfig
 from evac.harness.crowd import pose_walks
+from evac.server.auth import bearer_headers
 from evac.server.launch import ServerProcess
 from evac.harness.replay import ReplayConfig, replay
 from evac.harness.screenshot import BrowserError, dashboard_screenshot
@@ -110,20 +111,23 @@ def run_server_demo(config: ServerDemoConfig) -> dict:
                                         client_ttl_s=CLIENT_TTL_S), log=config.out / "server.log")
     results: dict = {}
     with server as url:
-        print(f"server: {url}  (dashboard {url}/, API docs {url}/docs)")
+        keys = server.keys
+        print(f"server: {url}  (dashboard {url}/, API docs {url}/docs; keys in {server.state_dir}/keys.json)")
         threads = [stream_in_background(ReplayConfig(server=url, footage=walks, clients=config.crowd,
                                                      rate_hz=config.pose_rate_hz, mode="poses",
-                                                     seconds=config.seconds, name="person"), results, "poses")]
+                                                     seconds=config.seconds, name="person",
+                                                     enrolment_key=keys.enrolment), results, "poses")]
         if sources.map_dir is not None:
             threads.append(stream_in_background(ReplayConfig(server=url, footage=sources.footage,
                                                              clients=config.headsets, rate_hz=config.frame_rate_hz,
-                                                             mode="frames", seconds=config.seconds,
-                                                             name="headset"), results, "frames"))
+                                                             mode="frames", seconds=config.seconds, name="headset",
+                                                             enrolment_key=keys.enrolment), results, "frames"))
         time.sleep(min(config.seconds / 2, 8.0))
-        results["dashboard"] = take_screenshot(url, config.out / "dashboard.png", min_clients=config.crowd // 2)
+        results["dashboard"] = take_screenshot(url, config.out / "dashboard.png", operator_key=keys.operator,
+                                               min_clients=config.crowd // 2)
         for thread in threads:
             thread.join()
-        with httpx.Client(base_url=url, timeout=30) as http:
+        with httpx.Client(base_url=url, timeout=30, headers=bearer_headers(keys.operator)) as http:
             (config.out / "density.png").write_bytes(http.get("/v1/density", params={"format": "png"}).content)
             state = http.get("/v1/state").json()
     print_summary(state, results, config)
@@ -131,10 +135,10 @@ def run_server_demo(config: ServerDemoConfig) -> dict:
     return results
 
 
-def take_screenshot(url: str, out_png: Path, *, min_clients: int) -> str:
+def take_screenshot(url: str, out_png: Path, *, operator_key: str, min_clients: int) -> str:
     """The screenshot's path, or why there is none."""
     try:
-        state = dashboard_screenshot(url, out_png, min_clients=min_clients, timeout_s=30)
+        state = dashboard_screenshot(url, out_png, operator_key=operator_key, min_clients=min_clients, timeout_s=30)
     except BrowserError as err:
         return f"skipped ({err})"
     return f"{out_png.resolve()} ({state['clientsDrawn']} clients drawn)"

@@ -25,6 +25,7 @@ from websockets.exceptions import ConnectionClosed, WebSocketException
 from evac.core.errors import EvacError
 from evac.core.trajectory import quaternion_xyzw
 from evac.harness.footage import Recording, load_recording
+from evac.server.auth import bearer_headers
 from evac.server.metrics import probe_loop_lag
 
 DRAIN_TIMEOUT_S = 10.0
@@ -51,6 +52,7 @@ class ReplayConfig:
         transport: ``ws`` (``/v1/stream``) or ``http`` (one POST per message).
         seconds: how long to stream.
         name: headsets register as ``"<name> <i>"``.
+        enrolment_key: the server's enrolment key (``keys.json``), sent when the headsets enrol.
     """
 
     server: str
@@ -61,6 +63,7 @@ class ReplayConfig:
     transport: str = "ws"
     seconds: float = 10.0
     name: str = "replay"
+    enrolment_key: str | None = None
 
     @property
     def messages(self) -> int:
@@ -179,7 +182,7 @@ async def stream_ws(headset: Headset, config: ReplayConfig, line: StartLine, pha
     """Register, connect at once and stream one headset over the WebSocket; a refused or lost connection
     ends it and counts as an error."""
     url = config.server.replace("http", "ws", 1).rstrip("/") + "/v1/stream"
-    headset.token = await register(http, headset.name)
+    headset.token = await register(http, headset.name, config.enrolment_key)
     arrived = False
     try:
         async with connect(url, additional_headers={"Authorization": f"Bearer {headset.token}"}, compression=None,
@@ -228,7 +231,7 @@ async def stream_http(headset: Headset, config: ReplayConfig, line: StartLine, p
                       http: httpx.AsyncClient) -> None:
     """Register, then POST one message per slot (never two at once from one headset)."""
     loop = asyncio.get_running_loop()
-    headset.token = await register(http, headset.name)
+    headset.token = await register(http, headset.name, config.enrolment_key)
     headers = {"Authorization": f"Bearer {headset.token}"}
     start = await line.wait() + phase_s
     k = 0
@@ -258,9 +261,10 @@ async def post_message(http: httpx.AsyncClient, mode: str, message: dict, header
     return await http.post("/v1/poses", headers=headers, json=message)
 
 
-async def register(http: httpx.AsyncClient, name: str) -> str:
-    """Register one headset; its token."""
-    response = await http.post("/v1/clients", json={"name": name})
+async def register(http: httpx.AsyncClient, name: str, enrolment_key: str | None) -> str:
+    """Enrol one headset with the enrolment key; its token."""
+    headers = bearer_headers(enrolment_key) if enrolment_key else {}
+    response = await http.post("/v1/clients", json={"name": name}, headers=headers)
     if response.status_code != 200:
         raise ReplayError(f"registration refused: HTTP {response.status_code} {response.text[:200]}")
     return response.json()["token"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+from urllib.parse import quote
 from pathlib import Path
 
 from evac.core.errors import EvacError
@@ -24,12 +25,13 @@ def chromium_path() -> str:
     return found
 
 
-def dashboard_screenshot(url: str, out_png: str | Path, *, min_clients: int = 1, timeout_s: float = 30.0,
-                         size: tuple[int, int] = (1280, 900)) -> dict:
+def dashboard_screenshot(url: str, out_png: str | Path, *, operator_key: str, min_clients: int = 1,
+                         timeout_s: float = 30.0, size: tuple[int, int] = (1280, 900)) -> dict:
     """Open the dashboard, wait until it has drawn at least ``min_clients`` client markers, save a screenshot.
 
     Arguments:
         url: the server's base URL.
+        operator_key: the server's operator key (handed to the dashboard in the address's fragment).
         out_png: where the screenshot goes.
         min_clients: markers to wait for.
         timeout_s: how long to wait for them.
@@ -52,7 +54,7 @@ def dashboard_screenshot(url: str, out_png: str | Path, *, min_clients: int = 1,
             viewport={"width": size[0], "height": size[1]})
         try:
             page = context.new_page()
-            page.goto(url.rstrip("/") + "/", timeout=timeout_s * 1000)
+            page.goto(url.rstrip("/") + "/#key=" + quote(operator_key, safe=""), timeout=timeout_s * 1000)
             page.wait_for_function(f"window.evacDashboard && window.evacDashboard.clientsDrawn >= {min_clients}"
                                    " && window.evacDashboard.densityVersion > 0", timeout=timeout_s * 1000)
             state = page.evaluate("({...window.evacDashboard})")

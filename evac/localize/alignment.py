@@ -162,6 +162,23 @@ class DeviceFrameAlignment:
             self.fit = fit_alignment(np.stack(self.device_poses), np.stack(self.floor_poses), config=self.config)
         return self.fit
 
+    @classmethod
+    def from_pairs(cls, device_poses: np.ndarray, floor_poses: np.ndarray, *,
+                   config: DeviceAlignmentConfig = DeviceAlignmentConfig()) -> DeviceFrameAlignment:
+        """An alignment restored from stored pose pairs (n, 4, 4) each (the last ``window`` kept, refitted once)."""
+        alignment = cls(config=config, device_poses=deque(np.asarray(device_poses, dtype=float)[-config.window:]),
+                        floor_poses=deque(np.asarray(floor_poses, dtype=float)[-config.window:]))
+        if len(alignment.device_poses) >= config.min_pairs:
+            alignment.fit = fit_alignment(np.stack(alignment.device_poses), np.stack(alignment.floor_poses),
+                                          config=config)
+        return alignment
+
+    def pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """The pose pairs kept: (device poses (n, 4, 4), floorplan poses (n, 4, 4))."""
+        if not self.device_poses:
+            return np.zeros((0, 4, 4)), np.zeros((0, 4, 4))
+        return np.stack(self.device_poses), np.stack(self.floor_poses)
+
     def to_floor(self, device_pose: np.ndarray) -> np.ndarray:
         """Camera-to-floorplan pose of a pose-only report. Raises AlignmentError before the first fit."""
         if self.fit is None:

@@ -8,8 +8,9 @@ import time
 from pathlib import Path
 from typing import Literal
 
-from fastapi import Depends, FastAPI, File, Form, Header, Query, Request, UploadFile
-from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, Response
+from fastapi import Depends, FastAPI, File, Form, Query, UploadFile
+from fastapi.responses import FileResponse, PlainTextResponse, Response
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
 
 from evac.server.errors import ImageTooLarge, RequestError
@@ -17,11 +18,18 @@ from evac.server.messages import parse_frame_upload, parse_pose_report
 from evac.server.poses import finite_vector
 from evac.server.registry import Client
 from evac.server.render import density_png, floor_png
-from evac.server.schemas import ClientCreate, ClientCreated, PoseIn, Reply, RouteReply
+from evac.server.schemas import ClientCreate, ClientCreated, PoseIn, Reply, RouteReply, error_responses
 from evac.server.service import EvacService
 from evac.server.stream import stream_endpoint
 
 STATIC = Path(__file__).with_name("static")
+ENROLMENT = HTTPBearer(scheme_name="enrolmentKey", auto_error=False,
+                       description="the enrolment key of the server's keys.json: enrols devices")
+DEVICE = HTTPBearer(scheme_name="deviceToken", auto_error=False,
+                    description="a device token from POST /v1/clients: reports for that device only")
+OPERATOR = HTTPBearer(scheme_name="operatorKey", auto_error=False,
+                      description="the operator key of the server's keys.json: operator data and actions")
+"""The three bearer schemes (they document the API's security in OpenAPI; :mod:`evac.server.auth` checks them)."""
 MULTIPART_OVERHEAD_BYTES = 64 * 1024
 """Room for the form fields around the image when judging an upload by its Content-Length."""
 
@@ -71,6 +79,11 @@ class LatencyMiddleware:
         return 0
 
 
+def header_of(credentials: HTTPAuthorizationCredentials | None) -> str | None:
+    """The Authorization header value of parsed bearer credentials."""
+    return None if credentials is None else f"Bearer {credentials.credentials}"
+
+
 def error_response(error: RequestError) -> Response:
     """The JSON error reply of a refused request."""
     return json_response({"detail": str(error)}, error.status, error.headers)
@@ -93,16 +106,33 @@ def create_app(service: EvacService) -> FastAPI:
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
     app.state.service = service
 
-    async def current_client(authorization: str | None = Header(None)) -> Client:
-        return service.registry.authenticate(authorization)
+    guard = service.guard
 
-    @app.post("/v1/clients", response_model=ClientCreated, tags=["clients"])
+    async def enrolment(credentials: HTTPAuthorizationCredentials | None = Depends(ENROLMENT)) -> None:
+        guard.enrolment(header_of(credentials))
+
+    async def current_client(credentials: HTTPAuthorizationCredentials | None = Depends(DEVICE)) -> Client:
+        return guard.device(header_of(credentials))
+
+    async def require_operator(credentials: HTTPAuthorizationCredentials | None = Depends(OPERATOR)) -> None:
+        guard.operator(header_of(credentials))
+
+    async def device_or_operator(device: HTTPAuthorizationCredentials | None = Depends(DEVICE),
+                                 operator: HTTPAuthorizationCredentials | None = Depends(OPERATOR)) -> None:
+        guard.device_or_operator(header_of(device or operator))
+
+    app.state.require_operator = require_operator  # operator endpoints: dependencies=[Depends(app.state.require_operator)]
+    operator_only = {"dependencies": [Depends(require_operator)], "responses": error_responses(401, 403)}
+
+    @app.post("/v1/clients", response_model=ClientCreated, tags=["clients"], dependencies=[Depends(enrolment)],
+              responses=error_responses(401, 403, 422))
     async def register(body: ClientCreate | None = None) -> Response:
-        """Register a device; later calls carry ``Authorization: Bearer <token>``."""
-        client = service.registry.register(body.name if body else None)
-        return json_response({"id": client.id, "token": client.token})
+        """Enrol a device (needs the enrolment key); its calls then carry ``Authorization: Bearer <token>``."""
+        client, token = service.registry.register(body.name if body else None)
+        return json_response({"id": client.id, "token": token})
 
-    @app.post("/v1/frames", response_model=Reply, tags=["devices"])
+    @app.post("/v1/frames", response_model=Reply, tags=["devices"],
+              responses=error_responses(400, 401, 403, 404, 413, 422, 429, 503))
     async def post_frame(image: UploadFile = File(..., description="JPEG or PNG"),
                          fx: float = Form(...), fy: float = Form(...), cx: float = Form(...),
                          cy: float = Form(...), timestamp: float = Form(...),
@@ -116,21 +146,23 @@ def create_app(service: EvacService) -> FastAPI:
                   "device_pose": device_pose}
         return json_response(await service.handle_frame(client, parse_frame_upload(fields, data)))
 
-    @app.post("/v1/poses", response_model=Reply, tags=["devices"])
+    @app.post("/v1/poses", response_model=Reply, tags=["devices"],
+              responses=error_responses(401, 403, 409, 422, 429, 503))
     async def post_pose(body: PoseIn, client: Client = Depends(current_client)) -> Response:
         """A pose tracked on the device, in the floorplan frame or the device's aligned frame."""
         return json_response(service.handle_pose(client, parse_pose_report(body.model_dump())))
 
     app.add_api_websocket_route("/v1/stream", stream_endpoint(service))
 
-    @app.get("/v1/route", response_model=RouteReply, tags=["routes"])
+    @app.get("/v1/route", response_model=RouteReply, tags=["routes"], dependencies=[Depends(device_or_operator)],
+             responses=error_responses(401, 403, 422))
     async def get_route(x: float = Query(..., description="world x, metres"),
-                  y: float = Query(..., description="world y, metres")) -> Response:
+                        y: float = Query(..., description="world y, metres")) -> Response:
         """The best route from any position, from the latest field."""
         finite_vector([x, y], length=2, what="position")
         return json_response(service.route_for(x, y))
 
-    @app.get("/v1/density", tags=["routes"])
+    @app.get("/v1/density", tags=["monitoring"], **operator_only)
     async def get_density(format: Literal["json", "png"] = "json") -> Response:
         """The live density grid (row 0 = top of the floorplan), as JSON or a PNG heatmap."""
         grid, plan = service.navigator.grid, service.plan
@@ -156,7 +188,7 @@ def create_app(service: EvacService) -> FastAPI:
         """The floor as a picture (row 0 = top)."""
         return Response(floor_png(service.plan), media_type="image/png")
 
-    @app.get("/v1/state", tags=["monitoring"])
+    @app.get("/v1/state", tags=["monitoring"], **operator_only)
     async def get_state() -> Response:
         """Clients with position, heading, route and localization freshness; exits with assigned counts."""
         return json_response(service.state())

@@ -11,6 +11,7 @@ from evac.density.kernel import GAMMA
 from evac.localize.localizer import LOCALIZER_CONFS
 from evac.routing.grid import BETA
 from evac.server.config import ServerConfig
+from evac.server.registry import TOKEN_TTL_S
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -32,15 +33,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="seconds until a silent client expires")
     add_step_cost_arguments(serve, beta=BETA, gamma=GAMMA)
     add_conf_arguments(serve, LOCALIZER_CONFS, what="localizer")
+    serve.add_argument("--state", type=Path, default=None, metavar="DIR",
+                       help="folder of the persistent state: keys.json (written on first start, mode 0600) and the "
+                       "device database (default: $XDG_STATE_HOME/evac, else ~/.local/state/evac)")
+    serve.add_argument("--keys", type=Path, default=None, metavar="FILE",
+                       help="keys.json with the 'enrolment' and 'operator' keys to use instead of DIR/keys.json")
+    serve.add_argument("--token-ttl", type=positive_float, default=TOKEN_TTL_S, metavar="S",
+                       help="lifetime of a device token from its enrolment, seconds")
     serve.set_defaults(func=run_serve)
 
 
 def run_serve(args: argparse.Namespace) -> int:
     """Serve until interrupted."""
+    from evac.server.auth import default_state_dir
     from evac.server.launch import build_service, serve
 
     config = ServerConfig(floorplan=args.floorplan, map_dir=args.map, workers=args.workers,
                           tick_hz=args.tick_hz, client_ttl_s=args.client_ttl, beta=args.beta, gamma=args.gamma,
-                          localizer=resolve_conf(args, LOCALIZER_CONFS))
+                          localizer=resolve_conf(args, LOCALIZER_CONFS), state_dir=args.state or default_state_dir(),
+                          keys_file=args.keys, token_ttl_s=args.token_ttl)
     serve(build_service(config), host=args.host, port=args.port)
     return 0

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 from evac.density.kernel import GAMMA
 from evac.routing.grid import BETA
+from evac.server.registry import TOKEN_TTL_S
 
 if TYPE_CHECKING:
     from evac.localize.localizer import LocalizerConfig
@@ -33,6 +34,10 @@ class ServerConfig:
         retry_after_s: the Retry-After (s) a client is told when the server is overloaded.
         alignment_interval_s: a device's frame alignment is refitted at most this often (s; a robust refit
             costs tens of milliseconds of the master's time; device drift is slow).
+        state_dir: folder of the persistent state (``keys.json``, the device database); None keeps
+            everything in memory with fresh keys (a server in a test). ``evac serve --state``.
+        keys_file: ``keys.json`` to use instead of the state folder's (``evac serve --keys``).
+        token_ttl_s: lifetime (s) of a device token from enrolment (:data:`evac.server.registry.TOKEN_TTL_S`).
     """
 
     floorplan: Path
@@ -47,3 +52,6 @@ class ServerConfig:
     localizer: LocalizerConfig | None = None
     retry_after_s: int = 1
     alignment_interval_s: float = 1.0
+    state_dir: Path | None = None
+    keys_file: Path | None = None
+    token_ttl_s: float = TOKEN_TTL_S

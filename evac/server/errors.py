@@ -37,6 +37,12 @@ class Unauthorized(RequestError):
     headers = {"WWW-Authenticate": "Bearer"}
 
 
+class Forbidden(RequestError):
+    """Valid credentials of the wrong scope: a device token on an operator endpoint, or the reverse."""
+
+    status = 403
+
+
 class NotAligned(RequestError):
     """A device-frame pose from a device whose frame is not yet aligned to the floorplan."""
 
@@ -50,9 +56,9 @@ class OutOfMap(RequestError):
 
 
 class NoMap(RequestError):
-    """Frames sent to a server started without a map bundle."""
+    """Frames sent to a server started without a map bundle (the frame resource does not exist there)."""
 
-    status = 501
+    status = 404
 
 
 class Overloaded(RequestError):

@@ -18,6 +18,7 @@ import httpx
 import uvicorn
 
 from evac.server.app import create_app
+from evac.server.auth import KEYS_FILE, Keys, read_keys
 from evac.server.config import ServerConfig
 from evac.server.localization import BackendFactory, LocalizationPool
 from evac.server.service import EvacService
@@ -86,6 +87,11 @@ class BackgroundServer:
         """Base URL, e.g. ``http://127.0.0.1:8123``."""
         return f"http://{self.host}:{self.port}"
 
+    @property
+    def keys(self) -> Keys:
+        """The server's enrolment and operator keys."""
+        return self.service.keys
+
     def __enter__(self) -> str:
         self._server = uvicorn.Server(uvicorn_config(self.service, host=self.host, port=self.port))
         self._thread = threading.Thread(target=lambda: asyncio.run(self._server.serve()), daemon=True)
@@ -105,7 +111,8 @@ class BackgroundServer:
 @dataclass
 class ServerProcess:
     """``evac serve`` in a child process (its own interpreter, so clients in this process do not share
-    its GIL): ``with ServerProcess(config) as url: ...``; stopped with SIGINT (uvicorn's graceful stop)."""
+    its GIL): ``with ServerProcess(config) as url: ...``; stopped with SIGINT (uvicorn's graceful stop).
+    Without ``config.state_dir`` the server keeps its state in a temporary folder removed at the end."""
 
     config: ServerConfig
     host: str = "127.0.0.1"
@@ -113,11 +120,26 @@ class ServerProcess:
     log: Path | None = None
     _process: subprocess.Popen | None = None
     _output: object = None
+    _scratch: tempfile.TemporaryDirectory | None = None
 
     @property
     def url(self) -> str:
         """Base URL, e.g. ``http://127.0.0.1:8123``."""
         return f"http://{self.host}:{self.port}"
+
+    @property
+    def state_dir(self) -> Path:
+        """The server's state folder (a temporary one unless the config names one)."""
+        if self.config.state_dir is not None:
+            return Path(self.config.state_dir)
+        if self._scratch is None:
+            self._scratch = tempfile.TemporaryDirectory(prefix="evac-state-")
+        return Path(self._scratch.name)
+
+    @property
+    def keys(self) -> Keys:
+        """The server's enrolment and operator keys (readable once it has started)."""
+        return read_keys(self.config.keys_file or self.state_dir / KEYS_FILE)
 
     def command(self) -> list[str]:
         """The ``evac serve`` command line of the config (a localizer config travels as a JSON file
@@ -126,7 +148,10 @@ class ServerProcess:
         command = [sys.executable, "-m", "evac.cli", "serve", "--floorplan", str(config.floorplan),
                    "--workers", str(config.workers), "--host", self.host, "--port", str(self.port),
                    "--tick-hz", str(config.tick_hz), "--client-ttl", str(config.client_ttl_s),
-                   "--beta", repr(config.beta), "--gamma", repr(config.gamma)]
+                   "--beta", repr(config.beta), "--gamma", repr(config.gamma), "--state", str(self.state_dir),
+                   "--token-ttl", repr(config.token_ttl_s)]
+        if config.keys_file is not None:
+            command += ["--keys", str(config.keys_file)]
         if config.map_dir is not None:
             command += ["--map", str(config.map_dir)]
         if config.localizer is not None:
@@ -160,3 +185,6 @@ class ServerProcess:
                 self._process.wait()
         if self._output is not subprocess.DEVNULL:
             self._output.close()
+        if self._scratch is not None:
+            self._scratch.cleanup()
+            self._scratch = None

@@ -1,4 +1,5 @@
-"""The master's record of connected devices: identity, token, last pose and its source, expiry."""
+"""The master's record of devices: the enrolled ones (persistent, :mod:`evac.server.state`) and the live ones
+(last pose and its source, route, expiry from the density map after silence)."""
 
 from __future__ import annotations
 
@@ -9,9 +10,14 @@ from dataclasses import dataclass, field
 from itertools import count
 
 from evac.localize.alignment import DeviceFrameAlignment
+from evac.server.auth import bearer_secret, token_digest
 from evac.server.errors import Unauthorized
 from evac.server.routetable import RoutePlan
 from evac.server.poses import Pose
+from evac.server.state import DeviceRecord, DeviceStore
+
+TOKEN_TTL_S = 24 * 3600.0
+"""Lifetime (s) of a device token from enrolment: a working day and the night after (``evac serve --token-ttl``)."""
 
 
 class PoseSource(enum.Enum):
@@ -24,12 +30,13 @@ class PoseSource(enum.Enum):
 
 @dataclass
 class Client:
-    """One registered device.
+    """One live device (enrolled, and reporting).
 
     Attributes:
         id: public identifier.
         name: label given at registration.
-        token: bearer secret.
+        token_sha256: digest of its bearer token.
+        expires_at: wall-clock time (Unix s) its token stops authenticating.
         worker: localization worker its frames go to (keeps trackers on one process); -1 until its first frame.
         last_seen: monotonic time of the last report (any kind).
         pose: latest camera-to-floorplan pose, None before the first.
@@ -44,7 +51,8 @@ class Client:
 
     id: str
     name: str
-    token: str
+    token_sha256: str
+    expires_at: float
     worker: int = -1
     last_seen: float = field(default_factory=time.monotonic)
     pose: Pose | None = None
@@ -79,32 +87,79 @@ class Client:
 
 @dataclass
 class Registry:
-    """All registered clients, found by token; clients that send frames are spread over ``workers``."""
+    """Enrolled devices (in ``store``) and the live ones, found by token digest; clients that send frames are
+    spread over ``workers``. A device that fell silent leaves the live set (and the density map) but its token
+    keeps working until it expires, as it does across a restart with the same store."""
 
     workers: int = 1
+    store: DeviceStore = field(default_factory=DeviceStore)
+    token_ttl_s: float = TOKEN_TTL_S
     clients: dict[str, Client] = field(default_factory=dict)
     by_token: dict[str, Client] = field(default_factory=dict)
     serial: count = field(default_factory=count)
 
-    def register(self, name: str | None = None) -> Client:
-        """A new client with a fresh id and token."""
+    def register(self, name: str | None = None) -> tuple[Client, str]:
+        """Enrol a new device with a fresh id and token: (live client, its bearer token)."""
         number = next(self.serial)
-        client = Client(id=f"c{number}-{secrets.token_hex(3)}", name=name or f"device {number}",
-                        token=secrets.token_urlsafe(24))
-        self.clients[client.id] = client
-        self.by_token[client.token] = client
-        return client
+        token = secrets.token_urlsafe(24)
+        client = Client(id=f"c{number}-{secrets.token_hex(4)}", name=name or f"device {number}",
+                        token_sha256=token_digest(token), expires_at=time.time() + self.token_ttl_s)
+        self.store.add(id=client.id, name=client.name, token_sha256=client.token_sha256, expires_at=client.expires_at)
+        self._go_live(client)
+        return client, token
 
     def authenticate(self, authorization: str | None) -> Client:
-        """The client owning an ``Authorization: Bearer <token>`` header value; Unauthorized otherwise."""
-        scheme, _, token = (authorization or "").partition(" ")
-        if scheme.lower() != "bearer" or not token:
-            raise Unauthorized("missing bearer token: send 'Authorization: Bearer <token>' from POST /v1/clients")
-        client = self.by_token.get(token.strip())
+        """The device owning an ``Authorization: Bearer <token>`` header value (live again if it was silent or
+        enrolled before a restart); Unauthorized otherwise."""
+        client = self.device_of(bearer_secret(authorization))
         if client is None:
-            raise Unauthorized("unknown or expired token: register again with POST /v1/clients")
+            raise Unauthorized("unknown or expired device token: enrol again with POST /v1/clients")
         client.last_seen = time.monotonic()
         return client
+
+    def touch(self, client: Client) -> None:
+        """A report from a connected client (the stream): seen now, live again if it fell silent; Unauthorized
+        once its token has expired."""
+        if client.expires_at <= time.time():
+            if client.id in self.clients:
+                self._drop(client)
+            raise Unauthorized("this device token expired: enrol again with POST /v1/clients")
+        client.last_seen = time.monotonic()
+        if client.id not in self.clients:
+            self._go_live(client)
+
+    def device_of(self, token: str) -> Client | None:
+        """The live client of a device token, brought back from the store when it is not live; None when unknown."""
+        digest = token_digest(token)
+        client = self.by_token.get(digest)
+        if client is not None and client.expires_at <= time.time():
+            self._drop(client)
+            client = None
+        if client is None:
+            record = self.store.find(digest)
+            if record is None:
+                return None
+            client = self._go_live(self._revive(record))
+        return client
+
+    @staticmethod
+    def _revive(record: DeviceRecord) -> Client:
+        alignment = DeviceFrameAlignment.from_pairs(record.device_poses, record.floor_poses)
+        return Client(id=record.id, name=record.name, token_sha256=record.token_sha256, expires_at=record.expires_at,
+                      alignment=alignment)
+
+    def _go_live(self, client: Client) -> Client:
+        self.clients[client.id] = client
+        self.by_token[client.token_sha256] = client
+        return client
+
+    def _drop(self, client: Client) -> None:
+        del self.clients[client.id]
+        del self.by_token[client.token_sha256]
+
+    def save_alignment(self, client: Client) -> None:
+        """Persist a client's alignment pose pairs (after a refit)."""
+        self.store.save_alignment(client.id, *client.alignment.pairs())
 
     def worker_of(self, client: Client) -> int:
         """The client's localization worker, chosen at its first frame: the one with fewest frame clients."""
@@ -117,10 +172,9 @@ class Registry:
         return client.worker
 
     def expire(self, *, ttl_s: float) -> list[Client]:
-        """Remove and return the clients that have not reported for ``ttl_s`` seconds."""
+        """Remove from the live set and return the clients that have not reported for ``ttl_s`` seconds."""
         cutoff = time.monotonic() - ttl_s
-        gone = [c for c in self.clients.values() if c.last_seen < cutoff]
+        gone = [c for c in self.clients.values() if c.last_seen < cutoff or c.expires_at <= time.time()]
         for client in gone:
-            del self.clients[client.id]
-            del self.by_token[client.token]
+            self._drop(client)
         return gone

@@ -63,3 +63,28 @@ class RouteReply(BaseModel):
 
     route: RouteOut
     density_version: int
+
+
+class ErrorOut(BaseModel):
+    """A refused request."""
+
+    detail: str = Field(description="what was wrong, for a person to read")
+
+
+def error_responses(*statuses: int) -> dict[int, dict]:
+    """OpenAPI ``responses`` entries of the given error statuses (the JSON body is :class:`ErrorOut`)."""
+    return {status: {"model": ErrorOut, "description": ERROR_MEANINGS[status]} for status in statuses}
+
+
+ERROR_MEANINGS = {
+    400: "bad image (empty, corrupt, not JPEG/PNG)",
+    401: "missing or unknown bearer credentials",
+    403: "valid credentials of the wrong scope (device token, enrolment key, operator key)",
+    404: "this server has no map bundle: it takes no frames",
+    409: "a device-frame pose before the device's frame is aligned",
+    413: "image above the size limit",
+    422: "a value that is missing, non-finite or out of range, or a position off the walkable floor",
+    429: "this client sends faster than its share: retry after Retry-After seconds",
+    503: "the server is overloaded: retry after Retry-After seconds",
+}
+"""What each error status of the API means (documented on every endpoint that can answer it)."""

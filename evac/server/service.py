@@ -12,6 +12,7 @@ import numpy as np
 
 from evac import floorplan
 from evac.core.errors import AlignmentError
+from evac.server.auth import Guard, server_keys
 from evac.server.config import ServerConfig
 from evac.server.errors import BadImage, InvalidInput, NoMap, NotAligned, OutOfMap, Overloaded
 from evac.server.localization import FrameJob, LocalizationPool, check_image_bytes
@@ -20,6 +21,7 @@ from evac.server.metrics import Metrics, probe_loop_lag, server_rss_bytes
 from evac.server.navigator import Navigator
 from evac.server.poses import Pose, heading_deg, pose_to_api
 from evac.server.registry import Client, PoseSource, Registry
+from evac.server.state import DeviceStore
 
 WORKER_ERRORS = {BadImage.status: BadImage, InvalidInput.status: InvalidInput}
 """The request errors a worker can report for a frame, by status."""
@@ -43,7 +45,10 @@ class EvacService:
         self.plan = floorplan.load(self.config.floorplan)
         self.navigator = Navigator(self.plan, beta=self.config.beta, gamma=self.config.gamma,
                                    max_age_s=self.config.client_ttl_s)
-        self.registry = Registry(workers=self.config.workers)
+        self.keys = server_keys(self.config.state_dir, self.config.keys_file)
+        self.registry = Registry(workers=self.config.workers, store=DeviceStore(self.config.state_dir),
+                                 token_ttl_s=self.config.token_ttl_s)
+        self.guard = Guard(self.keys, self.registry)
         self._tasks: list[asyncio.Task] = []
 
     async def start(self) -> None:
@@ -68,6 +73,7 @@ class EvacService:
                 await task
         if self.pool is not None:
             self.pool.stop()
+        self.registry.store.close()
 
     async def _tick_forever(self) -> None:
         """Every 1/tick_hz: expire silent clients, recompute density and field."""
@@ -133,8 +139,13 @@ class EvacService:
                              source=PoseSource.FRAME)
             if upload.device_pose is not None and client.alignment_due(self.config.alignment_interval_s):
                 with contextlib.suppress(AlignmentError):  # a degenerate refit keeps the previous fit
-                    await asyncio.to_thread(client.alignment.add, upload.device_pose, localized.pose)
+                    await asyncio.to_thread(self._refit_alignment, client, upload.device_pose, localized.pose)
         return self.reply(client, success=localized.success, frame_ts=upload.timestamp)
+
+    def _refit_alignment(self, client: Client, device_pose: np.ndarray, floor_pose: np.ndarray) -> None:
+        """Feed a pose pair to the client's alignment and persist its pairs."""
+        client.alignment.add(device_pose, floor_pose)
+        self.registry.save_alignment(client)
 
     def route_for(self, x: float, y: float) -> dict:
         """``GET /v1/route``: the route from any position, with no client attached."""

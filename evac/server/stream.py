@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import msgpack
 from fastapi import WebSocket, WebSocketDisconnect
 
-from evac.server.errors import BadImage, InvalidInput, Overloaded, RequestError, Unauthorized
+from evac.server.errors import BadImage, InvalidInput, Overloaded, RequestError
 from evac.server.messages import FrameUpload, parse_frame_upload, parse_pose_report
 from evac.server.registry import Client
 from evac.server.service import EvacService
@@ -95,9 +95,7 @@ class StreamSession:
         try:
             message = unpack(data)
             seq = message.get("seq")
-            self.client.last_seen = time.monotonic()
-            if self.client.id not in self.service.registry.clients:
-                raise Unauthorized("this client expired: register again with POST /v1/clients")
+            self.service.registry.touch(self.client)
             if message.get("type") == "pose":
                 reply = self.service.handle_pose(self.client, parse_pose_report(message))
                 return await self.send({"type": "reply", "seq": seq, **reply}, "ws_pose", received)
@@ -156,10 +154,10 @@ def stream_endpoint(service: EvacService) -> Callable[[WebSocket], Awaitable[Non
     """The ``/v1/stream`` handler bound to a service."""
 
     async def stream(websocket: WebSocket) -> None:
-        """Authenticate (handshake refused without a valid token), then serve the session."""
+        """Authenticate (handshake refused without a valid device token), then serve the session."""
         try:
-            client = service.registry.authenticate(bearer(websocket))
-        except Unauthorized as error:
+            client = service.guard.device(bearer(websocket))
+        except RequestError as error:
             await websocket.close(code=POLICY_VIOLATION, reason=str(error)[:120])
             return
         await websocket.accept()

@@ -1,5 +1,7 @@
 // Live dashboard: floorplan, density heatmap, clients with heading, their routes, exits with counts.
-// Polls /v1/state (clients, exits) and /v1/density (grid); no build step, plain canvas.
+// Polls /v1/state (clients, exits) and /v1/density (grid) with the operator key; no build step, plain canvas.
+// The key is asked for in a form (or taken once from the address's #key=... fragment, which never reaches the
+// server) and kept in sessionStorage for this tab only.
 "use strict";
 
 const STATE_PERIOD_MS = 500;
@@ -41,6 +43,44 @@ function freshnessColour(client) {
   return age < 2 ? "#4cd964" : age < 5 ? "#ffcc00" : "#ff3b30";
 }
 
+const KEY_STORAGE = "evac-operator-key";
+
+function takeKeyFromAddress() {
+  const match = location.hash.match(/(?:^#|&)key=([^&]+)/);
+  if (match) {
+    sessionStorage.setItem(KEY_STORAGE, decodeURIComponent(match[1]));
+    history.replaceState(null, "", location.pathname + location.search);
+  }
+}
+
+function askForKey(message) {
+  sessionStorage.removeItem(KEY_STORAGE);
+  const form = document.getElementById("login");
+  document.getElementById("login-message").textContent = message;
+  form.hidden = false;
+  return new Promise(resolve => form.addEventListener("submit", event => {
+    event.preventDefault();
+    sessionStorage.setItem(KEY_STORAGE, document.getElementById("key").value.trim());
+    form.hidden = true;
+    resolve();
+  }, { once: true }));
+}
+
+async function operatorFetch(path) {
+  // An operator endpoint: 401/403 (no or a wrong key) asks for the key again.
+  for (;;) {
+    const key = sessionStorage.getItem(KEY_STORAGE);
+    if (!key) { await askForKey("Enter the operator key (keys.json of the server)."); continue; }
+    const response = await fetch(path, { headers: { Authorization: `Bearer ${key}` } });
+    if (response.status === 401 || response.status === 403) {
+      await askForKey(`The server refused this key (HTTP ${response.status}); enter the operator key.`);
+      continue;
+    }
+    if (!response.ok) throw new Error(`${path}: HTTP ${response.status}`);
+    return response.json();
+  }
+}
+
 async function loadPlan() {
   plan = await (await fetch("/v1/floorplan")).json();
   canvas.height = Math.round(canvas.width * plan.size_m[1] / plan.size_m[0]);
@@ -50,7 +90,7 @@ async function loadPlan() {
 }
 
 async function loadDensity() {
-  const density = await (await fetch("/v1/density")).json();
+  const density = await operatorFetch("/v1/density");
   const off = document.createElement("canvas");
   off.width = density.cols;
   off.height = density.rows;
@@ -164,7 +204,7 @@ function renderTables() {
 async function pollState() {
   const status = document.getElementById("status");
   try {
-    state = await (await fetch("/v1/state")).json();
+    state = await operatorFetch("/v1/state");
     renderTables();
     draw();
     dashboard.updates += 1;
@@ -182,6 +222,7 @@ async function pollDensity() {
 }
 
 async function main() {
+  takeKeyFromAddress();
   await loadPlan();
   await Promise.all([pollDensity(), pollState()]);
   setInterval(pollState, STATE_PERIOD_MS);
