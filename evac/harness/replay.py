@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -25,10 +26,16 @@ from websockets.exceptions import ConnectionClosed, WebSocketException
 from evac.core.errors import EvacError
 from evac.core.trajectory import quaternion_xyzw
 from evac.harness.footage import Recording, load_recording
+from evac.harness.http1 import Answer, Http1Connection, HttpError, multipart
 from evac.server.auth import bearer_headers
 from evac.server.metrics import probe_loop_lag
 
 DRAIN_TIMEOUT_S = 10.0
+HTTP_TIMEOUT_S = 10.0
+"""An HTTP request unanswered this long counts as a timeout error."""
+MULTIPART_BOUNDARY = "evac-replay-7d1f0c3a9b"
+ENROL_ATTEMPTS = 10
+"""Enrolment attempts of a headset whose enrolment is refused for overload."""
 RSS_SAMPLE_S = 10.0
 CONTROL_CONNECTIONS = 8
 """HTTP connections for registration and metrics when the headsets stream over their own WebSockets."""
@@ -77,15 +84,19 @@ class HeadsetStats:
 
     sent: int = 0
     latencies_ms: list[float] = field(default_factory=list)
+    answer_latencies_ms: list[float] = field(default_factory=list)
     answers: Counter = field(default_factory=Counter)
     errors: Counter = field(default_factory=Counter)
+    refusals: Counter = field(default_factory=Counter)
     localized: int = 0
     exits: list[str] = field(default_factory=list)
 
     def record(self, answer: dict, latency_s: float) -> None:
-        """One answer (a reply, or dropped / throttle / error); latency counts for replies only."""
+        """One answer (a reply, or dropped / throttle / error); ``latencies_ms`` has the replies',
+        ``answer_latencies_ms`` every answer's."""
         kind = answer.get("type", "reply")
         self.answers[kind] += 1
+        self.answer_latencies_ms.append(latency_s * 1000.0)
         if kind == "error":
             self.errors[str(answer.get("status"))] += 1
         if kind != "reply":
@@ -129,6 +140,7 @@ class MessageBook:
 
     mode: str
     built: dict[tuple[Path, int], dict] = field(default_factory=dict)
+    requests: dict[tuple[Path, int], tuple[str, bytes, str]] = field(default_factory=dict)
 
     def message(self, recording: Recording, index: int) -> dict:
         """The fields of sample ``index`` of a recording (read-only)."""
@@ -138,6 +150,13 @@ class MessageBook:
             build = frame_message if self.mode == "frames" else pose_message
             message = self.built[key] = build(recording, index)
         return message
+
+    def request(self, recording: Recording, index: int) -> tuple[str, bytes, str]:
+        """The HTTP request (path, body, Content-Type) of sample ``index`` of a recording."""
+        key = (recording.path, index)
+        if key not in self.requests:
+            self.requests[key] = http_request(self.mode, self.message(recording, index))
+        return self.requests[key]
 
 
 @dataclass
@@ -150,12 +169,15 @@ class Headset:
     name: str
     token: str = ""
     messages: list[dict] = field(default_factory=list)
+    requests: list[tuple[str, bytes, str]] = field(default_factory=list)
     stats: HeadsetStats = field(default_factory=HeadsetStats)
 
     def prepare(self, book: MessageBook, *, count: int, rate_hz: float) -> None:
-        """Look up the fields of its ``count`` messages (one per ``1 / rate_hz`` of its walk) before streaming."""
-        self.messages = [book.message(self.recording, self.recording.index_at(self.offset_s + k / rate_hz))
-                         for k in range(count)]
+        """Look up the fields (and HTTP requests) of its ``count`` messages (one per ``1 / rate_hz`` of its walk)
+        before streaming."""
+        indices = [self.recording.index_at(self.offset_s + k / rate_hz) for k in range(count)]
+        self.messages = [book.message(self.recording, index) for index in indices]
+        self.requests = [book.request(self.recording, index) for index in indices]
 
 
 @dataclass
@@ -229,42 +251,78 @@ async def stream_ws_session(headset: Headset, config: ReplayConfig, websocket, s
 
 async def stream_http(headset: Headset, config: ReplayConfig, line: StartLine, phase_s: float,
                       http: httpx.AsyncClient) -> None:
-    """Register, then POST one message per slot (never two at once from one headset)."""
+    """Register, then POST one message per slot on the headset's own connection (never two at once).
+
+    A refusal (429/503) must carry ``Retry-After`` (else it counts as an error); the headset then skips
+    the slots until it has passed, as a well-behaved device does. A failed connection counts as an error
+    and the next slot opens a new one.
+    """
     loop = asyncio.get_running_loop()
     headset.token = await register(http, headset.name, config.enrolment_key)
     headers = {"Authorization": f"Bearer {headset.token}"}
+    connection = Http1Connection(config.server)
+    try:
+        await connection.connect()  # before the start: a device keeps its connection
+    except HttpError as err:
+        headset.stats.errors[f"connection: {err}"[:60]] += 1
     start = await line.wait() + phase_s
     k = 0
-    while k < config.messages:
-        await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
-        message = headset.messages[k]
-        sent = time.perf_counter()
-        headset.stats.sent += 1
-        try:
-            response = await post_message(http, config.mode, message, headers)
-        except httpx.HTTPError as err:
-            headset.stats.errors[f"connection: {type(err).__name__}"] += 1
-            return
-        answer = response.json() if response.status_code == 200 else {
-            "type": "throttle" if response.status_code == 503 else "error", "status": response.status_code}
-        headset.stats.record(answer, time.perf_counter() - sent)
-        k = max(k + 1, int((loop.time() - start) * config.rate_hz))  # skip slots already missed
+    try:
+        while k < config.messages:
+            await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
+            path, body, content_type = headset.requests[k]
+            sent = time.perf_counter()
+            headset.stats.sent += 1
+            try:
+                response = await connection.request("POST", path, headers={**headers, "Content-Type": content_type},
+                                                     body=body, timeout_s=HTTP_TIMEOUT_S)
+            except HttpError as err:
+                headset.stats.record({"type": "error", "status": f"connection: {err}"[:60]}, time.perf_counter() - sent)
+                k += 1
+                continue
+            wait_s = record_http_answer(headset.stats, response, time.perf_counter() - sent)
+            resume = loop.time() + wait_s if wait_s else 0.0
+            k = max(k + 1, int(np.ceil((max(loop.time(), resume) - start) * config.rate_hz - 1e-9)))
+    finally:
+        connection.close()
 
 
-async def post_message(http: httpx.AsyncClient, mode: str, message: dict, headers: dict) -> httpx.Response:
-    """POST one frame (multipart) or pose (JSON)."""
+def record_http_answer(stats: HeadsetStats, response: Answer, latency_s: float) -> float:
+    """Count one HTTP answer; the seconds to wait before the next request (a refusal's Retry-After)."""
+    if response.status == 200:
+        stats.record(json.loads(response.body), latency_s)
+        return 0.0
+    if response.status in (429, 503):
+        retry_after = response.headers.get("retry-after", "")
+        if not retry_after.isdigit():
+            stats.record({"type": "error", "status": f"{response.status} without Retry-After"}, latency_s)
+            return 0.0
+        stats.record({"type": "throttle", "status": response.status}, latency_s)
+        stats.refusals[response.status] += 1
+        return float(retry_after)
+    stats.record({"type": "error", "status": response.status}, latency_s)
+    return 0.0
+
+
+def http_request(mode: str, message: dict) -> tuple[str, bytes, str]:
+    """Path, body and Content-Type of one frame (multipart) or pose (JSON) upload."""
     if mode == "frames":
         form = {key: ",".join(map(str, v)) if isinstance(v, list) else str(v) for key, v in message.items()
                 if key != "image"}
-        return await http.post("/v1/frames", headers=headers, data=form,
-                               files={"image": ("frame.jpg", message["image"], "image/jpeg")})
-    return await http.post("/v1/poses", headers=headers, json=message)
+        body, content_type = multipart(form, {"image": ("frame.jpg", message["image"], "image/jpeg")},
+                                       boundary=MULTIPART_BOUNDARY)
+        return "/v1/frames", body, content_type
+    return "/v1/poses", json.dumps(message, separators=(",", ":")).encode(), "application/json"
 
 
 async def register(http: httpx.AsyncClient, name: str, enrolment_key: str | None) -> str:
-    """Enrol one headset with the enrolment key; its token."""
+    """Enrol one headset with the enrolment key (waiting out refusals' Retry-After); its token."""
     headers = bearer_headers(enrolment_key) if enrolment_key else {}
-    response = await http.post("/v1/clients", json={"name": name}, headers=headers)
+    for _ in range(ENROL_ATTEMPTS):
+        response = await http.post("/v1/clients", json={"name": name}, headers=headers)
+        if response.status_code not in (429, 503) or not response.headers.get("retry-after", "").isdigit():
+            break
+        await asyncio.sleep(float(response.headers["retry-after"]))
     if response.status_code != 200:
         raise ReplayError(f"registration refused: HTTP {response.status_code} {response.text[:200]}")
     return response.json()["token"]
@@ -360,11 +418,13 @@ async def sample_rss(http: httpx.AsyncClient, samples: list, line: StartLine) ->
 def summarise(config: ReplayConfig, stats: list[HeadsetStats], *, elapsed_s: float, rss_mb: dict) -> dict:
     """The replay report: latency percentiles, throughput, localized fraction, errors, route changes."""
     latencies = np.concatenate([s.latencies_ms for s in stats]) if stats else np.zeros(0)
+    every = np.concatenate([s.answer_latencies_ms for s in stats]) if stats else np.zeros(0)
+    refusals = sum((s.refusals for s in stats), Counter())
     answers = sum((s.answers for s in stats), Counter())
     errors = sum((s.errors for s in stats), Counter())
     replies = answers["reply"]
     changes = np.array([s.route_changes for s in stats]) if stats else np.zeros(1)
-    percentile = lambda q: round(float(np.percentile(latencies, q)), 2) if len(latencies) else None
+    percentile = lambda q, values=latencies: round(float(np.percentile(values, q)), 2) if len(values) else None
     sent = sum(s.sent for s in stats)
     return {
         "mode": config.mode, "transport": config.transport, "clients": config.clients, "rate_hz": config.rate_hz,
@@ -372,6 +432,9 @@ def summarise(config: ReplayConfig, stats: list[HeadsetStats], *, elapsed_s: flo
         "throughput_per_s": round(replies / elapsed_s, 2) if elapsed_s > 0 else 0.0,
         "latency_ms": {"p50": percentile(50), "p95": percentile(95), "p99": percentile(99),
                        "max": round(float(latencies.max()), 2) if len(latencies) else None},
+        "answer_latency_ms": {"p50": percentile(50, every), "p99": percentile(99, every),
+                              "max": round(float(every.max()), 2) if len(every) else None},
+        "refused": {str(status): n for status, n in sorted(refusals.items())},
         "localized_fraction": round(sum(s.localized for s in stats) / replies, 4) if replies else 0.0,
         "dropped": answers["dropped"], "throttled": answers["throttle"],
         "unanswered": sent - int(sum(answers.values())),

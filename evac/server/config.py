@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 from evac.density.kernel import GAMMA
 from evac.routing.grid import BETA
 from evac.server.registry import TOKEN_TTL_S
+from evac.server.shedding import SheddingConfig
 
 if TYPE_CHECKING:
     from evac.localize.localizer import LocalizerConfig
@@ -31,7 +32,8 @@ class ServerConfig:
         gamma: density kernel gain (the paper's value, :data:`evac.density.kernel.GAMMA`; ``evac serve --gamma``).
         localizer: the workers' localizer settings (``evac serve --conf/--config``, a preset of
             :data:`evac.localize.localizer.LOCALIZER_CONFS` with overrides); None: the ``default`` preset.
-        retry_after_s: the Retry-After (s) a client is told when the server is overloaded.
+        retry_after_s: the Retry-After (s) a client is told when the server is overloaded or it sends too fast.
+        shedding: limits of the overload shedder (:class:`evac.server.shedding.SheddingConfig`).
         alignment_interval_s: a device's frame alignment is refitted at most this often (s; a robust refit
             costs tens of milliseconds of the master's time; device drift is slow).
         state_dir: folder of the persistent state (``keys.json``, the device database); None keeps
@@ -51,6 +53,7 @@ class ServerConfig:
     gamma: float = GAMMA
     localizer: LocalizerConfig | None = None
     retry_after_s: int = 1
+    shedding: SheddingConfig = SheddingConfig()
     alignment_interval_s: float = 1.0
     state_dir: Path | None = None
     keys_file: Path | None = None

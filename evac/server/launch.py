@@ -55,8 +55,8 @@ def check_map(config: ServerConfig) -> None:
 
 
 def uvicorn_config(service: EvacService, *, host: str, port: int) -> uvicorn.Config:
-    """uvicorn settings: one process, uvloop + httptools when installed, no access log."""
-    return uvicorn.Config(create_app(service), host=host, port=port, log_level="warning", access_log=False,
+    """uvicorn settings: one process, uvloop + httptools when installed, no access log, the load shedder in front."""
+    return uvicorn.Config(service.shedder.middleware(create_app(service)), host=host, port=port, log_level="warning", access_log=False,
                           loop="auto", http="auto", ws="websockets-sansio", lifespan="on", ws_max_size=8 * 1024 * 1024)
 
 

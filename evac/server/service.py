@@ -21,6 +21,7 @@ from evac.server.metrics import Metrics, probe_loop_lag, server_rss_bytes
 from evac.server.navigator import Navigator
 from evac.server.poses import Pose, heading_deg, pose_to_api
 from evac.server.registry import Client, PoseSource, Registry
+from evac.server.shedding import LoadShedder
 from evac.server.state import DeviceStore
 
 WORKER_ERRORS = {BadImage.status: BadImage, InvalidInput.status: InvalidInput}
@@ -49,6 +50,7 @@ class EvacService:
         self.registry = Registry(workers=self.config.workers, store=DeviceStore(self.config.state_dir),
                                  token_ttl_s=self.config.token_ttl_s)
         self.guard = Guard(self.keys, self.registry)
+        self.shedder = LoadShedder(config=self.config.shedding, retry_after_s=self.config.retry_after_s)
         self._tasks: list[asyncio.Task] = []
 
     async def start(self) -> None:
@@ -63,7 +65,12 @@ class EvacService:
         await self.navigator.tick()
         gc.collect()
         gc.freeze()
-        self._tasks = [asyncio.create_task(self._tick_forever()), asyncio.create_task(probe_loop_lag(self.metrics.loop_lag.observe))]
+        self._tasks = [asyncio.create_task(self._tick_forever()),
+                       asyncio.create_task(probe_loop_lag(self._on_loop_lag, period_s=self.config.shedding.probe_s))]
+
+    def _on_loop_lag(self, lag_s: float) -> None:
+        self.metrics.loop_lag.observe(lag_s)
+        self.shedder.note_lag(lag_s)
 
     async def stop(self) -> None:
         """Stop the tick loop, the probe and the workers."""

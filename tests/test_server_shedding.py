@@ -1,0 +1,78 @@
+"""Overload shedding: refusals are prompt and carry Retry-After; one client cannot take more than its share."""
+
+from __future__ import annotations
+
+import time
+
+import httpx
+import pytest
+
+from evac.harness.crowd import pose_walks
+from evac.harness.replay import ReplayConfig, replay
+from evac.server.config import ServerConfig
+from evac.server.launch import BackgroundServer, build_service
+from evac.server.shedding import LoadShedder, SheddingConfig
+from server_oracle import TEST_KEYS, keys_path, register
+
+POSE = {"timestamp": 0, "position": [3.0, 7.0, 1.6], "orientation": [0.5, -0.5, 0.5, -0.5]}
+
+
+def scope(token: bytes | None = b"Bearer a", path: str = "/v1/poses") -> dict:
+    return {"type": "http", "path": path, "headers": [] if token is None else [(b"authorization", token)]}
+
+
+def test_the_verdict_follows_lag_inflight_and_each_clients_bucket():
+    shedder = LoadShedder(config=SheddingConfig(lag_limit_s=0.1, max_inflight=2, client_hz=10, client_burst=3))
+    shedder.note_lag(0.0)
+    assert [shedder.verdict(scope()) for _ in range(3)] == [None] * 3
+    assert shedder.verdict(scope())[0] == 429  # the burst is spent
+    assert shedder.verdict(scope(b"Bearer b")) is None  # another client has its own bucket
+    assert shedder.verdict(scope(path="/v1/clients")) is None  # enrolment shares one key: no bucket
+    time.sleep(0.15)
+    shedder.note_lag(0.0)
+    assert shedder.verdict(scope()) is None  # refilled at 10 per second
+    shedder.note_lag(0.3)
+    assert shedder.verdict(scope(b"Bearer c")) is None  # a past lag (the loop woke up late) refuses nothing
+    shedder.probe_due = time.perf_counter() - 0.2  # the probe is overdue: the loop is behind now
+    assert shedder.verdict(scope(b"Bearer c"))[0] == 503
+    shedder.note_lag(0.0)
+    shedder.inflight = 2
+    assert shedder.verdict(scope(b"Bearer c"))[0] == 503
+
+
+def test_a_client_above_its_rate_gets_429_with_retry_after(small_yaml):
+    config = ServerConfig(floorplan=small_yaml, keys_file=keys_path(), shedding=SheddingConfig(client_burst=5))
+    with BackgroundServer(build_service(config)) as url, httpx.Client(base_url=url) as http:
+        headers = register(http)
+        answers = [http.post("/v1/poses", headers=headers, json=POSE) for _ in range(12)]
+        statuses = [a.status_code for a in answers]
+        assert statuses[:5] == [200] * 5 and 429 in statuses
+        refused = next(a for a in answers if a.status_code == 429)
+        assert refused.headers["retry-after"] == "1" and "per second" in refused.json()["detail"]
+        assert http.post("/v1/poses", headers=register(http), json=POSE).status_code == 200  # others are served
+
+
+@pytest.mark.slow
+def test_an_overloaded_server_answers_everyone_promptly(small_yaml, monkeypatch):
+    """Poses that hold the loop 10 ms each (100/s at most) from 150 clients at 5 Hz: refusals with Retry-After,
+    every request answered, the served ones promptly."""
+    service = build_service(ServerConfig(floorplan=small_yaml, keys_file=keys_path()))
+    handle_pose = service.handle_pose
+
+    def slow_pose(client, report):
+        time.sleep(0.01)
+        return handle_pose(client, report)
+
+    monkeypatch.setattr(service, "handle_pose", slow_pose)
+    with BackgroundServer(service) as url:
+        report = replay(ReplayConfig(server=url, footage=pose_walks(small_yaml, count=3, seed=5), clients=150,
+                                     rate_hz=5, mode="poses", transport="http", seconds=3.0,
+                                     enrolment_key=TEST_KEYS.enrolment))
+        with httpx.Client(base_url=url) as http:
+            headers = register(http)
+            started = time.perf_counter()
+            assert http.post("/v1/poses", headers=headers, json=POSE).status_code == 200
+            next_s = time.perf_counter() - started
+    assert report["errors_total"] == 0 and report["unanswered"] == 0  # 200 or 503 with Retry-After
+    assert report["refused"].get("503", 0) > 0 and report["replies"] > 0
+    assert report["latency_ms"]["p99"] < 1000 and report["answer_latency_ms"]["p99"] < 1000 and next_s < 0.2
