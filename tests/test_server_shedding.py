@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import time
 
 import httpx
@@ -12,7 +13,7 @@ from evac.harness.replay import ReplayConfig, replay
 from evac.server.config import ServerConfig
 from evac.server.launch import BackgroundServer, build_service
 from evac.server.shedding import LoadShedder, SheddingConfig
-from server_oracle import TEST_KEYS, keys_path, register
+from server_oracle import TEST_KEYS, keys_path, oracle_server, register
 
 POSE = {"timestamp": 0, "position": [3.0, 7.0, 1.6], "orientation": [0.5, -0.5, 0.5, -0.5]}
 
@@ -76,3 +77,26 @@ def test_an_overloaded_server_answers_everyone_promptly(small_yaml, monkeypatch)
     assert report["errors_total"] == 0 and report["unanswered"] == 0  # 200 or 503 with Retry-After
     assert report["refused"].get("503", 0) > 0 and report["replies"] > 0
     assert report["latency_ms"]["p99"] < 1000 and report["answer_latency_ms"]["p99"] < 1000 and next_s < 0.2
+
+
+def test_a_frame_that_would_wait_past_its_budget_is_refused_at_once(small_yaml, query_footage):
+    """Frames of 0.4 s on one worker, a 1 s budget: of five at once two fit (0.4 s, 0.8 s), three are refused."""
+    frames = [p.read_bytes() for p in sorted((query_footage / "frames").iterdir())]
+    form = {"fx": "400", "fy": "400", "cx": "240", "cy": "180", "timestamp": "0"}
+    with oracle_server(small_yaml, query_footage, delay_s=0.4, workers=1, queue_per_worker=8,
+                       frame_budget_s=1.0) as url, httpx.Client(base_url=url, timeout=20) as http:
+        headers = register(http)
+        assert http.post("/v1/frames", headers=headers, data=form, files={"image": frames[0]}).status_code == 200
+
+        async def burst() -> list[tuple[int, float]]:
+            async with httpx.AsyncClient(base_url=url, timeout=20) as client:
+                async def one(image: bytes) -> tuple[int, float]:
+                    started = time.perf_counter()
+                    answer = await client.post("/v1/frames", headers=register(http), data=form, files={"image": image})
+                    assert answer.status_code == 200 or answer.headers["retry-after"] == "1"
+                    return answer.status_code, time.perf_counter() - started
+                return await asyncio.gather(*(one(image) for image in frames[1:6]))
+
+        answers = asyncio.run(burst())
+    assert sorted(status for status, _ in answers) == [200, 200, 503, 503, 503]
+    assert max(seconds for status, seconds in answers if status == 503) < 0.3  # refused at once, not queued

@@ -9,13 +9,14 @@ from pathlib import Path
 from typing import Literal
 
 from fastapi import Depends, FastAPI, File, Form, Query, UploadFile
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, PlainTextResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
 
-from evac.server.errors import ImageTooLarge, RequestError
+from evac.server.errors import ImageTooLarge, InvalidInput, RequestError
 from evac.server.messages import parse_frame_upload, parse_pose_report
-from evac.server.poses import finite_vector
+from evac.server.poses import MAX_COORDINATE_M, finite_vector
 from evac.server.registry import Client
 from evac.server.render import density_png, floor_png
 from evac.server.schemas import ClientCreate, ClientCreated, PoseIn, Reply, RouteReply, error_responses
@@ -89,6 +90,14 @@ def error_response(error: RequestError) -> Response:
     return json_response({"detail": str(error)}, error.status, error.headers)
 
 
+def validation_error_response(error: RequestValidationError) -> Response:
+    """422 for a request the models refuse, its ``detail`` one readable line (the raw errors may hold NaN, which
+    JSON cannot carry)."""
+    problems = "; ".join(f"{'.'.join(map(str, item.get('loc', ())))}: {item.get('msg', 'invalid')}"
+                         for item in error.errors()[:5])
+    return json_response({"detail": problems or "invalid request"}, InvalidInput.status)
+
+
 def create_app(service: EvacService) -> FastAPI:
     """The application serving one :class:`EvacService`."""
 
@@ -103,6 +112,7 @@ def create_app(service: EvacService) -> FastAPI:
                               "congestion-aware evacuation route.", lifespan=lifespan)
     app.add_middleware(LatencyMiddleware, service=service)
     app.add_exception_handler(RequestError, lambda request, error: error_response(error))
+    app.add_exception_handler(RequestValidationError, lambda request, error: validation_error_response(error))
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
     app.state.service = service
 
@@ -156,10 +166,11 @@ def create_app(service: EvacService) -> FastAPI:
 
     @app.get("/v1/route", response_model=RouteReply, tags=["routes"], dependencies=[Depends(device_or_operator)],
              responses=error_responses(401, 403, 422))
-    async def get_route(x: float = Query(..., description="world x, metres"),
-                        y: float = Query(..., description="world y, metres")) -> Response:
+    async def get_route(x: float = Query(..., description="world x, metres", ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M),
+                        y: float = Query(..., description="world y, metres", ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)
+                        ) -> Response:
         """The best route from any position, from the latest field."""
-        finite_vector([x, y], length=2, what="position")
+        finite_vector([x, y], length=2, what="position", bound=MAX_COORDINATE_M)
         return json_response(service.route_for(x, y))
 
     @app.get("/v1/density", tags=["monitoring"], **operator_only)

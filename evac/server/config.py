@@ -24,6 +24,8 @@ class ServerConfig:
         map_dir: map bundle for frame localization; None serves poses only.
         workers: localization worker processes.
         queue_per_worker: frames waiting or running per worker before the server answers 503.
+        frame_budget_s: a frame that would be answered later than this (s; the frames queued ahead of it at
+            the worker's mean frame time) is refused with 503 instead of waiting.
         tick_hz: rate (Hz) at which density map and cost-to-go field are recomputed.
         client_ttl_s: a client that has not reported for this long (s) expires.
         max_image_bytes: larger uploads (bytes) are refused with 413.
@@ -46,6 +48,7 @@ class ServerConfig:
     map_dir: Path | None = None
     workers: int = 2
     queue_per_worker: int = 4
+    frame_budget_s: float = 1.0
     tick_hz: float = 5.0
     client_ttl_s: float = 10.0
     max_image_bytes: int = 4 * 1024 * 1024

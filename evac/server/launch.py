@@ -42,7 +42,7 @@ def build_service(config: ServerConfig, *, backend: BackendFactory | None = None
 
         pool = LocalizationPool(factory=backend or map_localizer,
                                 args=backend_args or (str(config.map_dir), config.localizer), workers=config.workers, queue_per_worker=config.queue_per_worker,
-                                retry_after_s=config.retry_after_s)
+                                budget_s=config.frame_budget_s, retry_after_s=config.retry_after_s)
     return EvacService(config=config, pool=pool)
 
 

@@ -141,14 +141,23 @@ def forget_client(client_id: str) -> None:
     _backend.forget(client_id)
 
 
+FRAME_TIME_WEIGHT = 0.2
+"""Weight of the newest frame in a worker's running mean frame time (about the last five frames count)."""
+
+
 @dataclass
 class WorkerShard:
-    """One single-process executor and the number of its frames waiting or running."""
+    """One single-process executor, the number of its frames waiting or running and their running mean time."""
 
     factory: BackendFactory
     args: tuple
     executor: ProcessPoolExecutor | None = None
     depth: int = 0
+    frame_s: float = 0.0
+
+    def note_frame(self, seconds: float) -> None:
+        """A frame took ``seconds`` of the worker (exponential mean, weight ``FRAME_TIME_WEIGHT``; the first sets it)."""
+        self.frame_s = seconds if self.frame_s == 0.0 else self.frame_s + FRAME_TIME_WEIGHT * (seconds - self.frame_s)
 
     def start(self) -> None:
         """(Re)start the process; the backend loads in it."""
@@ -171,6 +180,8 @@ class LocalizationPool:
         args: its arguments (e.g. the map directory).
         workers: number of worker processes.
         queue_per_worker: frames waiting or running per worker before :class:`Overloaded`.
+        budget_s: a frame whose expected answer time (frames ahead of it and itself, at the worker's mean
+            frame time) is above this is refused with :class:`Overloaded` instead of waiting.
         retry_after_s: what an overloaded client is told to wait.
     """
 
@@ -178,6 +189,7 @@ class LocalizationPool:
     args: tuple = ()
     workers: int = 2
     queue_per_worker: int = 4
+    budget_s: float = 1.0
     retry_after_s: int = 1
     shards: list[WorkerShard] = field(default_factory=list)
 
@@ -198,16 +210,19 @@ class LocalizationPool:
         return [s.depth for s in self.shards]
 
     async def localize(self, job: FrameJob, *, worker: int) -> FrameOutcome:
-        """Run a frame on its client's worker; Overloaded when that worker's queue is full."""
+        """Run a frame on its client's worker; Overloaded when that worker's queue is full or the frame would
+        be answered later than ``budget_s``."""
         shard = self.shards[worker % len(self.shards)]
-        if shard.depth >= self.queue_per_worker:
-            raise Overloaded(f"localization worker {worker % len(self.shards)} is busy "
-                             f"({shard.depth} frames queued): retry later", retry_after_s=self.retry_after_s)
+        if shard.depth >= self.queue_per_worker or (shard.depth + 1) * shard.frame_s > self.budget_s:
+            raise Overloaded(f"localization worker {worker % len(self.shards)} is busy ({shard.depth} frames "
+                             f"queued, {shard.frame_s:.2f} s each): retry later", retry_after_s=self.retry_after_s)
         shard.depth += 1
         try:
-            return await self._call(shard, run_frame_job, job)
+            outcome = await self._call(shard, run_frame_job, job)
         finally:
             shard.depth -= 1
+        shard.note_frame(outcome.worker_seconds)
+        return outcome
 
     async def forget(self, client_id: str, *, worker: int) -> None:
         """Tell a client's worker to drop its state."""

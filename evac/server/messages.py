@@ -48,24 +48,32 @@ def required(data: Mapping[str, Any], key: str) -> Any:
     return data[key]
 
 
-def finite_number(value: Any, *, what: str) -> float:
-    """A finite float; InvalidInput otherwise."""
+MAX_PIXELS = 1.0e5
+"""Intrinsics (focal lengths, principal point) beyond this many pixels are refused (no camera has them)."""
+MAX_DISTORTION = 1.0e3
+"""Distortion coefficients beyond +- this are refused (OpenCV models stay well inside)."""
+
+
+def finite_number(value: Any, *, what: str, bound: float | None = None) -> float:
+    """A finite float (within +-``bound`` when given); InvalidInput otherwise."""
     try:
         number = float(value)
     except (TypeError, ValueError):
         raise InvalidInput(f"{what} must be a number, got {value!r}") from None
     if not math.isfinite(number):
         raise InvalidInput(f"{what} must be finite, got {value!r}")
+    if bound is not None and abs(number) > bound:
+        raise InvalidInput(f"{what} must lie within +-{bound:g}, got {value!r}")
     return number
 
 
-def number_list(value: Any, *, what: str) -> list[float]:
-    """A list of numbers given as a sequence or a comma-separated string."""
+def number_list(value: Any, *, what: str, bound: float | None = None) -> list[float]:
+    """A list of numbers (within +-``bound`` when given) given as a sequence or a comma-separated string."""
     if isinstance(value, str):
         value = [v for v in value.replace(" ", "").split(",") if v]
     if not isinstance(value, (list, tuple)):
         raise InvalidInput(f"{what} must be a list of numbers or a comma-separated string")
-    return [finite_number(v, what=what) for v in value]
+    return [finite_number(v, what=what, bound=bound) for v in value]
 
 
 def parse_pose_report(data: Mapping[str, Any]) -> PoseReport:
@@ -82,10 +90,10 @@ def parse_pose_report(data: Mapping[str, Any]) -> PoseReport:
 
 def parse_intrinsics(data: Mapping[str, Any]) -> Intrinsics:
     """``fx, fy, cx, cy`` (positive focal lengths) and optional ``dist``; InvalidInput when malformed."""
-    fx, fy, cx, cy = (finite_number(required(data, key), what=key) for key in ("fx", "fy", "cx", "cy"))
+    fx, fy, cx, cy = (finite_number(required(data, key), what=key, bound=MAX_PIXELS) for key in ("fx", "fy", "cx", "cy"))
     if fx <= 0 or fy <= 0:
         raise InvalidInput(f"focal lengths must be positive, got fx={fx}, fy={fy}")
-    dist = tuple(number_list(data["dist"], what="dist")) if data.get("dist") not in (None, "") else ()
+    dist = tuple(number_list(data["dist"], what="dist", bound=MAX_DISTORTION)) if data.get("dist") not in (None, "") else ()
     if len(dist) not in (0, 4, 5, 8):
         raise InvalidInput(f"dist must hold 4, 5 or 8 OpenCV coefficients, got {len(dist)}")
     return Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy, dist=dist)

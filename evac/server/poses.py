@@ -12,12 +12,16 @@ import numpy as np
 from evac.core.trajectory import quaternion_xyzw
 from evac.server.errors import InvalidInput
 
+MAX_COORDINATE_M = 1.0e5
+"""A world coordinate further than this (m) from the floorplan origin is refused: no floor is 100 km across, and
+the bound keeps grid arithmetic on every accepted number finite (``x=1.8e308`` once overflowed to a 500)."""
 QUATERNION_NORM_TOLERANCE = 0.05
 """A quaternion whose norm is further than this from 1 is refused rather than silently normalised."""
 
 
-def finite_vector(values: Sequence[float], *, length: int, what: str) -> list[float]:
-    """``values`` as ``length`` finite floats; InvalidInput otherwise (plain Python: this runs per report)."""
+def finite_vector(values: Sequence[float], *, length: int, what: str, bound: float | None = None) -> list[float]:
+    """``values`` as ``length`` finite floats (each within +-``bound`` when given); InvalidInput otherwise
+    (plain Python: this runs per report)."""
     try:
         numbers = [float(v) for v in values]
     except (TypeError, ValueError):
@@ -26,6 +30,8 @@ def finite_vector(values: Sequence[float], *, length: int, what: str) -> list[fl
         raise InvalidInput(f"{what} must be {length} numbers, got {len(numbers)}")
     if not all(map(math.isfinite, numbers)):
         raise InvalidInput(f"{what} must be finite, got {numbers}")
+    if bound is not None and any(abs(v) > bound for v in numbers):
+        raise InvalidInput(f"{what} must lie within +-{bound:g}, got {numbers}")
     return numbers
 
 
@@ -72,9 +78,10 @@ class Pose:
 def pose_from_api(position: Sequence[float], orientation: Sequence[float]) -> Pose:
     """Camera-to-world pose from ``[x, y, z]`` and ``[qx, qy, qz, qw]``.
 
-    Raises InvalidInput for non-finite values or a quaternion far from unit length.
+    Raises InvalidInput for non-finite values, a coordinate beyond :data:`MAX_COORDINATE_M` or a quaternion far
+    from unit length.
     """
-    xyz = finite_vector(position, length=3, what="position")
+    xyz = finite_vector(position, length=3, what="position", bound=MAX_COORDINATE_M)
     quaternion = finite_vector(orientation, length=4, what="orientation")
     norm = math.sqrt(sum(v * v for v in quaternion))
     if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:

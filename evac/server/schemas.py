@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
+
+from evac.server.poses import MAX_COORDINATE_M, QUATERNION_NORM_TOLERANCE
+
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)]
+"""A world coordinate (m), bounded by :data:`evac.server.poses.MAX_COORDINATE_M`."""
 
 
 class ClientCreate(BaseModel):
@@ -23,9 +28,12 @@ class ClientCreated(BaseModel):
 class PoseIn(BaseModel):
     """A camera-to-world pose tracked on the device (OpenCV camera axes)."""
 
+    model_config = ConfigDict(allow_inf_nan=False)
+
     timestamp: float = Field(description="device time of the pose, seconds")
-    position: list[float] = Field(description="[x, y, z] metres", min_length=3, max_length=3)
-    orientation: list[float] = Field(description="unit quaternion [qx, qy, qz, qw]", min_length=4, max_length=4)
+    position: list[Coordinate] = Field(description="[x, y, z] metres", min_length=3, max_length=3)
+    orientation: list[Annotated[float, Field(ge=-1 - QUATERNION_NORM_TOLERANCE, le=1 + QUATERNION_NORM_TOLERANCE)]] = Field(
+        description="unit quaternion [qx, qy, qz, qw] (norm within 0.05 of 1)", min_length=4, max_length=4)
     frame: Literal["floorplan", "device"] = Field("floorplan", description="floorplan frame, or the device's own "
                                                   "frame once its frames have been localized")
 
