@@ -10,12 +10,13 @@ from typing import Literal
 
 from fastapi import Depends, FastAPI, File, Form, Query, UploadFile
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, PlainTextResponse, Response
+from fastapi.responses import FileResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
 
 from evac.server.errors import ImageTooLarge, InvalidInput, RequestError
 from evac.server.messages import parse_frame_upload, parse_pose_report
+from evac.server.metrics import CONTENT_TYPE as METRICS_CONTENT_TYPE
 from evac.server.poses import MAX_COORDINATE_M, finite_vector
 from evac.server.registry import Client
 from evac.server.render import density_png, floor_png
@@ -206,15 +207,19 @@ def create_app(service: EvacService) -> FastAPI:
 
     @app.get("/healthz", tags=["monitoring"])
     async def healthz() -> Response:
-        """Liveness: the tick loop runs and the workers are up."""
-        return json_response({"ok": True, "workers": len(service.pool.shards) if service.pool else 0,
-                              "clients": len(service.registry.clients),
-                              "field_age_s": round(time.monotonic() - service.navigator.computed_at, 3)})
+        """Liveness: the server's event loop answers (restart the process when this fails)."""
+        return json_response({"ok": True, "uptime_s": round(time.monotonic() - service.started_at, 1)})
+
+    @app.get("/readyz", tags=["monitoring"], responses={503: {"description": "not ready (see the fields)"}})
+    async def readyz() -> Response:
+        """Readiness: the map is loaded, the localization workers are alive and the tick is fresh (else 503)."""
+        readiness = service.readiness()
+        return json_response(readiness, 200 if readiness["ready"] else 503)
 
     @app.get("/metrics", tags=["monitoring"])
-    async def metrics() -> PlainTextResponse:
-        """Prometheus text: frames/s, latency histograms, queue depth, localized fraction."""
-        return PlainTextResponse(service.metrics_text(), media_type="text/plain; version=0.0.4")
+    async def metrics() -> Response:
+        """Prometheus text: request latency and answers, frames, queue depth, loop lag, process_* metrics."""
+        return Response(service.metrics.render(), media_type=METRICS_CONTENT_TYPE)
 
     @app.get("/", include_in_schema=False)
     async def dashboard() -> FileResponse:

@@ -141,6 +141,15 @@ def forget_client(client_id: str) -> None:
     _backend.forget(client_id)
 
 
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (exists and is no zombie; Linux ``/proc``)."""
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
 FRAME_TIME_WEIGHT = 0.2
 """Weight of the newest frame in a worker's running mean frame time (about the last five frames count)."""
 
@@ -154,6 +163,7 @@ class WorkerShard:
     executor: ProcessPoolExecutor | None = None
     depth: int = 0
     frame_s: float = 0.0
+    pid: int = 0
 
     def note_frame(self, seconds: float) -> None:
         """A frame took ``seconds`` of the worker (exponential mean, weight ``FRAME_TIME_WEIGHT``; the first sets it)."""
@@ -198,7 +208,14 @@ class LocalizationPool:
         self.shards = [WorkerShard(self.factory, self.args) for _ in range(self.workers)]
         for shard in self.shards:
             shard.start()
-        return list(await asyncio.gather(*(self._call(s, worker_ready) for s in self.shards)))
+        pids = list(await asyncio.gather(*(self._call(s, worker_ready) for s in self.shards)))
+        for shard, pid in zip(self.shards, pids):
+            shard.pid = pid
+        return pids
+
+    def worker_states(self) -> list[dict]:
+        """Each worker's pid and whether its process is alive (a crashed one restarts at its next frame)."""
+        return [{"pid": s.pid, "alive": s.executor is not None and process_alive(s.pid)} for s in self.shards]
 
     def stop(self) -> None:
         """Stop every worker."""
@@ -237,5 +254,6 @@ class LocalizationPool:
             if shard.executor is executor:  # the first caller to notice restarts it
                 shard.stop()
                 shard.start()
+                shard.pid = await asyncio.wrap_future(shard.executor.submit(worker_ready))
             raise Overloaded("a localization worker crashed and is restarting: retry later",
                              retry_after_s=self.retry_after_s) from None

@@ -1,73 +1,122 @@
-"""Prometheus text-format metrics: request counters, latency histograms, frame rate, localized fraction."""
+"""The server's metrics with ``prometheus-client``: request latency and answers, frames, loop lag, live gauges,
+and the standard ``process_*`` and ``python_*`` metrics; one registry per server."""
 
 from __future__ import annotations
 
 import asyncio
-import bisect
 import multiprocessing
 import os
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
-import numpy as np
+from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
+from prometheus_client.gc_collector import GCCollector
+from prometheus_client.platform_collector import PlatformCollector
+from prometheus_client.process_collector import ProcessCollector
 
 LAG_PROBE_S = 0.05
 """Period of the event-loop lag probes (server and replay)."""
 LATENCY_BUCKETS_S = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.4, 0.8, 1.6, 3.2)
 RATE_WINDOW_S = 10.0
+CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
+"""Media type of the Prometheus text exposition."""
 
 
-@dataclass
-class Histogram:
-    """Cumulative-bucket histogram of one labelled series."""
+@dataclass(frozen=True, kw_only=True)
+class LiveValue:
+    """One value read when ``/metrics`` is scraped.
 
-    counts: list[int] = field(default_factory=lambda: [0] * (len(LATENCY_BUCKETS_S) + 1))
-    total: float = 0.0
+    Attributes:
+        name: metric name without the ``evac_`` prefix (a counter's without ``_total``).
+        help: its HELP line.
+        value: the value, or ``{label value: value}`` for a labelled gauge.
+        counter: a monotonic count (typed counter), else a gauge.
+        label: the label name of a labelled gauge.
+    """
 
-    def observe(self, value: float) -> None:
-        """Count one observation (plain Python: this runs per message)."""
-        self.counts[bisect.bisect_left(LATENCY_BUCKETS_S, value)] += 1
-        self.total += value
+    name: str
+    help: str
+    value: float | dict[str, float]
+    counter: bool = False
+    label: str = ""
 
-    def lines(self, name: str, labels: str) -> list[str]:
-        """Text-format lines ``_bucket``, ``_sum``, ``_count``."""
-        cumulative = np.cumsum(self.counts)
-        bounds = [f"{b:g}" for b in LATENCY_BUCKETS_S] + ["+Inf"]
-        out = [f'{name}_bucket{{{labels},le="{b}"}} {c}' for b, c in zip(bounds, cumulative)]
-        out.append(f"{name}_sum{{{labels}}} {self.total:.6f}")
-        out.append(f"{name}_count{{{labels}}} {cumulative[-1]}")
-        return out
+
+class LiveCollector:
+    """Collects the :class:`LiveValue` list a callable returns at scrape time."""
+
+    def __init__(self, read: Callable[[], list[LiveValue]]) -> None:
+        self.read = read
+
+    def collect(self) -> Iterator:
+        for item in self.read():
+            if item.counter:
+                family = CounterMetricFamily(f"evac_{item.name}", item.help)
+                family.add_metric([], float(item.value))
+            elif isinstance(item.value, dict):
+                family = GaugeMetricFamily(f"evac_{item.name}", item.help, labels=[item.label])
+                for key, value in item.value.items():
+                    family.add_metric([key], float(value))
+            else:
+                family = GaugeMetricFamily(f"evac_{item.name}", item.help, value=float(item.value))
+            yield family
 
 
 @dataclass
 class Metrics:
     """Everything ``GET /metrics`` reports, updated by the request handlers."""
 
-    latency: dict[str, Histogram] = field(default_factory=dict)
-    localization: Histogram = field(default_factory=Histogram)
-    loop_lag: Histogram = field(default_factory=Histogram)
-    replies: dict[tuple[str, int], int] = field(default_factory=dict)
+    registry: CollectorRegistry = field(default_factory=CollectorRegistry)
     frames: int = 0
     frames_localized: int = 0
-    frames_dropped: int = 0
     recent_frames: deque = field(default_factory=deque)
+
+    def __post_init__(self) -> None:
+        registry = self.registry
+        ProcessCollector(registry=registry)
+        PlatformCollector(registry=registry)
+        GCCollector(registry=registry)
+        self.latency = Histogram("evac_request_latency_seconds", "Time from a request's (or stream message's) arrival "
+                                 "to the start of its answer, by kind", ["kind"], buckets=LATENCY_BUCKETS_S,
+                                 registry=registry)
+        self.replies = Counter("evac_replies", "Answers sent, by kind and HTTP status", ["kind", "status"],
+                               registry=registry)
+        self.localization = Histogram("evac_localization_seconds", "Worker time per localized frame",
+                                      buckets=LATENCY_BUCKETS_S, registry=registry)
+        self.loop_lag = Histogram("evac_loop_lag_seconds", "How late the event loop woke up for its lag probe",
+                                  buckets=LATENCY_BUCKETS_S, registry=registry)
+        self.frame_count = Counter("evac_frames", "Frames the workers processed", registry=registry)
+        self.localized_count = Counter("evac_frames_localized", "Frames the workers localized", registry=registry)
+        self.dropped_count = Counter("evac_frames_dropped", "Stream frames superseded by a newer one before their "
+                                     "turn", registry=registry)
+        self._answers: dict[tuple[str, int], tuple] = {}
 
     def observe_request(self, kind: str, seconds: float, status: int) -> None:
         """One answered request of ``kind`` (frame, pose, route, ...) with its status and latency."""
-        self.latency.setdefault(kind, Histogram()).observe(seconds)
-        self.replies[(kind, status)] = self.replies.get((kind, status), 0) + 1
+        children = self._answers.get((kind, status))
+        if children is None:
+            children = self._answers[(kind, status)] = (self.latency.labels(kind), self.replies.labels(kind, str(status)))
+        children[0].observe(seconds)
+        children[1].inc()
 
     def observe_frame(self, *, localized: bool, worker_seconds: float) -> None:
         """One frame a worker processed."""
         self.frames += 1
         self.frames_localized += int(localized)
+        self.frame_count.inc()
+        if localized:
+            self.localized_count.inc()
         self.localization.observe(worker_seconds)
         now = time.monotonic()
         self.recent_frames.append(now)
         while self.recent_frames and self.recent_frames[0] < now - RATE_WINDOW_S:
             self.recent_frames.popleft()
+
+    def observe_dropped_frame(self) -> None:
+        """A stream frame replaced by a newer one before it was localized."""
+        self.dropped_count.inc()
 
     def frames_per_second(self) -> float:
         """Frames processed per second over the last ``RATE_WINDOW_S``."""
@@ -78,32 +127,13 @@ class Metrics:
         """Fraction of processed frames that were localized (0 before the first frame)."""
         return self.frames_localized / self.frames if self.frames else 0.0
 
-    def render(self, *, gauges: dict[str, float], queue_depths: list[int]) -> str:
-        """The Prometheus text exposition.
+    def live(self, read: Callable[[], list[LiveValue]]) -> None:
+        """Add the values ``read`` returns at every scrape (gauges of the service's state)."""
+        self.registry.register(LiveCollector(read))
 
-        Arguments:
-            gauges: extra ``evac_<name>`` gauges (clients, field age, ...).
-            queue_depths: frames waiting or running per localization worker.
-        """
-        out = ["# TYPE evac_request_latency_seconds histogram"]
-        for kind, histogram in sorted(self.latency.items()):
-            out += histogram.lines("evac_request_latency_seconds", f'kind="{kind}"')
-        out += ["# TYPE evac_localization_seconds histogram",
-                *self.localization.lines("evac_localization_seconds", 'stage="worker"'),
-                "# TYPE evac_loop_lag_seconds histogram",
-                *self.loop_lag.lines("evac_loop_lag_seconds", 'probe="sleep"')]
-        out.append("# TYPE evac_replies_total counter")
-        out += [f'evac_replies_total{{kind="{k}",status="{s}"}} {n}' for (k, s), n in sorted(self.replies.items())]
-        out += ["# TYPE evac_frames_total counter", f"evac_frames_total {self.frames}",
-                "# TYPE evac_frames_localized_total counter", f"evac_frames_localized_total {self.frames_localized}",
-                "# TYPE evac_frames_dropped_total counter", f"evac_frames_dropped_total {self.frames_dropped}",
-                "# TYPE evac_frames_per_second gauge", f"evac_frames_per_second {self.frames_per_second():.3f}",
-                "# TYPE evac_localized_fraction gauge", f"evac_localized_fraction {self.localized_fraction():.4f}",
-                "# TYPE evac_queue_depth gauge"]
-        out += [f'evac_queue_depth{{worker="{i}"}} {d}' for i, d in enumerate(queue_depths)]
-        for name, value in sorted(gauges.items()):
-            out += [f"# TYPE evac_{name} gauge", f"evac_{name} {value:g}"]
-        return "\n".join(out) + "\n"
+    def render(self) -> bytes:
+        """The Prometheus text exposition (HELP and TYPE lines included)."""
+        return generate_latest(self.registry)
 
 
 async def probe_loop_lag(record: Callable[[float], None], *, period_s: float = LAG_PROBE_S) -> None:

@@ -17,13 +17,15 @@ from evac.server.config import ServerConfig
 from evac.server.errors import BadImage, InvalidInput, NoMap, NotAligned, OutOfMap, Overloaded
 from evac.server.localization import FrameJob, LocalizationPool, check_image_bytes
 from evac.server.messages import FrameUpload, PoseFrame, PoseReport
-from evac.server.metrics import Metrics, probe_loop_lag, server_rss_bytes
+from evac.server.metrics import RATE_WINDOW_S, LiveValue, Metrics, probe_loop_lag, server_rss_bytes
 from evac.server.navigator import Navigator
 from evac.server.poses import Pose, heading_deg, pose_to_api
 from evac.server.registry import Client, PoseSource, Registry
 from evac.server.shedding import LoadShedder
 from evac.server.state import DeviceStore
 
+TICK_FRESH_PERIODS = 5
+"""The tick counts as fresh while its field is younger than this many tick periods (at least 1 s)."""
 WORKER_ERRORS = {BadImage.status: BadImage, InvalidInput.status: InvalidInput}
 """The request errors a worker can report for a frame, by status."""
 
@@ -52,6 +54,7 @@ class EvacService:
         self.guard = Guard(self.keys, self.registry)
         self.shedder = LoadShedder(config=self.config.shedding, retry_after_s=self.config.retry_after_s)
         self._tasks: list[asyncio.Task] = []
+        self.metrics.live(self.live_values)
 
     async def start(self) -> None:
         """Start the workers (waiting for their maps to load), the tick loop and the loop-lag probe.
@@ -186,14 +189,37 @@ class EvacService:
                 "localized_fraction": self.metrics.localized_fraction(),
                 "uptime_s": round(now - self.started_at, 1)}
 
-    def metrics_text(self) -> str:
-        """``GET /metrics``: Prometheus text."""
+    def live_values(self) -> list[LiveValue]:
+        """The service's state as metrics, read at every scrape."""
         depths = self.pool.queue_depths() if self.pool is not None else []
-        return self.metrics.render(queue_depths=depths, gauges={
-            "clients": len(self.registry.clients),
-            "density_version": self.navigator.density_version,
-            "field_compute_seconds": self.navigator.field_seconds,
-            "ticks_total": self.navigator.ticks,
-            "rss_bytes": server_rss_bytes(),
-            "master_cpu_seconds": time.process_time(),
-        })
+        return [
+            LiveValue(name="clients", help="Devices live (reported within the client TTL)", value=len(self.registry.clients)),
+            LiveValue(name="density_version", help="Version of the density map the routes use",
+                      value=self.navigator.density_version),
+            LiveValue(name="field_compute_seconds", help="Time the last density + cost-to-go recomputation took",
+                      value=self.navigator.field_seconds),
+            LiveValue(name="field_age_seconds", help="Age of the cost-to-go field the routes come from",
+                      value=time.monotonic() - self.navigator.computed_at),
+            LiveValue(name="ticks", help="Density and field recomputations", value=self.navigator.ticks, counter=True),
+            LiveValue(name="queue_depth", help="Frames waiting or running per localization worker",
+                      value={str(i): d for i, d in enumerate(depths)}, label="worker"),
+            LiveValue(name="frames_per_second", help=f"Frames processed per second over the last {RATE_WINDOW_S:g} s",
+                      value=self.metrics.frames_per_second()),
+            LiveValue(name="localized_fraction", help="Fraction of processed frames that were localized",
+                      value=self.metrics.localized_fraction()),
+            LiveValue(name="refused", help="Requests the load shedder refused, by status", label="status",
+                      value={str(k): v for k, v in self.shedder.refused.items()}),
+            LiveValue(name="rss_bytes", help="Resident memory of the master and its worker processes",
+                      value=server_rss_bytes()),
+            LiveValue(name="master_cpu_seconds", help="CPU time of the master process", value=time.process_time()),
+        ]
+
+    def readiness(self) -> dict:
+        """``GET /readyz``: whether the map is loaded, the workers are alive and the tick is fresh."""
+        tick_age = time.monotonic() - self.navigator.computed_at
+        tick_fresh = self.navigator.ticks > 0 and tick_age <= max(TICK_FRESH_PERIODS / self.config.tick_hz, 1.0)
+        workers = self.pool.worker_states() if self.pool is not None else []
+        map_loaded = self.pool is not None and bool(workers) and all(w["alive"] for w in workers)
+        return {"ready": tick_fresh and (self.pool is None or map_loaded), "map_loaded": map_loaded,
+                "map": None if self.config.map_dir is None else str(self.config.map_dir), "workers": workers,
+                "tick_age_s": round(tick_age, 3), "tick_fresh": tick_fresh}

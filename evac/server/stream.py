@@ -105,7 +105,7 @@ class StreamSession:
         except RequestError as error:
             return await self.send_error(error, seq, "ws_message", received)
         if self.pending is not None:
-            self.service.metrics.frames_dropped += 1
+            self.service.metrics.observe_dropped_frame()
             await self.send({"type": "dropped", "seq": self.pending.seq, "frame_ts": self.pending.upload.timestamp,
                              "detail": "superseded by a newer frame"}, "ws_frame", self.pending.received, status=409)
         self.pending = PendingFrame(seq, upload, received)
