@@ -10,6 +10,7 @@ from typing import Literal
 
 from fastapi import Depends, FastAPI, File, Form, Query, UploadFile
 from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import FileResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
@@ -112,6 +113,9 @@ def create_app(service: EvacService) -> FastAPI:
                   description="Localizes AR devices on the floorplan and answers each with its "
                               "congestion-aware evacuation route.", lifespan=lifespan)
     app.add_middleware(LatencyMiddleware, service=service)
+    if service.config.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=list(service.config.cors_origins), allow_methods=["GET", "POST"],
+                           allow_headers=["Authorization", "Content-Type"], expose_headers=["Retry-After"], max_age=600)
     app.add_exception_handler(RequestError, lambda request, error: error_response(error))
     app.add_exception_handler(RequestValidationError, lambda request, error: validation_error_response(error))
     app.mount("/static", StaticFiles(directory=STATIC), name="static")

@@ -38,6 +38,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        "device database (default: $XDG_STATE_HOME/evac, else ~/.local/state/evac)")
     serve.add_argument("--keys", type=Path, default=None, metavar="FILE",
                        help="keys.json with the 'enrolment' and 'operator' keys to use instead of DIR/keys.json")
+    serve.add_argument("--certfile", type=Path, default=None, metavar="FILE",
+                       help="PEM certificate (chain): serve HTTPS and WSS (phones' browsers open the camera on "
+                       "HTTPS pages only); needs --keyfile (default: plain HTTP)")
+    serve.add_argument("--keyfile", type=Path, default=None, metavar="FILE", help="PEM private key of --certfile")
+    serve.add_argument("--cors-origin", action="append", default=[], metavar="ORIGIN", dest="cors_origins",
+                       help="a browser origin (e.g. https://app.example.org) whose pages may call the API; "
+                       "repeatable (default: same origin only)")
     serve.add_argument("--token-ttl", type=positive_float, default=TOKEN_TTL_S, metavar="S",
                        help="lifetime of a device token from its enrolment, seconds")
     serve.set_defaults(func=run_serve)
@@ -51,6 +58,7 @@ def run_serve(args: argparse.Namespace) -> int:
     config = ServerConfig(floorplan=args.floorplan, map_dir=args.map, workers=args.workers,
                           tick_hz=args.tick_hz, client_ttl_s=args.client_ttl, beta=args.beta, gamma=args.gamma,
                           localizer=resolve_conf(args, LOCALIZER_CONFS), state_dir=args.state or default_state_dir(),
-                          keys_file=args.keys, token_ttl_s=args.token_ttl)
+                          keys_file=args.keys, token_ttl_s=args.token_ttl, certfile=args.certfile,
+                          keyfile=args.keyfile, cors_origins=tuple(args.cors_origins))
     serve(build_service(config), host=args.host, port=args.port)
     return 0

@@ -42,6 +42,11 @@ class ServerConfig:
             everything in memory with fresh keys (a server in a test). ``evac serve --state``.
         keys_file: ``keys.json`` to use instead of the state folder's (``evac serve --keys``).
         token_ttl_s: lifetime (s) of a device token from enrolment (:data:`evac.server.registry.TOKEN_TTL_S`).
+        certfile: PEM certificate (chain): serve HTTPS and WSS (phones' browsers give the camera to HTTPS pages
+            only); None serves plain HTTP. ``evac serve --certfile``.
+        keyfile: PEM private key of ``certfile`` (``evac serve --keyfile``).
+        cors_origins: browser origins allowed to call the API from their pages (``evac serve --cors-origin``,
+            repeatable); empty: same origin only.
     """
 
     floorplan: Path
@@ -61,3 +66,6 @@ class ServerConfig:
     state_dir: Path | None = None
     keys_file: Path | None = None
     token_ttl_s: float = TOKEN_TTL_S
+    certfile: Path | None = None
+    keyfile: Path | None = None
+    cors_origins: tuple[str, ...] = ()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import signal
 import socket
+import ssl
 import subprocess
 import sys
 import tempfile
@@ -19,11 +20,16 @@ import uvicorn
 
 from evac.server.app import create_app
 from evac.server.auth import KEYS_FILE, Keys, read_keys
+from evac.core.errors import EvacError
 from evac.server.config import ServerConfig
 from evac.server.localization import BackendFactory, LocalizationPool
 from evac.server.service import EvacService
 
 STARTUP_TIMEOUT_S = 120.0
+
+
+class TlsError(EvacError):
+    """A certificate or key that cannot serve HTTPS."""
 
 
 def build_service(config: ServerConfig, *, backend: BackendFactory | None = None, backend_args: tuple = ()) -> EvacService:
@@ -34,6 +40,7 @@ def build_service(config: ServerConfig, *, backend: BackendFactory | None = None
         backend: picklable factory of the workers' frame backend; default: the map bundle's localizer.
         backend_args: its arguments; default ``(config.map_dir, config.localizer)``.
     """
+    check_tls(config)
     pool = None
     if backend is None and config.map_dir is not None:
         check_map(config)
@@ -46,6 +53,18 @@ def build_service(config: ServerConfig, *, backend: BackendFactory | None = None
     return EvacService(config=config, pool=pool)
 
 
+def check_tls(config: ServerConfig) -> None:
+    """Refuse a certificate without its key (or the reverse), or a pair that does not load, with one clear line."""
+    if (config.certfile is None) != (config.keyfile is None):
+        raise TlsError("--certfile and --keyfile go together (the certificate and its private key, PEM)")
+    if config.certfile is not None:
+        try:
+            ssl.create_default_context(ssl.Purpose.CLIENT_AUTH).load_cert_chain(config.certfile, config.keyfile)
+        except (OSError, ssl.SSLError) as err:
+            raise TlsError(f"cannot load the certificate {config.certfile} with the key {config.keyfile}: "
+                           f"{getattr(err, 'strerror', None) or err}") from None
+
+
 def check_map(config: ServerConfig) -> None:
     """Refuse, with the bundle's own message, a map that is missing, corrupt or built for another floor."""
     from evac import floorplan
@@ -55,9 +74,17 @@ def check_map(config: ServerConfig) -> None:
 
 
 def uvicorn_config(service: EvacService, *, host: str, port: int) -> uvicorn.Config:
-    """uvicorn settings: one process, uvloop + httptools when installed, no access log, the load shedder in front."""
-    return uvicorn.Config(service.shedder.middleware(create_app(service)), host=host, port=port, log_level="warning", access_log=False,
-                          loop="auto", http="auto", ws="websockets-sansio", lifespan="on", ws_max_size=8 * 1024 * 1024)
+    """uvicorn settings: one process, uvloop + httptools when installed, no access log, the load shedder in front,
+    TLS when the config has a certificate."""
+    config = service.config
+    return uvicorn.Config(service.shedder.middleware(create_app(service)), host=host, port=port, log_level="warning",
+                          access_log=False, loop="auto", http="auto", ws="websockets-sansio", lifespan="on",
+                          ws_max_size=8 * 1024 * 1024, ssl_certfile=config.certfile, ssl_keyfile=config.keyfile)
+
+
+def base_url(config: ServerConfig, host: str, port: int) -> str:
+    """``http(s)://host:port`` of a server with this config."""
+    return f"{'https' if config.certfile is not None else 'http'}://{host}:{port}"
 
 
 def serve(service: EvacService, *, host: str = "127.0.0.1", port: int = 8000) -> None:
@@ -85,7 +112,7 @@ class BackgroundServer:
     @property
     def url(self) -> str:
         """Base URL, e.g. ``http://127.0.0.1:8123``."""
-        return f"http://{self.host}:{self.port}"
+        return base_url(self.service.config, self.host, self.port)
 
     @property
     def keys(self) -> Keys:
@@ -125,7 +152,7 @@ class ServerProcess:
     @property
     def url(self) -> str:
         """Base URL, e.g. ``http://127.0.0.1:8123``."""
-        return f"http://{self.host}:{self.port}"
+        return base_url(self.config, self.host, self.port)
 
     @property
     def state_dir(self) -> Path:
@@ -152,6 +179,10 @@ class ServerProcess:
                    "--token-ttl", repr(config.token_ttl_s)]
         if config.keys_file is not None:
             command += ["--keys", str(config.keys_file)]
+        if config.certfile is not None:
+            command += ["--certfile", str(config.certfile), "--keyfile", str(config.keyfile)]
+        for origin in config.cors_origins:
+            command += ["--cors-origin", origin]
         if config.map_dir is not None:
             command += ["--map", str(config.map_dir)]
         if config.localizer is not None:
@@ -168,7 +199,8 @@ class ServerProcess:
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
         while time.monotonic() < deadline and self._process.poll() is None:
             try:
-                if httpx.get(self.url + "/healthz", timeout=2).status_code == 200:
+                # our own child on loopback: its (maybe self-signed) certificate is not what this probe checks
+                if httpx.get(self.url + "/healthz", timeout=2, verify=False).status_code == 200:
                     return self.url
             except httpx.HTTPError:
                 time.sleep(0.3)
