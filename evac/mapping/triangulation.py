@@ -8,6 +8,7 @@ of at least ``min_angle_deg`` between its two most different rays.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -17,7 +18,11 @@ import pycolmap
 
 from evac.core.camera import Camera
 from evac.core.geometry import project
+from evac.core.logs import native_stderr_to_logging
 from evac.mapping.tracks import Tracks
+
+PYCOLMAP_LOG = logging.getLogger("evac.mapping.pycolmap")
+"""Where pycolmap's glog lines go (:func:`quiet_pycolmap`)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -141,10 +146,12 @@ def bundle_adjust(cloud: PointCloud, feature_xy: np.ndarray, feature_keyframe: n
 
 @contextmanager
 def quiet_pycolmap() -> Iterator[None]:
-    """pycolmap logs errors only inside the block (no per-image or timer lines on stderr)."""
-    level, pycolmap.logging.minloglevel = pycolmap.logging.minloglevel, 2
+    """Inside the block pycolmap logs warnings and errors only (no per-image or timer lines), and through
+    :mod:`logging` (logger ``evac.mapping.pycolmap``), not straight onto stderr."""
+    level, pycolmap.logging.minloglevel = pycolmap.logging.minloglevel, 1
     try:
-        yield
+        with native_stderr_to_logging(PYCOLMAP_LOG):
+            yield
     finally:
         pycolmap.logging.minloglevel = level
 
