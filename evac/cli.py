@@ -26,7 +26,7 @@ EXIT_CODES = ("exit codes: 0 ok; 1 failure (the job ran but did not succeed, e.g
 COMMANDS: dict[str, tuple[str, ...]] = {
     "demo": ("evac.harness.commands",),
     "route": ("evac.routing.commands",),
-    "bench": ("evac.routing.commands", "evac.synth.commands"),
+    "bench": ("evac.routing.commands", "evac.synth.commands", "evac.harness.commands"),
     "map": ("evac.mapping.commands",),
     "localize": ("evac.localize.commands",),
     "simulate": ("evac.sim.commands",),

@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from evac.core.arguments import add_json_switch, add_quiet_argument, add_report_argument, print_result, write_json
+from evac.core.arguments import (add_json_switch, add_quiet_argument, add_report_argument, positive_float, print_result,
+                                 subcommand_group, write_json)
 from evac.floorplan.bundled import names as bundled_names
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``demo`` and ``replay``."""
+    """Add ``demo``, ``replay`` and ``bench soak``."""
     parser = subparsers.add_parser(
         "demo", help="the main job on bundled data: routing picture, then the live server with streaming clients",
         description="The routing picture on a bundled floor (congestion-aware against distance-only routes), then "
@@ -52,6 +53,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_quiet_argument(replay, help="accepted like on every long command (replay draws no progress bars)")
     replay.set_defaults(func=run_replay)
 
+    soak = subcommand_group(subparsers, "bench", help="benchmarks").add_parser(
+        "soak", help="a long run of pose and frame clients against one server: memory growth and latency",
+        description="Starts `evac serve` on a bundled floor's sample map, streams poses from a crowd and frames from "
+        "a few headsets for --seconds, samples the server's resident memory every 10 s and reports its growth "
+        "after the warm-up and both replays' latency percentiles. A benchmark: it takes as long as asked.")
+    soak.add_argument("--seconds", type=positive_float, default=1800.0, help="streaming time (s)")
+    soak.add_argument("--pose-clients", type=int, default=200, help="devices streaming poses")
+    soak.add_argument("--frame-clients", type=int, default=2, help="headsets streaming camera frames")
+    soak.add_argument("--pose-rate", type=positive_float, default=5.0, help="poses per second per device")
+    soak.add_argument("--frame-rate", type=positive_float, default=2.0, help="frames per second per headset")
+    soak.add_argument("--transport", choices=["ws", "http"], default="ws", help="WebSocket or HTTP for all clients")
+    soak.add_argument("--warmup", type=positive_float, default=60.0,
+                      help="memory growth is measured from this many seconds into the run")
+    add_report_argument(soak, help="also write the report as JSON to this file")
+    add_json_switch(soak, help="print the report as JSON on stdout")
+    add_quiet_argument(soak)
+    soak.set_defaults(func=run_soak)
+
 
 def run_demo(args: argparse.Namespace) -> int:
     """Run the demo (imported here: the registry stays light)."""
@@ -73,3 +92,18 @@ def run_replay(args: argparse.Namespace) -> int:
         write_json(args.report, report)
     print_result(report, as_json=args.json)
     return 0 if report["errors_total"] == 0 else 1
+
+
+def run_soak(args: argparse.Namespace) -> int:
+    """Soak and print the report (without the memory samples unless --json)."""
+    from evac.harness.soak import SoakConfig, run_soak as soak
+
+    report = soak(SoakConfig(seconds=args.seconds, pose_clients=args.pose_clients, frame_clients=args.frame_clients,
+                             pose_rate_hz=args.pose_rate, frame_rate_hz=args.frame_rate, transport=args.transport,
+                             warmup_s=args.warmup, progress=not args.quiet))
+    if args.report is not None:
+        write_json(args.report, report)
+    summary = {**report, "server_rss": {k: v for k, v in report["server_rss"].items() if k != "samples_mb"},
+               **{kind: {k: v for k, v in report[kind].items() if k != "server_rss_mb"} for kind in ("poses", "frames")}}
+    print_result(report if args.json else summary, as_json=args.json)
+    return 0
