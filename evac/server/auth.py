@@ -145,21 +145,22 @@ class Guard:
 
     def enrolment(self, authorization: str | None) -> None:
         """Pass the enrolment key; 403 for the operator key or a device token, 401 for anything else."""
-        secret = bearer_secret(authorization)
-        if self.keys.is_enrolment(secret):
-            return
-        if self.keys.is_operator(secret) or self.registry.device_of(secret) is not None:
-            raise Forbidden("only the enrolment key may enrol devices")
-        raise Unauthorized("unknown enrolment key: POST /v1/clients needs 'Authorization: Bearer <enrolment key>'")
+        self._key_only(authorization, self.keys.enrolment, forbidden="only the enrolment key may enrol devices",
+                       unknown="unknown enrolment key: POST /v1/clients needs 'Authorization: Bearer <enrolment key>'")
 
     def operator(self, authorization: str | None) -> None:
         """Pass the operator key; 403 for a device token or the enrolment key, 401 for anything else."""
+        self._key_only(authorization, self.keys.operator,
+                       forbidden="operator data needs the operator key, not a device token or the enrolment key",
+                       unknown="unknown operator key: send 'Authorization: Bearer <operator key>'")
+
+    def _key_only(self, authorization: str | None, key: str, *, forbidden: str, unknown: str) -> None:
         secret = bearer_secret(authorization)
-        if self.keys.is_operator(secret):
+        if hmac.compare_digest(secret.encode(), key.encode()):
             return
-        if self.keys.is_enrolment(secret) or self.registry.device_of(secret) is not None:
-            raise Forbidden("operator data needs the operator key, not a device token or the enrolment key")
-        raise Unauthorized("unknown operator key: send 'Authorization: Bearer <operator key>'")
+        if self.keys.is_enrolment(secret) or self.keys.is_operator(secret) or self.registry.device_of(secret) is not None:
+            raise Forbidden(forbidden)
+        raise Unauthorized(unknown)
 
     def device(self, authorization: str | None) -> Client:
         """The device of a device token; 403 for the server's keys (they are no device), 401 otherwise."""
