@@ -36,6 +36,7 @@ def test_the_verdict_follows_lag_inflight_and_each_clients_bucket():
     assert shedder.verdict(scope(b"Bearer c")) is None  # a past lag (the loop woke up late) refuses nothing
     shedder.probe_due = time.perf_counter() - 0.2  # the probe is overdue: the loop is behind now
     assert shedder.verdict(scope(b"Bearer c"))[0] == 503
+    assert shedder.verdict(scope(b"Bearer d", path="/v1/state")) is None  # the operator still sees the building
     shedder.note_lag(0.0)
     shedder.inflight = 2
     assert shedder.verdict(scope(b"Bearer c"))[0] == 503

@@ -1,45 +1,37 @@
 """``evac replay``: N simulated headsets stream recorded walks to a server at once.
 
-Each headset registers, then sends one message every 1/rate seconds (frames or poses of its walk,
-played in real time from its own starting point), and times every answer. Over the WebSocket the
-sending never waits for answers (the server's latest-frame-wins policy answers stale frames as
-``dropped``); over HTTP each headset sends its next request when the previous one is answered or
-its next slot comes, whichever is later.
+Each headset is an :class:`evac.client.AsyncClient`: it registers, then sends one message every 1/rate
+seconds (frames or poses of its walk, played in real time from its own starting point), and times every
+answer. Over the WebSocket the sending never waits for answers (unless ``max_frames_in_flight`` is set,
+the server's latest-frame-wins policy answers stale frames as ``dropped``), and no frame goes while a
+``throttle`` holds; over HTTP each headset sends its next request when the previous one is answered (and
+any ``Retry-After`` has passed) or its next slot comes, whichever is later.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import json
 import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import httpx
-import msgpack
 import numpy as np
-from websockets.asyncio.client import connect
-from websockets.exceptions import ConnectionClosed, WebSocketException
 
+from evac.client import AsyncClient, ClientConfig, ClientError, Dropped, Refused, Reply, StreamCounts, Throttled
+from evac.client import Answer, frame_message, pose_message
 from evac.core.errors import EvacError
-from evac.core.trajectory import quaternion_xyzw
 from evac.harness.footage import Recording, load_recording
-from evac.harness.http1 import Answer, Http1Connection, HttpError, multipart
-from evac.server.auth import bearer_headers
 from evac.server.metrics import probe_loop_lag
 
 DRAIN_TIMEOUT_S = 10.0
-HTTP_TIMEOUT_S = 10.0
-"""An HTTP request unanswered this long counts as a timeout error."""
-MULTIPART_BOUNDARY = "evac-replay-7d1f0c3a9b"
-ENROL_ATTEMPTS = 10
-"""Enrolment attempts of a headset whose enrolment is refused for overload."""
 RSS_SAMPLE_S = 10.0
 CONTROL_CONNECTIONS = 8
 """HTTP connections for registration and metrics when the headsets stream over their own WebSockets."""
 GOLDEN = 0.6180339887498949
+CONNECT_ATTEMPTS = 3
+"""Connection attempts of a headset before it gives up (a load generator fails fast)."""
 
 
 class ReplayError(EvacError):
@@ -59,7 +51,9 @@ class ReplayConfig:
         transport: ``ws`` (``/v1/stream``) or ``http`` (one POST per message).
         seconds: how long to stream.
         name: headsets register as ``"<name> <i>"``.
-        enrolment_key: the server's enrolment key (``keys.json``), sent when the headsets enrol.
+        enrolment_key: the key headsets register with (None: the server asks for none).
+        max_frames_in_flight: unanswered frames beyond which a streaming headset skips a frame (None: every
+            frame is sent on schedule and the server's latest-frame-wins policy answers stale ones ``dropped``).
     """
 
     server: str
@@ -71,6 +65,7 @@ class ReplayConfig:
     seconds: float = 10.0
     name: str = "replay"
     enrolment_key: str | None = None
+    max_frames_in_flight: int | None = None
 
     @property
     def messages(self) -> int:
@@ -84,28 +79,25 @@ class HeadsetStats:
 
     sent: int = 0
     latencies_ms: list[float] = field(default_factory=list)
-    answer_latencies_ms: list[float] = field(default_factory=list)
     answers: Counter = field(default_factory=Counter)
     errors: Counter = field(default_factory=Counter)
-    refusals: Counter = field(default_factory=Counter)
     localized: int = 0
     exits: list[str] = field(default_factory=list)
+    counts: StreamCounts = field(default_factory=StreamCounts)
 
-    def record(self, answer: dict, latency_s: float) -> None:
-        """One answer (a reply, or dropped / throttle / error); ``latencies_ms`` has the replies',
-        ``answer_latencies_ms`` every answer's."""
-        kind = answer.get("type", "reply")
+    def record(self, answer: Answer) -> None:
+        """One answer (a reply, or dropped / throttle / error); latency counts for replies only."""
+        kind = {Reply: "reply", Dropped: "dropped", Throttled: "throttle", Refused: "error"}[type(answer)]
         self.answers[kind] += 1
-        self.answer_latencies_ms.append(latency_s * 1000.0)
-        if kind == "error":
-            self.errors[str(answer.get("status"))] += 1
-        if kind != "reply":
+        if isinstance(answer, Refused):
+            self.errors[str(answer.status)] += 1
+        if not isinstance(answer, Reply):
             return
-        self.latencies_ms.append(latency_s * 1000.0)
-        self.localized += bool(answer.get("success"))
-        route = answer.get("route")
-        if route and (not self.exits or self.exits[-1] != route["exit"]):
-            self.exits.append(route["exit"])
+        if answer.latency_s is not None:
+            self.latencies_ms.append(answer.latency_s * 1000.0)
+        self.localized += answer.success
+        if answer.route is not None and (not self.exits or self.exits[-1] != answer.route.exit):
+            self.exits.append(answer.route.exit)
 
     @property
     def route_changes(self) -> int:
@@ -113,24 +105,16 @@ class HeadsetStats:
         return max(len(self.exits) - 1, 0)
 
 
-def frame_message(recording: Recording, index: int) -> dict:
-    """Fields of a frame upload (the image as recorded, intrinsics, timestamp, the device's own pose)."""
+def recorded_frame(recording: Recording, index: int) -> dict:
+    """The frame message of a recorded sample (the image as recorded, intrinsics, the device's own pose)."""
     stamp, _, device = recording.poses_at(index)
-    camera = recording.camera
-    message = {"image": recording.image_bytes(index), "fx": camera.fx, "fy": camera.fy, "cx": camera.cx,
-               "cy": camera.cy, "timestamp": stamp}
-    if camera.has_distortion:
-        message["dist"] = [float(v) for v in camera.dist]
-    if device is not None:
-        message["device_pose"] = [float(v) for v in (*device[:3, 3], *quaternion_xyzw(device))]
-    return message
+    return frame_message(recording.image_bytes(index), recording.camera, timestamp=stamp, device_pose=device)
 
 
-def pose_message(recording: Recording, index: int) -> dict:
-    """Fields of a pose report in the floorplan frame."""
+def recorded_pose(recording: Recording, index: int) -> dict:
+    """The pose message of a recorded sample, in the floorplan frame."""
     stamp, pose, _ = recording.poses_at(index)
-    return {"timestamp": stamp, "position": [float(v) for v in pose[:3, 3]],
-            "orientation": [float(v) for v in quaternion_xyzw(pose)], "frame": "floorplan"}
+    return pose_message(pose, timestamp=stamp)
 
 
 @dataclass
@@ -140,44 +124,31 @@ class MessageBook:
 
     mode: str
     built: dict[tuple[Path, int], dict] = field(default_factory=dict)
-    requests: dict[tuple[Path, int], tuple[str, bytes, str]] = field(default_factory=dict)
 
     def message(self, recording: Recording, index: int) -> dict:
-        """The fields of sample ``index`` of a recording (read-only)."""
+        """The message of sample ``index`` of a recording (read-only)."""
         key = (recording.path, index)
         message = self.built.get(key)
         if message is None:
-            build = frame_message if self.mode == "frames" else pose_message
+            build = recorded_frame if self.mode == "frames" else recorded_pose
             message = self.built[key] = build(recording, index)
         return message
-
-    def request(self, recording: Recording, index: int) -> tuple[str, bytes, str]:
-        """The HTTP request (path, body, Content-Type) of sample ``index`` of a recording."""
-        key = (recording.path, index)
-        if key not in self.requests:
-            self.requests[key] = http_request(self.mode, self.message(recording, index))
-        return self.requests[key]
 
 
 @dataclass
 class Headset:
-    """One simulated device: its walk, where in the walk it starts, its name and token (once registered),
-    its messages and its statistics."""
+    """One simulated device: its walk, where in the walk it starts, its client, its messages and statistics."""
 
     recording: Recording
     offset_s: float
-    name: str
-    token: str = ""
+    client: AsyncClient
     messages: list[dict] = field(default_factory=list)
-    requests: list[tuple[str, bytes, str]] = field(default_factory=list)
     stats: HeadsetStats = field(default_factory=HeadsetStats)
 
     def prepare(self, book: MessageBook, *, count: int, rate_hz: float) -> None:
-        """Look up the fields (and HTTP requests) of its ``count`` messages (one per ``1 / rate_hz`` of its walk)
-        before streaming."""
-        indices = [self.recording.index_at(self.offset_s + k / rate_hz) for k in range(count)]
-        self.messages = [book.message(self.recording, index) for index in indices]
-        self.requests = [book.request(self.recording, index) for index in indices]
+        """Look up the fields of its ``count`` messages (one per ``1 / rate_hz`` of its walk) before streaming."""
+        self.messages = [book.message(self.recording, self.recording.index_at(self.offset_s + k / rate_hz))
+                         for k in range(count)]
 
 
 @dataclass
@@ -199,133 +170,43 @@ class StartLine:
         return self.start
 
 
-async def stream_ws(headset: Headset, config: ReplayConfig, line: StartLine, phase_s: float,
-                    http: httpx.AsyncClient) -> None:
-    """Register, connect at once and stream one headset over the WebSocket; a refused or lost connection
-    ends it and counts as an error."""
-    url = config.server.replace("http", "ws", 1).rstrip("/") + "/v1/stream"
-    headset.token = await register(http, headset.name, config.enrolment_key)
+async def stream_ws(headset: Headset, config: ReplayConfig, line: StartLine, phase_s: float) -> None:
+    """Connect and stream one headset over the WebSocket, sending on schedule from the common start; a
+    connection that cannot be (re)opened ends it and counts as an error."""
+    loop = asyncio.get_running_loop()
+    stream = headset.client.stream(on_answer=headset.stats.record)
+    headset.stats.counts = stream.counts
     arrived = False
     try:
-        async with connect(url, additional_headers={"Authorization": f"Bearer {headset.token}"}, compression=None,
-                           max_size=2**24, open_timeout=60) as websocket:
+        async with stream:
             arrived = True
-            start = await line.wait()
-            await stream_ws_session(headset, config, websocket, start + phase_s)
-    except (WebSocketException, OSError, asyncio.TimeoutError) as err:
-        headset.stats.errors[f"connection: {type(err).__name__}"] += 1
+            start = await line.wait() + phase_s
+            for k in range(config.messages):
+                await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
+                if await stream.send(headset.messages[k]) is not None:
+                    headset.stats.sent += 1
+            await stream.drain(DRAIN_TIMEOUT_S)
+    except ClientError:
+        headset.stats.errors["connection: ClientError"] += 1
         if not arrived:
             await line.wait()
 
 
-async def stream_ws_session(headset: Headset, config: ReplayConfig, websocket, start: float) -> None:
-    """Send on schedule from ``start``; a reader task matches answers to messages by ``seq``."""
+async def stream_http(headset: Headset, config: ReplayConfig, line: StartLine, phase_s: float) -> None:
+    """POST one message per slot (never two at once from one headset)."""
     loop = asyncio.get_running_loop()
-    sent_at: dict[int, float] = {}
-
-    async def read_answers() -> None:
-        with contextlib.suppress(ConnectionClosed):
-            async for data in websocket:
-                answer = msgpack.unpackb(data, raw=False)
-                sent = sent_at.pop(answer.get("seq"), None)
-                if sent is not None:
-                    headset.stats.record(answer, time.perf_counter() - sent)
-
-    reader = asyncio.create_task(read_answers())
-    kind = "frame" if config.mode == "frames" else "pose"
-    try:
-        for k in range(config.messages):
-            await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
-            message = {"type": kind, "seq": k, **headset.messages[k]}
-            sent_at[k] = time.perf_counter()
-            await websocket.send(msgpack.packb(message, use_bin_type=True))
-            headset.stats.sent += 1
-        deadline = loop.time() + DRAIN_TIMEOUT_S
-        while sent_at and not reader.done() and loop.time() < deadline:
-            await asyncio.sleep(0.05)
-    finally:
-        reader.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await reader
-
-
-async def stream_http(headset: Headset, config: ReplayConfig, line: StartLine, phase_s: float,
-                      http: httpx.AsyncClient) -> None:
-    """Register, then POST one message per slot on the headset's own connection (never two at once).
-
-    A refusal (429/503) must carry ``Retry-After`` (else it counts as an error); the headset then skips
-    the slots until it has passed, as a well-behaved device does. A failed connection counts as an error
-    and the next slot opens a new one.
-    """
-    loop = asyncio.get_running_loop()
-    headset.token = await register(http, headset.name, config.enrolment_key)
-    headers = {"Authorization": f"Bearer {headset.token}"}
-    connection = Http1Connection(config.server)
-    try:
-        await connection.connect()  # before the start: a device keeps its connection
-    except HttpError as err:
-        headset.stats.errors[f"connection: {err}"[:60]] += 1
+    post = headset.client.post_frame if config.mode == "frames" else headset.client.post_pose
     start = await line.wait() + phase_s
     k = 0
-    try:
-        while k < config.messages:
-            await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
-            path, body, content_type = headset.requests[k]
-            sent = time.perf_counter()
-            headset.stats.sent += 1
-            try:
-                response = await connection.request("POST", path, headers={**headers, "Content-Type": content_type},
-                                                     body=body, timeout_s=HTTP_TIMEOUT_S)
-            except HttpError as err:
-                headset.stats.record({"type": "error", "status": f"connection: {err}"[:60]}, time.perf_counter() - sent)
-                k += 1
-                continue
-            wait_s = record_http_answer(headset.stats, response, time.perf_counter() - sent)
-            resume = loop.time() + wait_s if wait_s else 0.0
-            k = max(k + 1, int(np.ceil((max(loop.time(), resume) - start) * config.rate_hz - 1e-9)))
-    finally:
-        connection.close()
-
-
-def record_http_answer(stats: HeadsetStats, response: Answer, latency_s: float) -> float:
-    """Count one HTTP answer; the seconds to wait before the next request (a refusal's Retry-After)."""
-    if response.status == 200:
-        stats.record(json.loads(response.body), latency_s)
-        return 0.0
-    if response.status in (429, 503):
-        retry_after = response.headers.get("retry-after", "")
-        if not retry_after.isdigit():
-            stats.record({"type": "error", "status": f"{response.status} without Retry-After"}, latency_s)
-            return 0.0
-        stats.record({"type": "throttle", "status": response.status}, latency_s)
-        stats.refusals[response.status] += 1
-        return float(retry_after)
-    stats.record({"type": "error", "status": response.status}, latency_s)
-    return 0.0
-
-
-def http_request(mode: str, message: dict) -> tuple[str, bytes, str]:
-    """Path, body and Content-Type of one frame (multipart) or pose (JSON) upload."""
-    if mode == "frames":
-        form = {key: ",".join(map(str, v)) if isinstance(v, list) else str(v) for key, v in message.items()
-                if key != "image"}
-        body, content_type = multipart(form, {"image": ("frame.jpg", message["image"], "image/jpeg")},
-                                       boundary=MULTIPART_BOUNDARY)
-        return "/v1/frames", body, content_type
-    return "/v1/poses", json.dumps(message, separators=(",", ":")).encode(), "application/json"
-
-
-async def register(http: httpx.AsyncClient, name: str, enrolment_key: str | None) -> str:
-    """Enrol one headset with the enrolment key (waiting out refusals' Retry-After); its token."""
-    headers = bearer_headers(enrolment_key) if enrolment_key else {}
-    for _ in range(ENROL_ATTEMPTS):
-        response = await http.post("/v1/clients", json={"name": name}, headers=headers)
-        if response.status_code not in (429, 503) or not response.headers.get("retry-after", "").isdigit():
-            break
-        await asyncio.sleep(float(response.headers["retry-after"]))
-    if response.status_code != 200:
-        raise ReplayError(f"registration refused: HTTP {response.status_code} {response.text[:200]}")
-    return response.json()["token"]
+    while k < config.messages:
+        await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
+        headset.stats.sent += 1
+        try:
+            headset.stats.record(await post(headset.messages[k]))
+        except ClientError:
+            headset.stats.errors["connection: ClientError"] += 1
+            return
+        k = max(k + 1, int((loop.time() - start) * config.rate_hz))  # skip slots already missed
 
 
 async def server_metric(http: httpx.AsyncClient, name: str) -> float | None:
@@ -381,23 +262,31 @@ async def run_replay(config: ReplayConfig) -> dict:
     connections = config.clients + 4 if config.transport == "http" else CONTROL_CONNECTIONS
     limits = httpx.Limits(max_connections=connections, max_keepalive_connections=connections)
     async with httpx.AsyncClient(base_url=config.server, limits=limits, timeout=30.0) as http:
-        headsets = [Headset(recording=recordings[i % len(recordings)], name=f"{config.name} {i}",
-                            offset_s=(i * GOLDEN % 1.0) * recordings[i % len(recordings)].duration_s)
+        headsets = [Headset(recording=recordings[i % len(recordings)],
+                            offset_s=(i * GOLDEN % 1.0) * recordings[i % len(recordings)].duration_s,
+                            client=AsyncClient(ClientConfig(server=config.server, name=f"{config.name} {i}",
+                                                            enrolment_key=config.enrolment_key,
+                                                            attempts=CONNECT_ATTEMPTS,
+                                                            max_frames_in_flight=config.max_frames_in_flight),
+                                               http=http))
                     for i in range(config.clients)]
         book = MessageBook(mode=config.mode)
         for headset in headsets:
             headset.prepare(book, count=config.messages, rate_hz=config.rate_hz)
         try:
             rss = {"start": await server_rss_mb(http), "samples": []}
-            line = StartLine(expected=len(headsets))
-            phases = [(i * GOLDEN % 1.0) / config.rate_hz for i in range(len(headsets))]
-            stream = stream_ws if config.transport == "ws" else stream_http
-            cpu = CpuWindow()
-            watchers = [asyncio.create_task(sample_rss(http, rss["samples"], line)),
-                        asyncio.create_task(cpu.watch(http, line))]
-            await asyncio.gather(*(stream(h, config, line, p, http) for h, p in zip(headsets, phases)))
+            await asyncio.gather(*(h.client.register() for h in headsets))
         except httpx.HTTPError as err:
             raise ReplayError(f"cannot reach the server at {config.server}: {err}") from None
+        except ClientError as err:
+            raise ReplayError(str(err)) from None
+        line = StartLine(expected=len(headsets))
+        phases = [(i * GOLDEN % 1.0) / config.rate_hz for i in range(len(headsets))]
+        stream = stream_ws if config.transport == "ws" else stream_http
+        cpu = CpuWindow()
+        watchers = [asyncio.create_task(sample_rss(http, rss["samples"], line)),
+                    asyncio.create_task(cpu.watch(http, line))]
+        await asyncio.gather(*(stream(h, config, line, p) for h, p in zip(headsets, phases)))
         for watcher in watchers:
             watcher.cancel()
         elapsed = asyncio.get_running_loop().time() - line.start
@@ -418,13 +307,11 @@ async def sample_rss(http: httpx.AsyncClient, samples: list, line: StartLine) ->
 def summarise(config: ReplayConfig, stats: list[HeadsetStats], *, elapsed_s: float, rss_mb: dict) -> dict:
     """The replay report: latency percentiles, throughput, localized fraction, errors, route changes."""
     latencies = np.concatenate([s.latencies_ms for s in stats]) if stats else np.zeros(0)
-    every = np.concatenate([s.answer_latencies_ms for s in stats]) if stats else np.zeros(0)
-    refusals = sum((s.refusals for s in stats), Counter())
     answers = sum((s.answers for s in stats), Counter())
     errors = sum((s.errors for s in stats), Counter())
     replies = answers["reply"]
     changes = np.array([s.route_changes for s in stats]) if stats else np.zeros(1)
-    percentile = lambda q, values=latencies: round(float(np.percentile(values, q)), 2) if len(values) else None
+    percentile = lambda q: round(float(np.percentile(latencies, q)), 2) if len(latencies) else None
     sent = sum(s.sent for s in stats)
     return {
         "mode": config.mode, "transport": config.transport, "clients": config.clients, "rate_hz": config.rate_hz,
@@ -432,12 +319,13 @@ def summarise(config: ReplayConfig, stats: list[HeadsetStats], *, elapsed_s: flo
         "throughput_per_s": round(replies / elapsed_s, 2) if elapsed_s > 0 else 0.0,
         "latency_ms": {"p50": percentile(50), "p95": percentile(95), "p99": percentile(99),
                        "max": round(float(latencies.max()), 2) if len(latencies) else None},
-        "answer_latency_ms": {"p50": percentile(50, every), "p99": percentile(99, every),
-                              "max": round(float(every.max()), 2) if len(every) else None},
-        "refused": {str(status): n for status, n in sorted(refusals.items())},
         "localized_fraction": round(sum(s.localized for s in stats) / replies, 4) if replies else 0.0,
         "dropped": answers["dropped"], "throttled": answers["throttle"],
         "unanswered": sent - int(sum(answers.values())),
+        "skipped": {"throttled": sum(s.counts.skipped_throttled for s in stats),
+                    "in_flight": sum(s.counts.skipped_in_flight for s in stats),
+                    "offline": sum(s.counts.skipped_offline for s in stats)},
+        "reconnects": sum(s.counts.reconnects for s in stats),
         "errors": dict(errors), "errors_total": int(sum(errors.values())),
         "route_changes_per_client": {"mean": round(float(changes.mean()), 3), "max": int(changes.max()),
                                      "total": int(changes.sum())},

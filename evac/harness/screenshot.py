@@ -54,7 +54,7 @@ def dashboard_screenshot(url: str, out_png: str | Path, *, operator_key: str, mi
             viewport={"width": size[0], "height": size[1]})
         try:
             page = context.new_page()
-            page.goto(url.rstrip("/") + "/#key=" + quote(operator_key, safe=""), timeout=timeout_s * 1000)
+            page.goto(url.rstrip("/") + "/#operator=" + quote(operator_key, safe=""), timeout=timeout_s * 1000)
             page.wait_for_function(f"window.evacDashboard && window.evacDashboard.clientsDrawn >= {min_clients}"
                                    " && window.evacDashboard.densityVersion > 0", timeout=timeout_s * 1000)
             state = page.evaluate("({...window.evacDashboard})")

@@ -9,6 +9,7 @@ import time
 from dataclasses import dataclass, field
 from itertools import count
 
+from evac.core.conventions import Convention
 from evac.localize.alignment import DeviceFrameAlignment
 from evac.server.auth import bearer_secret, token_digest
 from evac.server.errors import Unauthorized
@@ -47,6 +48,8 @@ class Client:
         route_changes: times the assigned exit changed.
         alignment: device-frame to floorplan transform, fed by localized frames with device poses.
         aligned_at: monotonic time the alignment was last fed.
+        fitted_at: monotonic time of its latest fit (None before the first).
+        convention: the pose convention of the device poses its frames carried.
     """
 
     id: str
@@ -63,6 +66,8 @@ class Client:
     route_changes: int = 0
     alignment: DeviceFrameAlignment = field(default_factory=DeviceFrameAlignment)
     aligned_at: float = float("-inf")
+    fitted_at: float | None = None
+    convention: Convention = Convention.OPENCV
 
     def update_pose(self, pose: Pose, *, frame_ts: float, source: PoseSource) -> None:
         """Record a new position (from a localized frame or a pose report)."""
@@ -145,8 +150,10 @@ class Registry:
     @staticmethod
     def _revive(record: DeviceRecord) -> Client:
         alignment = DeviceFrameAlignment.from_pairs(record.device_poses, record.floor_poses)
+        fitted = None if record.fitted_at is None or alignment.fit is None else \
+            time.monotonic() - (time.time() - record.fitted_at)
         return Client(id=record.id, name=record.name, token_sha256=record.token_sha256, expires_at=record.expires_at,
-                      alignment=alignment)
+                      alignment=alignment, fitted_at=fitted, convention=Convention.named(record.convention))
 
     def _go_live(self, client: Client) -> Client:
         self.clients[client.id] = client
@@ -158,8 +165,10 @@ class Registry:
         del self.by_token[client.token_sha256]
 
     def save_alignment(self, client: Client) -> None:
-        """Persist a client's alignment pose pairs (after a refit)."""
-        self.store.save_alignment(client.id, *client.alignment.pairs())
+        """Persist a client's alignment (pose pairs, convention, time of the latest fit)."""
+        fitted = None if client.fitted_at is None else time.time() - (time.monotonic() - client.fitted_at)
+        self.store.save_alignment(client.id, *client.alignment.pairs(), convention=client.convention.value,
+                                  fitted_at=fitted)
 
     def worker_of(self, client: Client) -> int:
         """The client's localization worker, chosen at its first frame: the one with fewest frame clients."""

@@ -24,6 +24,9 @@ from dataclasses import dataclass, field
 
 SHED_PREFIX = "/v1/"
 """Requests under this path are subject to shedding."""
+OPERATOR_READS = frozenset({"/v1/state", "/v1/density"})
+"""Never refused for lag (a dashboard polls them a couple of times a second, and the operator must see the
+building most when it is busiest); the in-flight limit and the per-client bucket still hold."""
 SHARED_CREDENTIALS_PATHS = frozenset({"/v1/clients"})
 """Paths whose credentials many clients share (every device enrols with the one enrolment key): no per-client
 bucket, only the server-wide limits."""
@@ -86,7 +89,7 @@ class LoadShedder:
         if self.inflight >= self.config.max_inflight:
             return 503, f"the server is at its limit of {self.config.max_inflight} requests in progress"
         lag = self.current_lag_s()
-        if lag > self.config.lag_limit_s:
+        if lag > self.config.lag_limit_s and scope["path"] not in OPERATOR_READS:
             return 503, f"the server is overloaded (running {lag:.2f} s behind)"
         if scope["path"] not in SHARED_CREDENTIALS_PATHS and not self._take_token(scope):
             return 429, f"this client sends more than {self.config.client_hz:g} requests per second"

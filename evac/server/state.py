@@ -29,7 +29,9 @@ CREATE TABLE IF NOT EXISTS devices (
     enrolled_at REAL NOT NULL,
     expires_at REAL NOT NULL,
     device_poses BLOB,
-    floor_poses BLOB
+    floor_poses BLOB,
+    convention TEXT NOT NULL DEFAULT 'opencv',
+    fitted_at REAL
 );
 """
 
@@ -49,6 +51,8 @@ class DeviceRecord:
         expires_at: wall-clock time (Unix s) after which the token no longer authenticates.
         device_poses: (n, 4, 4) device poses of the alignment's pose pairs (n = 0 before any).
         floor_poses: (n, 4, 4) localized floorplan poses of the same frames.
+        convention: the pose convention of its device poses (``evac.core.conventions.Convention`` value).
+        fitted_at: wall-clock time (Unix s) of the alignment's latest fit, None before the first.
     """
 
     id: str
@@ -57,6 +61,8 @@ class DeviceRecord:
     expires_at: float
     device_poses: np.ndarray
     floor_poses: np.ndarray
+    convention: str = "opencv"
+    fitted_at: float | None = None
 
 
 def _blob(poses: np.ndarray) -> bytes:
@@ -94,18 +100,21 @@ class DeviceStore:
     def find(self, token_sha256: str) -> DeviceRecord | None:
         """The device whose token has this digest, None when there is none or its token has expired."""
         with self._lock:
-            row = self._db.execute("SELECT id, name, token_sha256, expires_at, device_poses, floor_poses FROM devices "
+            row = self._db.execute("SELECT id, name, token_sha256, expires_at, device_poses, floor_poses, convention, "
+                                   "fitted_at FROM devices "
                                    "WHERE token_sha256 = ? AND expires_at > ?", (token_sha256, time.time())).fetchone()
         if row is None:
             return None
         return DeviceRecord(id=row[0], name=row[1], token_sha256=row[2], expires_at=row[3],
-                            device_poses=_poses(row[4]), floor_poses=_poses(row[5]))
+                            device_poses=_poses(row[4]), floor_poses=_poses(row[5]), convention=row[6], fitted_at=row[7])
 
-    def save_alignment(self, device_id: str, device_poses: np.ndarray, floor_poses: np.ndarray) -> None:
-        """Replace a device's alignment pose pairs."""
+    def save_alignment(self, device_id: str, device_poses: np.ndarray, floor_poses: np.ndarray, *, convention: str,
+                       fitted_at: float | None) -> None:
+        """Replace a device's alignment: pose pairs, their convention, the time of the latest fit (Unix s)."""
         with self._lock:
-            self._db.execute("UPDATE devices SET device_poses = ?, floor_poses = ? WHERE id = ?",
-                             (_blob(device_poses), _blob(floor_poses), device_id))
+            self._db.execute("UPDATE devices SET device_poses = ?, floor_poses = ?, convention = ?, fitted_at = ? "
+                             "WHERE id = ?", (_blob(device_poses), _blob(floor_poses), convention, fitted_at,
+                                              device_id))
 
     def purge_expired(self) -> int:
         """Delete the devices whose tokens have expired; how many."""

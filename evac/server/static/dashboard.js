@@ -1,7 +1,7 @@
 // Live dashboard: floorplan, density heatmap, clients with heading, their routes, exits with counts.
 // Polls /v1/state (clients, exits) and /v1/density (grid) with the operator key; no build step, plain canvas.
-// The key is asked for in a form (or taken once from the address's #key=... fragment, which never reaches the
-// server) and kept in sessionStorage for this tab only.
+// The operator key is asked for in a form (or taken once from the address's #operator=... fragment, which never
+// reaches the server) and kept in sessionStorage for this tab only.
 "use strict";
 
 const STATE_PERIOD_MS = 500;
@@ -46,10 +46,13 @@ function freshnessColour(client) {
 const KEY_STORAGE = "evac-operator-key";
 
 function takeKeyFromAddress() {
-  const match = location.hash.match(/(?:^#|&)key=([^&]+)/);
-  if (match) {
-    sessionStorage.setItem(KEY_STORAGE, decodeURIComponent(match[1]));
-    history.replaceState(null, "", location.pathname + location.search);
+  // #operator=... hands the operator key over once; it is then dropped from the address (other fields stay)
+  const fields = new URLSearchParams(location.hash.slice(1));
+  if (fields.has("operator")) {
+    sessionStorage.setItem(KEY_STORAGE, fields.get("operator"));
+    fields.delete("operator");
+    const rest = fields.toString();
+    history.replaceState(null, "", location.pathname + location.search + (rest ? `#${rest}` : ""));
   }
 }
 
@@ -221,7 +224,17 @@ async function pollDensity() {
   try { await loadDensity(); draw(); } catch (error) { dashboard.lastError = String(error); }
 }
 
+function showEnrolment() {
+  // the phone client's link and QR code; an enrolment key given to the dashboard as #key=... goes along
+  const key = new URLSearchParams(location.hash.slice(1)).get("key");
+  const link = `${location.origin}/client${key ? `#key=${encodeURIComponent(key)}` : ""}`;
+  document.getElementById("client-link").href = link;
+  document.getElementById("client-link").textContent = link;
+  document.getElementById("client-qr").src = `/client/qr.svg${key ? `?key=${encodeURIComponent(key)}` : ""}`;
+}
+
 async function main() {
+  showEnrolment();
   takeKeyFromAddress();
   await loadPlan();
   await Promise.all([pollDensity(), pollState()]);
