@@ -76,7 +76,7 @@ def test_an_overloaded_server_answers_everyone_promptly(small_yaml, monkeypatch)
             assert http.post("/v1/poses", headers=headers, json=POSE).status_code == 200
             next_s = time.perf_counter() - started
     assert report["errors_total"] == 0 and report["unanswered"] == 0  # 200 or 503 with Retry-After
-    assert report["refused"].get("503", 0) > 0 and report["replies"] > 0
+    assert report["throttled"] > 0 and report["replies"] > 0
     assert report["latency_ms"]["p99"] < 1000 and report["answer_latency_ms"]["p99"] < 1000 and next_s < 0.2
 
 

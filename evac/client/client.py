@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import ssl
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -112,14 +113,21 @@ class Throttle:
 
 def http_answer(response: httpx.Response) -> Answer:
     """The typed answer of an HTTP reply (429 and 503 with their ``Retry-After``: the server sheds load)."""
-    if response.status_code == 200:
-        return reply_from(response.json(), seq=None, latency_s=response.elapsed.total_seconds())
-    detail = response.json().get("detail", response.text) if response.headers.get("content-type", "").startswith(
-        "application/json") else response.text
-    if response.status_code in REFUSED_FOR_LOAD:
-        return Throttled(retry_after_s=float(response.headers.get("retry-after", 1)), detail=str(detail),
-                         latency_s=response.elapsed.total_seconds())
-    return Refused(status=response.status_code, detail=str(detail), latency_s=response.elapsed.total_seconds())
+    return answer_of_http(response.status_code, response.headers, response.content,
+                          latency_s=response.elapsed.total_seconds())
+
+
+def answer_of_http(status: int, headers: Mapping[str, str], body: bytes, *, latency_s: float) -> Answer:
+    """The typed answer of an HTTP status, headers (lower-case names, or case-insensitive) and body."""
+    if status == 200:
+        return reply_from(json.loads(body), seq=None, latency_s=latency_s)
+    detail = body.decode(errors="replace")
+    if headers.get("content-type", "").startswith("application/json"):
+        with contextlib.suppress(ValueError, AttributeError):
+            detail = json.loads(body).get("detail", detail)
+    if status in REFUSED_FOR_LOAD:
+        return Throttled(retry_after_s=float(headers.get("retry-after", 1)), detail=str(detail), latency_s=latency_s)
+    return Refused(status=status, detail=str(detail), latency_s=latency_s)
 
 
 class AsyncClient:

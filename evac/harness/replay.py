@@ -4,13 +4,15 @@ Each headset is an :class:`evac.client.AsyncClient`: it registers, then sends on
 seconds (frames or poses of its walk, played in real time from its own starting point), and times every
 answer. Over the WebSocket the sending never waits for answers (unless ``max_frames_in_flight`` is set,
 the server's latest-frame-wins policy answers stale frames as ``dropped``), and no frame goes while a
-``throttle`` holds; over HTTP each headset sends its next request when the previous one is answered (and
-any ``Retry-After`` has passed) or its next slot comes, whichever is later.
+``throttle`` holds; over HTTP each headset (registered by its client) posts on its own lean keep-alive
+connection (:mod:`evac.harness.http1`), its next request when the previous one is answered (and any
+``Retry-After`` has passed) or its next slot comes, whichever is later.
 """
 
 from __future__ import annotations
 
 import asyncio
+import json
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -21,11 +23,17 @@ import numpy as np
 
 from evac.client import AsyncClient, ClientConfig, ClientError, Dropped, Refused, Reply, StreamCounts, Throttled
 from evac.client import Answer, frame_message, pose_message
+from evac.client.client import answer_of_http
 from evac.core.errors import EvacError
+from evac.core.protocol import FRAMES_PATH, POSES_PATH, form_fields
 from evac.harness.footage import Recording, load_recording
+from evac.harness.http1 import Http1Connection, HttpError, multipart
 from evac.server.metrics import probe_loop_lag
 
 DRAIN_TIMEOUT_S = 10.0
+HTTP_TIMEOUT_S = 10.0
+"""An HTTP request unanswered this long counts as an error."""
+MULTIPART_BOUNDARY = "evac-replay-7d1f0c3a9b"
 RSS_SAMPLE_S = 10.0
 CONTROL_CONNECTIONS = 8
 """HTTP connections for registration and metrics when the headsets stream over their own WebSockets."""
@@ -79,6 +87,7 @@ class HeadsetStats:
 
     sent: int = 0
     latencies_ms: list[float] = field(default_factory=list)
+    answer_latencies_ms: list[float] = field(default_factory=list)
     answers: Counter = field(default_factory=Counter)
     errors: Counter = field(default_factory=Counter)
     localized: int = 0
@@ -86,9 +95,12 @@ class HeadsetStats:
     counts: StreamCounts = field(default_factory=StreamCounts)
 
     def record(self, answer: Answer) -> None:
-        """One answer (a reply, or dropped / throttle / error); latency counts for replies only."""
+        """One answer (a reply, or dropped / throttle / error); ``latencies_ms`` has the replies',
+        ``answer_latencies_ms`` every timed answer's."""
         kind = {Reply: "reply", Dropped: "dropped", Throttled: "throttle", Refused: "error"}[type(answer)]
         self.answers[kind] += 1
+        if answer.latency_s is not None:
+            self.answer_latencies_ms.append(answer.latency_s * 1000.0)
         if isinstance(answer, Refused):
             self.errors[str(answer.status)] += 1
         if not isinstance(answer, Reply):
@@ -124,6 +136,7 @@ class MessageBook:
 
     mode: str
     built: dict[tuple[Path, int], dict] = field(default_factory=dict)
+    requests: dict[tuple[Path, int], tuple[str, bytes, str]] = field(default_factory=dict)
 
     def message(self, recording: Recording, index: int) -> dict:
         """The message of sample ``index`` of a recording (read-only)."""
@@ -134,6 +147,23 @@ class MessageBook:
             message = self.built[key] = build(recording, index)
         return message
 
+    def request(self, recording: Recording, index: int) -> tuple[str, bytes, str]:
+        """The HTTP request (path, body, Content-Type) of sample ``index`` of a recording."""
+        key = (recording.path, index)
+        if key not in self.requests:
+            self.requests[key] = http_request(self.mode, self.message(recording, index))
+        return self.requests[key]
+
+
+def http_request(mode: str, message: dict) -> tuple[str, bytes, str]:
+    """Path, body and Content-Type of one frame (multipart) or pose (JSON) upload."""
+    if mode == "frames":
+        body, content_type = multipart(form_fields(message), {"image": ("frame.jpg", message["image"], "image/jpeg")},
+                                       boundary=MULTIPART_BOUNDARY)
+        return FRAMES_PATH, body, content_type
+    pose = {key: value for key, value in message.items() if key != "type"}
+    return POSES_PATH, json.dumps(pose, separators=(",", ":")).encode(), "application/json"
+
 
 @dataclass
 class Headset:
@@ -143,12 +173,15 @@ class Headset:
     offset_s: float
     client: AsyncClient
     messages: list[dict] = field(default_factory=list)
+    requests: list[tuple[str, bytes, str]] = field(default_factory=list)
     stats: HeadsetStats = field(default_factory=HeadsetStats)
 
-    def prepare(self, book: MessageBook, *, count: int, rate_hz: float) -> None:
-        """Look up the fields of its ``count`` messages (one per ``1 / rate_hz`` of its walk) before streaming."""
-        self.messages = [book.message(self.recording, self.recording.index_at(self.offset_s + k / rate_hz))
-                         for k in range(count)]
+    def prepare(self, book: MessageBook, *, count: int, rate_hz: float, http: bool = False) -> None:
+        """Look up its ``count`` messages (one per ``1 / rate_hz`` of its walk) before streaming, and with ``http``
+        their HTTP requests."""
+        indices = [self.recording.index_at(self.offset_s + k / rate_hz) for k in range(count)]
+        self.messages = [book.message(self.recording, index) for index in indices]
+        self.requests = [book.request(self.recording, index) for index in indices] if http else []
 
 
 @dataclass
@@ -193,20 +226,40 @@ async def stream_ws(headset: Headset, config: ReplayConfig, line: StartLine, pha
 
 
 async def stream_http(headset: Headset, config: ReplayConfig, line: StartLine, phase_s: float) -> None:
-    """POST one message per slot (never two at once from one headset)."""
+    """POST one message per slot on the headset's own keep-alive connection (never two at once).
+
+    A refusal (429/503) holds the headset for its ``Retry-After``, as a well-behaved device does; a failed
+    request counts as an error and the next slot opens a new connection.
+    """
     loop = asyncio.get_running_loop()
-    post = headset.client.post_frame if config.mode == "frames" else headset.client.post_pose
+    connection = Http1Connection(config.server)
+    try:
+        await connection.connect()  # before the start: a device keeps its connection
+    except HttpError as err:
+        headset.stats.errors[f"connection: {err}"[:60]] += 1
+    headers = headset.client.authorization
     start = await line.wait() + phase_s
     k = 0
-    while k < config.messages:
-        await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
-        headset.stats.sent += 1
-        try:
-            headset.stats.record(await post(headset.messages[k]))
-        except ClientError:
-            headset.stats.errors["connection: ClientError"] += 1
-            return
-        k = max(k + 1, int((loop.time() - start) * config.rate_hz))  # skip slots already missed
+    try:
+        while k < config.messages:
+            await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
+            path, body, content_type = headset.requests[k]
+            sent = time.perf_counter()
+            headset.stats.sent += 1
+            try:
+                response = await connection.request("POST", path, headers={**headers, "Content-Type": content_type},
+                                                     body=body, timeout_s=HTTP_TIMEOUT_S)
+            except HttpError:
+                headset.stats.errors["connection: HttpError"] += 1
+                k += 1
+                continue
+            answer = answer_of_http(response.status, response.headers, response.body,
+                                    latency_s=time.perf_counter() - sent)
+            headset.stats.record(answer)
+            resume = loop.time() + answer.retry_after_s if isinstance(answer, Throttled) else loop.time()
+            k = max(k + 1, int(np.ceil((resume - start) * config.rate_hz - 1e-9)))  # skip slots missed or held
+    finally:
+        connection.close()
 
 
 async def server_metric(http: httpx.AsyncClient, name: str) -> float | None:
@@ -272,7 +325,7 @@ async def run_replay(config: ReplayConfig) -> dict:
                     for i in range(config.clients)]
         book = MessageBook(mode=config.mode)
         for headset in headsets:
-            headset.prepare(book, count=config.messages, rate_hz=config.rate_hz)
+            headset.prepare(book, count=config.messages, rate_hz=config.rate_hz, http=config.transport == "http")
         try:
             rss = {"start": await server_rss_mb(http), "samples": []}
             await asyncio.gather(*(h.client.register() for h in headsets))
@@ -307,11 +360,12 @@ async def sample_rss(http: httpx.AsyncClient, samples: list, line: StartLine) ->
 def summarise(config: ReplayConfig, stats: list[HeadsetStats], *, elapsed_s: float, rss_mb: dict) -> dict:
     """The replay report: latency percentiles, throughput, localized fraction, errors, route changes."""
     latencies = np.concatenate([s.latencies_ms for s in stats]) if stats else np.zeros(0)
+    every = np.concatenate([s.answer_latencies_ms for s in stats]) if stats else np.zeros(0)
     answers = sum((s.answers for s in stats), Counter())
     errors = sum((s.errors for s in stats), Counter())
     replies = answers["reply"]
     changes = np.array([s.route_changes for s in stats]) if stats else np.zeros(1)
-    percentile = lambda q: round(float(np.percentile(latencies, q)), 2) if len(latencies) else None
+    percentile = lambda q, values=latencies: round(float(np.percentile(values, q)), 2) if len(values) else None
     sent = sum(s.sent for s in stats)
     return {
         "mode": config.mode, "transport": config.transport, "clients": config.clients, "rate_hz": config.rate_hz,
@@ -319,6 +373,8 @@ def summarise(config: ReplayConfig, stats: list[HeadsetStats], *, elapsed_s: flo
         "throughput_per_s": round(replies / elapsed_s, 2) if elapsed_s > 0 else 0.0,
         "latency_ms": {"p50": percentile(50), "p95": percentile(95), "p99": percentile(99),
                        "max": round(float(latencies.max()), 2) if len(latencies) else None},
+        "answer_latency_ms": {"p50": percentile(50, every), "p99": percentile(99, every),
+                              "max": round(float(every.max()), 2) if len(every) else None},
         "localized_fraction": round(sum(s.localized for s in stats) / replies, 4) if replies else 0.0,
         "dropped": answers["dropped"], "throttled": answers["throttle"],
         "unanswered": sent - int(sum(answers.values())),
