@@ -2,18 +2,20 @@
 
 An ASGI middleware in front of the ``/v1`` API (monitoring, health and the dashboard pass through):
 
-- **per client** (by its bearer credentials; not for enrolment, whose key all devices share): a token bucket of ``client_hz`` requests per second
-  (``client_burst`` deep); a client above it gets 429;
+- **per client** (by its bearer credentials; not for enrolment, whose key all devices share): a token
+  bucket of ``client_hz`` requests per second (``client_burst`` deep); a client above it gets 429;
 - **whole server**: when the event loop is behind by more than ``lag_limit_s`` now (the lag probe's
-  timer is that overdue: the loop has been busy with other callbacks all that time), or ``max_inflight``
-  requests are already in progress, a new request gets 503 at once instead of joining the backlog. A
-  past lag alone (a garbage collection, the process descheduled on a busy machine) refuses nothing: the
-  loop runs timers first when it wakes up, so the probe is on time again before any request is judged. A refusal costs a few microseconds
-  of the loop against about a millisecond for a served pose, so refusing drains the backlog and the
-  requests that are served wait at most about ``lag_limit_s``.
+  timer is that overdue: the loop has been busy with other callbacks all that time), or
+  ``max_inflight`` requests are already in progress, a new request gets 503 at once instead of joining
+  the backlog. A past lag alone (a garbage collection, the process descheduled on a busy machine)
+  refuses nothing: the loop runs timers first when it wakes up, so the probe is on time again before
+  any request is judged. A refusal costs the master about 0.03 ms against about 0.6 ms for a served
+  pose (estimated from two 400-client runs), so refusing drains the backlog and the requests that
+  are served wait at most about ``lag_limit_s``.
 
-Both refusals carry ``Retry-After`` (``ServerConfig.retry_after_s``) and a JSON ``detail``. WebSocket messages are not
-shed here: the stream answers each message (``throttle`` for overloaded workers, latest frame wins).
+Both refusals carry ``Retry-After`` (``ServerConfig.retry_after_s``) and a JSON ``detail``. WebSocket
+messages are not shed here: the stream answers each message (``throttle`` for overloaded workers,
+latest frame wins).
 """
 
 from __future__ import annotations
