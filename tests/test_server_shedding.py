@@ -89,15 +89,18 @@ def test_a_frame_that_would_wait_past_its_budget_is_refused_at_once(small_yaml, 
         headers = register(http)
         assert http.post("/v1/frames", headers=headers, data=form, files={"image": frames[0]}).status_code == 200
 
+        devices = [register(http) for _ in range(5)]
+
         async def burst() -> list[tuple[int, float]]:
             async with httpx.AsyncClient(base_url=url, timeout=20) as client:
-                async def one(image: bytes) -> tuple[int, float]:
+                async def one(image: bytes, device: dict) -> tuple[int, float]:
                     started = time.perf_counter()
-                    answer = await client.post("/v1/frames", headers=register(http), data=form, files={"image": image})
+                    answer = await client.post("/v1/frames", headers=device, data=form, files={"image": image})
                     assert answer.status_code == 200 or answer.headers["retry-after"] == "1"
                     return answer.status_code, time.perf_counter() - started
-                return await asyncio.gather(*(one(image) for image in frames[1:6]))
+                return await asyncio.gather(*(one(image, device) for image, device in zip(frames[1:6], devices)))
 
         answers = asyncio.run(burst())
     assert sorted(status for status, _ in answers) == [200, 200, 503, 503, 503]
-    assert max(seconds for status, seconds in answers if status == 503) < 0.3  # refused at once, not queued
+    refused = max(seconds for status, seconds in answers if status == 503)
+    assert refused < min(seconds for status, seconds in answers if status == 200)  # at once, not after a frame
