@@ -20,7 +20,7 @@ from evac.core.trajectory import read_tum
 from evac.server.auth import KEYS_FILE, Keys, bearer_headers, write_keys
 from evac.server.config import ServerConfig
 from evac.server.launch import BackgroundServer, build_service
-from evac.server.localization import Localized
+from evac.server.localization import Localized, Prior
 
 TEST_KEYS = Keys(enrolment="enrolment-key-of-the-test-servers", operator="operator-key-of-the-test-servers")
 """The keys of every test server (``keys_path()``)."""
@@ -47,7 +47,8 @@ class OracleBackend:
     delay_s: float
     forgotten: int = 0
 
-    def localize(self, image: np.ndarray, camera: Camera, *, client_id: str, timestamp: float) -> Localized:
+    def localize(self, image: np.ndarray, camera: Camera, *, client_id: str, timestamp: float,
+                 device_pose: np.ndarray | None = None, prior: Prior | None = None) -> Localized:
         time.sleep(self.delay_s)
         pose = self.poses.get(digest(image.tobytes()))
         if pose is None:

@@ -1,4 +1,4 @@
-"""A lean HTTP/1.1 keep-alive client for the replay's streaming requests.
+"""A lean HTTP/1.1 keep-alive client for the replay's pose requests.
 
 One connection per simulated device, requests one after another on it, bodies built once: a load
 generator whose own CPU per request is a fraction of the server's (httpx spent 4.5 ms of the
@@ -97,20 +97,3 @@ class Http1Connection:
             self._writer.close()
         self._reader = self._writer = None
 
-
-def multipart(fields: dict[str, str], files: dict[str, tuple[str, bytes, str]], *, boundary: str) -> tuple[bytes, str]:
-    """A ``multipart/form-data`` body and its Content-Type.
-
-    Arguments:
-        fields: form fields, name -> text value.
-        files: file parts, name -> (file name, bytes, media type).
-        boundary: part boundary (must not occur in the data).
-    """
-    parts = []
-    for name, value in fields.items():
-        parts.append(f'--{boundary}\r\nContent-Disposition: form-data; name="{name}"\r\n\r\n{value}\r\n'.encode())
-    for name, (filename, data, media_type) in files.items():
-        parts.append(f'--{boundary}\r\nContent-Disposition: form-data; name="{name}"; filename="{filename}"\r\n'
-                     f"Content-Type: {media_type}\r\n\r\n".encode() + data + b"\r\n")
-    parts.append(f"--{boundary}--\r\n".encode())
-    return b"".join(parts), f"multipart/form-data; boundary={boundary}"

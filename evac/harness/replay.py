@@ -25,15 +25,14 @@ from evac.client import AsyncClient, ClientConfig, ClientError, Dropped, Refused
 from evac.client import Answer, frame_message, pose_message
 from evac.client.client import answer_of_http
 from evac.core.errors import EvacError
-from evac.core.protocol import FRAMES_PATH, POSES_PATH, form_fields
+from evac.core.protocol import POSES_PATH
 from evac.harness.footage import Recording, load_recording
-from evac.harness.http1 import Http1Connection, HttpError, multipart
+from evac.harness.http1 import Http1Connection, HttpError
 from evac.server.metrics import probe_loop_lag
 
 DRAIN_TIMEOUT_S = 10.0
 HTTP_TIMEOUT_S = 10.0
 """An HTTP request unanswered this long counts as an error."""
-MULTIPART_BOUNDARY = "evac-replay-7d1f0c3a9b"
 RSS_SAMPLE_S = 10.0
 CONTROL_CONNECTIONS = 8
 """HTTP connections for registration and metrics when the headsets stream over their own WebSockets."""
@@ -62,6 +61,8 @@ class ReplayConfig:
         enrolment_key: the key headsets register with (None: the server asks for none).
         max_frames_in_flight: unanswered frames beyond which a streaming headset skips a frame (None: every
             frame is sent on schedule and the server's latest-frame-wins policy answers stale ones ``dropped``).
+        prior: frames carry the headset's prior (its last pose reply, that frame's timestamp and device
+            pose), so that any server replica can track them.
     """
 
     server: str
@@ -74,6 +75,7 @@ class ReplayConfig:
     name: str = "replay"
     enrolment_key: str | None = None
     max_frames_in_flight: int | None = None
+    prior: bool = True
 
     @property
     def messages(self) -> int:
@@ -136,7 +138,7 @@ class MessageBook:
 
     mode: str
     built: dict[tuple[Path, int], dict] = field(default_factory=dict)
-    requests: dict[tuple[Path, int], tuple[str, bytes, str]] = field(default_factory=dict)
+    bodies: dict[tuple[Path, int], bytes] = field(default_factory=dict)
 
     def message(self, recording: Recording, index: int) -> dict:
         """The message of sample ``index`` of a recording (read-only)."""
@@ -147,22 +149,13 @@ class MessageBook:
             message = self.built[key] = build(recording, index)
         return message
 
-    def request(self, recording: Recording, index: int) -> tuple[str, bytes, str]:
-        """The HTTP request (path, body, Content-Type) of sample ``index`` of a recording."""
+    def body(self, recording: Recording, index: int) -> bytes:
+        """The JSON body of ``POST /v1/poses`` of sample ``index`` of a recording."""
         key = (recording.path, index)
-        if key not in self.requests:
-            self.requests[key] = http_request(self.mode, self.message(recording, index))
-        return self.requests[key]
-
-
-def http_request(mode: str, message: dict) -> tuple[str, bytes, str]:
-    """Path, body and Content-Type of one frame (multipart) or pose (JSON) upload."""
-    if mode == "frames":
-        body, content_type = multipart(form_fields(message), {"image": ("frame.jpg", message["image"], "image/jpeg")},
-                                       boundary=MULTIPART_BOUNDARY)
-        return FRAMES_PATH, body, content_type
-    pose = {key: value for key, value in message.items() if key != "type"}
-    return POSES_PATH, json.dumps(pose, separators=(",", ":")).encode(), "application/json"
+        if key not in self.bodies:
+            pose = {k: v for k, v in self.message(recording, index).items() if k != "type"}
+            self.bodies[key] = json.dumps(pose, separators=(",", ":")).encode()
+        return self.bodies[key]
 
 
 @dataclass
@@ -173,15 +166,35 @@ class Headset:
     offset_s: float
     client: AsyncClient
     messages: list[dict] = field(default_factory=list)
-    requests: list[tuple[str, bytes, str]] = field(default_factory=list)
+    bodies: list[bytes] = field(default_factory=list)
     stats: HeadsetStats = field(default_factory=HeadsetStats)
+    prior: dict = field(default_factory=dict)
+    prior_index: int = -1
 
-    def prepare(self, book: MessageBook, *, count: int, rate_hz: float, http: bool = False) -> None:
-        """Look up its ``count`` messages (one per ``1 / rate_hz`` of its walk) before streaming, and with ``http``
-        their HTTP requests."""
+    def prepare(self, book: MessageBook, *, count: int, rate_hz: float, bodies: bool = False) -> None:
+        """Look up its ``count`` messages (one per ``1 / rate_hz`` of its walk) before streaming, and with
+        ``bodies`` their JSON bodies (poses over HTTP)."""
         indices = [self.recording.index_at(self.offset_s + k / rate_hz) for k in range(count)]
         self.messages = [book.message(self.recording, index) for index in indices]
-        self.requests = [book.request(self.recording, index) for index in indices] if http else []
+        self.bodies = [book.body(self.recording, index) for index in indices] if bodies else []
+
+    def remember(self, answer: Answer, k: int) -> None:
+        """Keep a localized reply to message ``k`` as the prior of the next frames (unless a later one is kept)."""
+        if not isinstance(answer, Reply) or answer.pose is None or k < self.prior_index:
+            return
+        self.prior_index = k
+        self.prior = {"prior_pose": [*answer.pose.position, *answer.pose.orientation], "prior_ts": answer.frame_ts}
+        device_pose = self.messages[k].get("device_pose")
+        if device_pose is not None:
+            self.prior["prior_device_pose"] = device_pose
+
+    def message(self, k: int, *, prior: bool) -> dict:
+        """Message ``k``, with the prior when asked for and known (and not from a later point of the walk,
+        as after the walk wraps around)."""
+        message = self.messages[k]
+        if prior and self.prior and self.prior["prior_ts"] <= message["timestamp"]:
+            return {**message, **self.prior}
+        return message
 
 
 @dataclass
@@ -207,8 +220,16 @@ async def stream_ws(headset: Headset, config: ReplayConfig, line: StartLine, pha
     """Connect and stream one headset over the WebSocket, sending on schedule from the common start; a
     connection that cannot be (re)opened ends it and counts as an error."""
     loop = asyncio.get_running_loop()
-    stream = headset.client.stream(on_answer=headset.stats.record)
+    index_of: dict[int, int] = {}  # the stream's seq -> message index
+
+    def on_answer(answer: Answer) -> None:
+        headset.stats.record(answer)
+        if isinstance(answer, Reply) and answer.seq in index_of:
+            headset.remember(answer, index_of.pop(answer.seq))
+
+    stream = headset.client.stream(on_answer=on_answer)
     headset.stats.counts = stream.counts
+    prior = config.prior and config.mode == "frames"
     arrived = False
     try:
         async with stream:
@@ -216,8 +237,10 @@ async def stream_ws(headset: Headset, config: ReplayConfig, line: StartLine, pha
             start = await line.wait() + phase_s
             for k in range(config.messages):
                 await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
-                if await stream.send(headset.messages[k]) is not None:
+                seq = await stream.send(headset.message(k, prior=prior))
+                if seq is not None:
                     headset.stats.sent += 1
+                    index_of[seq] = k
             await stream.drain(DRAIN_TIMEOUT_S)
     except ClientError:
         headset.stats.errors["connection: ClientError"] += 1
@@ -226,7 +249,28 @@ async def stream_ws(headset: Headset, config: ReplayConfig, line: StartLine, pha
 
 
 async def stream_http(headset: Headset, config: ReplayConfig, line: StartLine, phase_s: float) -> None:
-    """POST one message per slot on the headset's own keep-alive connection (never two at once).
+    """POST one message per slot (never two at once from one headset): poses on the headset's own lean
+    keep-alive connection (:func:`post_poses_lean`), frames through its client (multipart, with priors)."""
+    if config.mode == "poses":
+        return await post_poses_lean(headset, config, line, phase_s)
+    loop = asyncio.get_running_loop()
+    start = await line.wait() + phase_s
+    k = 0
+    while k < config.messages:
+        await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
+        headset.stats.sent += 1
+        try:
+            answer = await headset.client.post_frame(headset.message(k, prior=config.prior))
+        except ClientError:
+            headset.stats.errors["connection: ClientError"] += 1
+            return
+        headset.stats.record(answer)
+        headset.remember(answer, k)
+        k = max(k + 1, int((loop.time() - start) * config.rate_hz))  # skip slots already missed
+
+
+async def post_poses_lean(headset: Headset, config: ReplayConfig, line: StartLine, phase_s: float) -> None:
+    """POST the headset's poses on one keep-alive HTTP/1.1 connection, bodies built beforehand.
 
     A refusal (429/503) holds the headset for its ``Retry-After``, as a well-behaved device does; a failed
     request counts as an error and the next slot opens a new connection.
@@ -237,18 +281,17 @@ async def stream_http(headset: Headset, config: ReplayConfig, line: StartLine, p
         await connection.connect()  # before the start: a device keeps its connection
     except HttpError as err:
         headset.stats.errors[f"connection: {err}"[:60]] += 1
-    headers = headset.client.authorization
+    headers = {**headset.client.authorization, "Content-Type": "application/json"}
     start = await line.wait() + phase_s
     k = 0
     try:
         while k < config.messages:
             await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
-            path, body, content_type = headset.requests[k]
             sent = time.perf_counter()
             headset.stats.sent += 1
             try:
-                response = await connection.request("POST", path, headers={**headers, "Content-Type": content_type},
-                                                     body=body, timeout_s=HTTP_TIMEOUT_S)
+                response = await connection.request("POST", POSES_PATH, headers=headers, body=headset.bodies[k],
+                                                     timeout_s=HTTP_TIMEOUT_S)
             except HttpError:
                 headset.stats.errors["connection: HttpError"] += 1
                 k += 1
@@ -325,7 +368,8 @@ async def run_replay(config: ReplayConfig) -> dict:
                     for i in range(config.clients)]
         book = MessageBook(mode=config.mode)
         for headset in headsets:
-            headset.prepare(book, count=config.messages, rate_hz=config.rate_hz, http=config.transport == "http")
+            headset.prepare(book, count=config.messages, rate_hz=config.rate_hz,
+                             bodies=config.transport == "http" and config.mode == "poses")
         try:
             rss = {"start": await server_rss_mb(http), "samples": []}
             await asyncio.gather(*(h.client.register() for h in headsets))

@@ -10,16 +10,19 @@ from pathlib import Path
 
 import numpy as np
 
-from evac.core.arguments import (add_floorplan_argument, add_json_switch, add_plot_argument, add_quiet_argument,
-                                 add_report_argument, add_step_cost_arguments, int_list, positive_int,
+from evac.core.arguments import (add_allow_leaks_argument, add_floorplan_argument, add_json_switch, add_plot_argument,
+                                 add_quiet_argument, add_report_argument, add_step_cost_arguments, int_list, positive_int,
                                  subcommand_group, write_json)
 from evac.core.errors import EvacError
 from evac.density.kernel import GAMMA
+from evac.floorplan.check import refuse_leaks
 from evac.floorplan.io import load
 from evac.routing.bench import Clock, markdown_table, run_benchmark
-from evac.routing.grid import BETA, build_graph
+from evac.routing.grid import BETA
 from evac.routing.planners import Algorithm, Planner
-from evac.routing.plot import plot_benchmark
+from evac.routing.growth import growth_table, run_growth
+from evac.routing.plot import plot_benchmark, plot_growth
+from evac.routing.resolution import people_grid
 from evac.routing.route import route_crowd
 
 
@@ -62,6 +65,17 @@ def read_agents(path: str | Path) -> np.ndarray:
     return np.array(rows, dtype=float).reshape(-1, 2)
 
 
+def resolution_list(text: str) -> list[float]:
+    """argparse type: comma-separated cell sizes in metres, each in [0.02, 2]."""
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+    if not values or not all(0.02 <= v <= 2.0 for v in values):
+        raise argparse.ArgumentTypeError(f"cell sizes must lie in [0.02, 2] m, got {text!r}")
+    return values
+
+
 def algorithm_list(text: str) -> list[Algorithm]:
     """argparse type: comma-separated algorithm names."""
     names = [v.strip() for v in text.split(",") if v.strip()]
@@ -77,9 +91,12 @@ def run_route(args: argparse.Namespace) -> int:
     if args.out is None and not args.json:
         raise RouteArgumentError("say where the routes go: --out ROUTES.json, --json (stdout), or both")
     plan = load(args.floorplan)
+    if not args.allow_leaks:
+        refuse_leaks(plan)
     xy = read_agents(args.agents)
-    crowd = route_crowd(Planner(build_graph(plan)), xy, algorithm=args.algorithm, beta=args.beta,
-                        gamma=args.gamma, use_density=not args.no_density)
+    people = people_grid(plan)
+    crowd = route_crowd(Planner(people.graph), xy, algorithm=args.algorithm, beta=args.beta,
+                        gamma=args.gamma, use_density=not args.no_density, people=people)
     routes = crowd.to_json()
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -94,6 +111,10 @@ def run_route(args: argparse.Namespace) -> int:
 
 def run_bench(args: argparse.Namespace) -> int:
     """``evac bench routing``: time every planner; the table (or ``--json``), the ``--report`` file and ``--plot``."""
+    if args.resolutions is not None:
+        return run_growth_bench(args)
+    if args.floorplan is None:
+        raise BenchArgumentError("give --floorplan FILE.yaml, or --resolutions to measure growth on the school")
     clock = Clock(args.clock)
     if clock is Clock.CPU and max(args.workers) > 1:
         raise BenchArgumentError("--clock cpu counts only this process's time: use it with --workers 1")
@@ -118,6 +139,26 @@ def run_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_growth_bench(args: argparse.Namespace) -> int:
+    """``evac bench routing --resolutions``: growth with the map's cells; the table, ``--report`` and ``--plot``."""
+    if args.floorplan is not None:
+        raise BenchArgumentError("--resolutions redraws the bundled school: leave out --floorplan")
+    clock = Clock(args.clock)
+    points = run_growth(args.resolutions, args.agents, repeats=args.repeats, clock=clock)
+    report = {"floorplan": "school", "clock": clock.value, "results": [p.to_json() for p in points]}
+    if args.report is not None:
+        write_json(args.report, report)
+    if args.plot:
+        plot_growth(points, args.plot)
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print(f"growth on the bundled school redrawn at each resolution (median {clock.value} ms, one core; "
+          "start-up on the wall clock):\n"
+          + growth_table(points))
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``evac route`` and ``evac bench routing``."""
     route = subparsers.add_parser(
@@ -126,6 +167,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "its most time-efficient exit. The density map is built from the agents themselves. The routes "
         "(JSON) go to --out and/or stdout (--json); a one-line summary goes to stderr.")
     add_floorplan_argument(route, positional_alias=True)
+    add_allow_leaks_argument(route)
     route.add_argument("--agents", required=True, type=Path, metavar="AGENTS.csv",
                        help="CSV with header x,y (metres)")
     route.add_argument("--algorithm", choices=[a.value for a in Algorithm], default="field",
@@ -141,8 +183,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "routing", help="run time vs agents for every planner (the paper's Fig. 9)",
         description="Times one density update (density map + every agent's route) for Dijkstra, "
         "A* per exit, multi-destination A* and the cost-to-go field, with 1..K worker processes. "
-        "Prints a Markdown table of median milliseconds (or, with --json, every result as JSON).")
-    add_floorplan_argument(routing, positional_alias=True)
+        "Prints a Markdown table of median milliseconds (or, with --json, every result as JSON). Maps finer "
+        "than 0.25 m are planned on their people-sized grid (<= 0.5 m cells). With --resolutions it "
+        "measures growth with the map's cells instead.")
+    add_floorplan_argument(routing, positional_alias=True, required=False)
+    routing.add_argument("--resolutions", type=resolution_list, default=None, metavar="M,M,...",
+                         help="instead of --floorplan: redraw the bundled school at these cell sizes (metres; "
+                         "e.g. 1,0.3125,0.1,0.05 = 10^4 to 4x10^6 cells) and measure the field's update by stage, "
+                         "start-up and peak memory, each floor in a fresh process (default: off)")
     routing.add_argument("--agents", type=int_list, default=[50, 100, 200, 500, 1000], metavar="N,N,...",
                          help="comma-separated crowd sizes")
     routing.add_argument("--workers", type=int_list, default=[1, 2], metavar="K,K,...",

@@ -14,6 +14,9 @@ from evac.server.shedding import SheddingConfig
 if TYPE_CHECKING:
     from evac.localize.localizer import LocalizerConfig
 
+BACKENDS = ("process", "ray")
+"""Where localization workers can run (:attr:`ServerConfig.backend`)."""
+
 
 @dataclass(frozen=True, kw_only=True)
 class ServerConfig:
@@ -22,7 +25,9 @@ class ServerConfig:
     Attributes:
         floorplan: floorplan YAML the routes are planned on.
         map_dir: map bundle for frame localization; None serves poses only.
-        workers: localization worker processes.
+        allow_leaks: serve a floorplan whose walkable space leaks to the outside
+            (:func:`evac.floorplan.check.refuse_leaks`; ``evac serve --allow-leaks``).
+        workers: localization workers (processes, or Ray replicas).
         queue_per_worker: frames waiting or running per worker before the server answers 503.
         frame_budget_s: a frame that would be answered later than this (s; the frames queued ahead of it at
             the worker's mean frame time) is refused with 503 instead of waiting.
@@ -47,10 +52,17 @@ class ServerConfig:
         keyfile: PEM private key of ``certfile`` (``evac serve --keyfile``).
         cors_origins: browser origins allowed to call the API from their pages (``evac serve --cors-origin``,
             repeatable); empty: same origin only.
+        backend: where the localization workers run: ``process`` (local processes) or ``ray`` (Ray actors,
+            :mod:`evac.server.ray_backend`).
+        ray_address: the Ray cluster to join (``ray start``'s address, or ``auto``); None starts a local
+            one inside the server with ``workers`` CPUs.
+        pin_clients: a client's frames always go to the same worker (its tracker keeps the last frame's
+            matches); False: to the least busy worker, which tracks from the prior the frame carries.
     """
 
     floorplan: Path
     map_dir: Path | None = None
+    allow_leaks: bool = False
     workers: int = 2
     queue_per_worker: int = 4
     frame_budget_s: float = 1.0
@@ -69,3 +81,6 @@ class ServerConfig:
     certfile: Path | None = None
     keyfile: Path | None = None
     cors_origins: tuple[str, ...] = ()
+    backend: str = "process"
+    ray_address: str | None = None
+    pin_clients: bool = True

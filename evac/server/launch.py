@@ -22,7 +22,7 @@ from evac.server.app import create_app
 from evac.server.auth import KEYS_FILE, Keys, read_keys
 from evac.core.errors import EvacError
 from evac.server.config import ServerConfig
-from evac.server.localization import BackendFactory, LocalizationPool
+from evac.server.localization import BackendFactory, Launcher, LocalizationPool, ProcessLauncher
 from evac.server.service import EvacService
 
 STARTUP_TIMEOUT_S = 120.0
@@ -48,9 +48,22 @@ def build_service(config: ServerConfig, *, backend: BackendFactory | None = None
         from evac.server.backends import map_localizer
 
         pool = LocalizationPool(factory=backend or map_localizer,
-                                args=backend_args or (str(config.map_dir), config.localizer), workers=config.workers, queue_per_worker=config.queue_per_worker,
-                                budget_s=config.frame_budget_s, retry_after_s=config.retry_after_s)
+                                args=backend_args or (str(config.map_dir), config.localizer), workers=config.workers,
+                                queue_per_worker=config.queue_per_worker, budget_s=config.frame_budget_s,
+                                retry_after_s=config.retry_after_s,
+                                pinned=config.pin_clients, launcher=launcher(config))
     return EvacService(config=config, pool=pool)
+
+
+def launcher(config: ServerConfig) -> Launcher:
+    """Where the config's localization workers run."""
+    if config.backend == "ray":
+        from evac.server.ray_backend import RayLauncher
+
+        ray_launcher = RayLauncher(address=config.ray_address, retry_after_s=config.retry_after_s)
+        ray_launcher.join(config.workers)
+        return ray_launcher
+    return ProcessLauncher(retry_after_s=config.retry_after_s)
 
 
 def check_tls(config: ServerConfig) -> None:
@@ -185,6 +198,10 @@ class ServerProcess:
             command += ["--cors-origin", origin]
         if config.map_dir is not None:
             command += ["--map", str(config.map_dir)]
+        if config.backend != "process":
+            command += ["--backend", config.backend] + (["--ray-address", config.ray_address] if config.ray_address else [])
+        if not config.pin_clients:
+            command += ["--no-pinning"]
         if config.localizer is not None:
             from evac.core.arguments import write_json
             from evac.core.confs import to_dict

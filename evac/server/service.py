@@ -12,6 +12,7 @@ import numpy as np
 
 from evac import floorplan
 from evac.core.errors import AlignmentError
+from evac.floorplan.check import refuse_leaks
 from evac.localize.alignment import DeviceFrameAlignment
 from evac.server.auth import Guard, server_keys
 from evac.server.config import ServerConfig
@@ -47,6 +48,8 @@ class EvacService:
 
     def __post_init__(self) -> None:
         self.plan = floorplan.load(self.config.floorplan)
+        if not self.config.allow_leaks:
+            refuse_leaks(self.plan)
         self.navigator = Navigator(self.plan, beta=self.config.beta, gamma=self.config.gamma,
                                    max_age_s=self.config.client_ttl_s)
         self.keys = server_keys(self.config.state_dir, self.config.keys_file)
@@ -153,7 +156,7 @@ class EvacService:
             raise NoMap("this server was started without a map bundle (--map): it can only take poses")
         check_image_bytes(upload.image, max_bytes=self.config.max_image_bytes)
         job = FrameJob(client_id=client.id, image=upload.image, intrinsics=upload.intrinsics,
-                       timestamp=upload.timestamp)
+                       timestamp=upload.timestamp, device_pose=upload.device_pose, prior=upload.prior)
         outcome = await self.pool.localize(job, worker=self.registry.worker_of(client))
         if outcome.error is not None:
             raise WORKER_ERRORS[outcome.error_status](outcome.error)
@@ -238,7 +241,7 @@ class EvacService:
         tick_age = time.monotonic() - self.navigator.computed_at
         tick_fresh = self.navigator.ticks > 0 and tick_age <= max(TICK_FRESH_PERIODS / self.config.tick_hz, 1.0)
         workers = self.pool.worker_states() if self.pool is not None else []
-        map_loaded = self.pool is not None and bool(workers) and all(w["alive"] for w in workers)
+        map_loaded = self.pool is not None and bool(workers) and all(w["alive"] is not False for w in workers)
         return {"ready": tick_fresh and (self.pool is None or map_loaded), "map_loaded": map_loaded,
                 "map": None if self.config.map_dir is None else str(self.config.map_dir), "workers": workers,
                 "tick_age_s": round(tick_age, 3), "tick_fresh": tick_fresh}
