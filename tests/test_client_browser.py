@@ -18,6 +18,7 @@ from evac.harness.footage import load_recording, write_y4m
 from evac.harness.screenshot import CHROMIUM_ARGS, BrowserError, chromium_path
 from evac.server.config import ServerConfig
 from evac.server.launch import ServerProcess
+from server_oracle import OPERATOR, TEST_KEYS, keys_path
 
 WALK_FPS = 5
 WALK_SECONDS = 15.0
@@ -43,7 +44,7 @@ def walk_frame_of(jpeg: bytes, thumbnails: np.ndarray) -> int:
 
 def enrolment_link(page, url: str) -> str:
     """The client link the dashboard's QR code holds, the dashboard opened with an enrolment key."""
-    page.goto(f"{url}/#key=enrol-key")
+    page.goto(f"{url}/#key={TEST_KEYS.enrolment}")
     page.wait_for_function("document.getElementById('client-qr').complete && "
                            "document.getElementById('client-qr').naturalWidth > 0")
     shot = page.locator("#client-qr").screenshot()
@@ -59,7 +60,7 @@ def page_log(page) -> dict:
 def drawn_and_served_routes(page, url: str) -> tuple[list, list, list]:
     """The drawn route, the last reply's and the server's record of the device's route (``/v1/state``), read
     while no reply arrives between."""
-    with httpx.Client(base_url=url, timeout=10) as http:
+    with httpx.Client(base_url=url, timeout=10, headers=OPERATOR) as http:
         for _ in range(20):
             before = page_log(page)
             state = http.get("/v1/state").json()
@@ -89,7 +90,7 @@ def test_the_browser_client_localizes_the_walk_and_draws_the_servers_route(small
     truth = recording.groundtruth.poses
     args = CHROMIUM_ARGS + ["--use-fake-ui-for-media-stream", "--use-fake-device-for-media-stream",
                             f"--use-file-for-fake-video-capture={video}"]
-    server = ServerProcess(ServerConfig(floorplan=small_yaml, map_dir=map_dir, workers=1),
+    server = ServerProcess(ServerConfig(floorplan=small_yaml, map_dir=map_dir, workers=1, keys_file=keys_path()),
                            log=tmp_path / "server.log")
     with tempfile.TemporaryDirectory(prefix="evac-browser-") as profile, playwright_api.sync_playwright() as pw:
         context = pw.chromium.launch_persistent_context(profile, executable_path=chromium, headless=True, args=args,
@@ -131,8 +132,8 @@ def test_the_browser_client_localizes_the_walk_and_draws_the_servers_route(small
                "walk_frames_seen": len(set(frames.values())), "throttled": log["throttled"]}
     (cache_dir("server") / "client-test.json").write_text(json.dumps(figures, indent=1))
     print(json.dumps(figures))
-    assert link == f"{url}/client#key=enrol-key"  # the page enrolled from the dashboard's QR code,
-    assert registrations[0] == "Bearer enrol-key"  # with its key
+    assert link == f"{url}/client#key={TEST_KEYS.enrolment}"  # the page enrolled from the dashboard's QR code,
+    assert registrations[0] == f"Bearer {TEST_KEYS.enrolment}"  # with its key
     assert sent >= 10 and len(log["replies"]) >= sent - 1  # one frame in flight: every frame is answered
     assert within >= MIN_WITHIN * sent, figures
     assert drawn == replied  # the page draws the route the server sent, as sent

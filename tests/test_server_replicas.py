@@ -107,14 +107,18 @@ def ray_cluster(tmp_path_factory):
 def frame_replay(url: str, walks, *, transport: str, seconds: float, rate_hz: float) -> dict:
     from evac.harness.replay import ReplayConfig, replay
 
+    from server_oracle import TEST_KEYS
+
     return replay(ReplayConfig(server=url, footage=walks, clients=len(walks), rate_hz=rate_hz, mode="frames",
-                               transport=transport, seconds=seconds))
+                               transport=transport, seconds=seconds, enrolment_key=TEST_KEYS.enrolment))
 
 
 def server_config(small_yaml, map_dir, **fields):
     from evac.server.config import ServerConfig
 
-    return ServerConfig(floorplan=small_yaml, map_dir=map_dir, workers=2, **fields)
+    from server_oracle import keys_path
+
+    return ServerConfig(floorplan=small_yaml, map_dir=map_dir, workers=2, keys_file=keys_path(), **fields)
 
 
 @pytest.mark.slow
