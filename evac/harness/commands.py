@@ -50,8 +50,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="frames without the headset's prior (its last pose reply): only the worker that "
                         "served the previous frame can track them")
     replay.add_argument("--keys", type=Path, metavar="FILE",
-                        help='keys file {"enrolment": ...} of a server that requires an enrolment key to register '
-                        "(default: register without one)")
+                        help="the server's keys.json (DIR/keys.json of `evac serve --state DIR`): the headsets enrol "
+                        "with its enrolment key (default: none sent, which an evac server refuses with 401)")
     replay.add_argument("--max-in-flight", type=int, metavar="N",
                         help="unanswered frames beyond which a headset skips a frame (default: send every frame; "
                         "the server answers superseded ones as dropped)")

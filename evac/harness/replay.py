@@ -58,7 +58,7 @@ class ReplayConfig:
         transport: ``ws`` (``/v1/stream``) or ``http`` (one POST per message).
         seconds: how long to stream.
         name: headsets register as ``"<name> <i>"``.
-        enrolment_key: the key headsets register with (None: the server asks for none).
+        enrolment_key: the server's enrolment key the headsets register with (``keys.json``; None: none sent).
         max_frames_in_flight: unanswered frames beyond which a streaming headset skips a frame (None: every
             frame is sent on schedule and the server's latest-frame-wins policy answers stale ones ``dropped``).
         prior: frames carry the headset's prior (its last pose reply, that frame's timestamp and device
