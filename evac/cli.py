@@ -27,7 +27,7 @@ COMMANDS: dict[str, tuple[str, ...]] = {
     "demo": ("evac.harness.commands",),
     "floorplan": ("evac.floorplan.commands",),
     "route": ("evac.routing.commands",),
-    "bench": ("evac.routing.commands", "evac.synth.commands"),
+    "bench": ("evac.routing.commands", "evac.synth.commands", "evac.harness.commands"),
     "map": ("evac.mapping.commands",),
     "calibrate": ("evac.mapping.commands",),
     "localize": ("evac.localize.commands",),

@@ -16,7 +16,7 @@ from evac.core.conventions import Convention, from_project
 from evac.core.trajectory import pose_matrix, quaternion_xyzw, read_tum
 from evac.server.config import ServerConfig
 from evac.server.launch import BackgroundServer, build_service, free_port
-from server_oracle import oracle_server
+from server_oracle import TEST_KEYS, keys_path, oracle_server
 from truth import assert_poses_close
 
 
@@ -39,7 +39,7 @@ def reply_pose(reply: Reply):
 
 def test_frames_and_poses_get_typed_replies_with_the_true_pose(oracle, walk):
     frames, truth, camera = walk
-    with Client(ClientConfig(server=oracle, name="typed")) as client:
+    with Client(ClientConfig(server=oracle, name="typed", enrolment_key=TEST_KEYS.enrolment)) as client:
         reply = client.send_frame(frames[2], camera, timestamp=float(truth.timestamps[2]))
         assert isinstance(reply, Reply) and reply.success and client.id is not None
         assert_poses_close(reply_pose(reply), truth.poses[2], translation_m=1e-3, rotation_deg=0.01)
@@ -54,7 +54,7 @@ def test_frames_and_poses_get_typed_replies_with_the_true_pose(oracle, walk):
 
 def test_a_refused_token_registers_again_over_http_and_the_stream(oracle, walk):
     _, truth, _ = walk
-    with Client(ClientConfig(server=oracle, name="expired")) as client:
+    with Client(ClientConfig(server=oracle, name="expired", enrolment_key=TEST_KEYS.enrolment)) as client:
         client.register()
         client.inner.token = "not-a-token"
         assert isinstance(client.send_pose(truth.poses[0], timestamp=1.0), Reply)
@@ -64,7 +64,7 @@ def test_a_refused_token_registers_again_over_http_and_the_stream(oracle, walk):
             assert stream.send_pose(truth.poses[1], timestamp=2.0) == 0
             answer = stream.next_answer(10.0)
         assert isinstance(answer, Reply) and answer.seq == 0 and client.inner.registrations == 3
-    strict = ClientConfig(server=oracle, reenrol=False)
+    strict = ClientConfig(server=oracle, reenrol=False, enrolment_key=TEST_KEYS.enrolment)
     with Client(strict) as client:
         client.register()
         client.inner.token = "not-a-token"
@@ -76,7 +76,7 @@ def test_the_stream_honours_throttle_and_never_sends_a_frame_the_server_would_dr
 
     async def burst(max_in_flight):
         answers = []
-        config = ClientConfig(server=oracle, max_frames_in_flight=max_in_flight)
+        config = ClientConfig(server=oracle, max_frames_in_flight=max_in_flight, enrolment_key=TEST_KEYS.enrolment)
         async with AsyncClient(config) as client, client.stream(on_answer=answers.append) as stream:
             for i in range(10):  # within milliseconds: the worker takes 0.2 s a frame
                 await stream.send_frame(frames[i], camera, timestamp=float(truth.timestamps[i]))
@@ -91,7 +91,7 @@ def test_the_stream_honours_throttle_and_never_sends_a_frame_the_server_would_dr
 
     async def overload():
         """Two devices at once on a worker with room for one frame: one is throttled, then holds its frames."""
-        config = ClientConfig(server=oracle, max_frames_in_flight=None)
+        config = ClientConfig(server=oracle, max_frames_in_flight=None, enrolment_key=TEST_KEYS.enrolment)
         async with AsyncClient(config) as first, AsyncClient(config) as second:
             await asyncio.gather(first.register(), second.register())
             answers = await asyncio.gather(*(c.send_frame(frames[0], camera, timestamp=0.0) for c in (first, second)))
@@ -110,10 +110,11 @@ def test_the_stream_honours_throttle_and_never_sends_a_frame_the_server_would_dr
 def test_the_stream_reconnects_to_a_restarted_server_and_registers_again(small_yaml, walk):
     _, truth, _ = walk
     port = free_port()
-    servers = [BackgroundServer(build_service(ServerConfig(floorplan=small_yaml)), port=port) for _ in range(2)]
+    servers = [BackgroundServer(build_service(ServerConfig(floorplan=small_yaml, keys_file=keys_path())), port=port) for _ in range(2)]
 
     async def session():
-        config = ClientConfig(server=f"http://127.0.0.1:{port}", backoff_s=0.1, attempts=30)
+        config = ClientConfig(server=f"http://127.0.0.1:{port}", backoff_s=0.1, attempts=30,
+                              enrolment_key=TEST_KEYS.enrolment)
         replies = []
         async with AsyncClient(config) as client, client.stream(on_answer=replies.append) as stream:
             await stream.send_pose(truth.poses[0], timestamp=1.0)
@@ -168,16 +169,16 @@ def test_registration_sends_the_enrolment_key_when_given():
     assert seen == ["Bearer enrol-123", None]
 
 
-def test_a_client_expired_mid_stream_registers_again_and_reconnects(small_yaml, walk):
+def test_a_client_whose_token_expired_mid_stream_registers_again_and_reconnects(small_yaml, walk):
     _, truth, _ = walk
 
     async def session(url):
         answers = []
-        async with AsyncClient(ClientConfig(server=url, backoff_s=0.05)) as client, \
+        async with AsyncClient(ClientConfig(server=url, backoff_s=0.05, enrolment_key=TEST_KEYS.enrolment)) as client, \
                 client.stream(on_answer=answers.append) as stream:
             await stream.send_pose(truth.poses[0], timestamp=1.0)
             await stream.drain(5.0)
-            await asyncio.sleep(1.5)  # silent for longer than the server's client TTL
+            await asyncio.sleep(1.5)  # longer than the token's lifetime
             await stream.send_pose(truth.poses[1], timestamp=2.0)
             await stream.drain(5.0)
             deadline = time.monotonic() + 10
@@ -188,7 +189,7 @@ def test_a_client_expired_mid_stream_registers_again_and_reconnects(small_yaml, 
             await stream.drain(5.0)
             return answers, client.registrations
 
-    with BackgroundServer(build_service(ServerConfig(floorplan=small_yaml, client_ttl_s=0.5))) as url:
+    with BackgroundServer(build_service(ServerConfig(floorplan=small_yaml, token_ttl_s=1.0, keys_file=keys_path()))) as url:
         answers, registrations = asyncio.run(session(url))
     assert [type(a).__name__ for a in answers] == ["Reply", "Refused", "Reply"]
     assert answers[1].status == 401 and registrations == 2

@@ -11,7 +11,7 @@ from evac.routing.hazards import HazardBook, HazardError, NoExitLeft
 from evac.routing.policy import LiveState, make_policy
 from evac.server.config import ServerConfig
 from evac.server.launch import BackgroundServer, build_service
-from server_oracle import register
+from server_oracle import OPERATOR, keys_path, register
 
 SQUARE = [[10.0, 5.0], [14.0, 5.0], [14.0, 9.0], [10.0, 9.0]]
 """A closed area across the middle of the small floor."""
@@ -85,29 +85,31 @@ def test_routes_leave_a_closed_area_by_the_shortest_way_and_never_enter_one(smal
 
 
 def test_the_server_takes_lists_and_lifts_hazards(small_yaml):
-    service = build_service(ServerConfig(floorplan=small_yaml, replan_hz=0.2))
+    service = build_service(ServerConfig(floorplan=small_yaml, replan_hz=0.2, keys_file=keys_path()))
     with BackgroundServer(service) as url, httpx.Client(base_url=url) as http:
         headers = register(http)
         pose = {"timestamp": 0, "position": [3.0, 7.0, 1.6], "orientation": [0.5, -0.5, 0.5, -0.5]}
         assert http.post("/v1/poses", headers=headers, json=pose).json()["route"]["exit"] == "W"
-        created = http.post("/v1/hazards", json={"exit": "W"})
+        assert http.post("/v1/hazards", json={"exit": "W"}).status_code == 401  # operator actions only
+        assert http.post("/v1/hazards", headers=headers, json={"exit": "W"}).status_code == 403
+        created = http.post("/v1/hazards", headers=OPERATOR, json={"exit": "W"})
         assert created.status_code == 201 and created.json()["exit"] == "W"
         hazard_id = created.json()["id"]
-        assert [h["id"] for h in http.get("/v1/hazards").json()["hazards"]] == [hazard_id]
+        assert [h["id"] for h in http.get("/v1/hazards", headers=OPERATOR).json()["hazards"]] == [hazard_id]
         for _ in range(50):  # the re-plan starts at once, not at the 5 s cadence
             route = http.post("/v1/poses", headers=headers, json=pose).json()["route"]
             if route["exit"] == "E":
                 break
         assert route["exit"] == "E"
-        state = http.get("/v1/state").json()
+        state = http.get("/v1/state", headers=OPERATOR).json()
         assert state["route_changes"]["total"] == 1 and state["clients"][0]["route_changes"] == 1
         assert "evac_route_changes_total 1" in http.get("/metrics").text
-        assert http.post("/v1/hazards", json={"exit": "E"}).status_code == 409
-        assert "no exit would remain" in http.post("/v1/hazards", json={"exit": "E"}).json()["detail"]
-        assert http.post("/v1/hazards", json={"exit": "Q"}).status_code == 422
-        bad = http.post("/v1/hazards", json={"polygon": [[1, 1], [5, 5], [5, 1], [1, 5]]})
+        assert http.post("/v1/hazards", headers=OPERATOR, json={"exit": "E"}).status_code == 409
+        assert "no exit would remain" in http.post("/v1/hazards", headers=OPERATOR, json={"exit": "E"}).json()["detail"]
+        assert http.post("/v1/hazards", headers=OPERATOR, json={"exit": "Q"}).status_code == 422
+        bad = http.post("/v1/hazards", headers=OPERATOR, json={"polygon": [[1, 1], [5, 5], [5, 1], [1, 5]]})
         assert bad.status_code == 422 and "self-intersecting" in bad.json()["detail"]
-        assert http.post("/v1/hazards", json={"polygon": "square"}).status_code == 422
-        assert http.delete(f"/v1/hazards/{hazard_id}").status_code == 200
-        assert http.delete(f"/v1/hazards/{hazard_id}").status_code == 404
-        assert http.get("/v1/hazards").json()["hazards"] == []
+        assert http.post("/v1/hazards", headers=OPERATOR, json={"polygon": "square"}).status_code == 422
+        assert http.delete(f"/v1/hazards/{hazard_id}", headers=OPERATOR).status_code == 200
+        assert http.delete(f"/v1/hazards/{hazard_id}", headers=OPERATOR).status_code == 404
+        assert http.get("/v1/hazards", headers=OPERATOR).json()["hazards"] == []

@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import ssl
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,6 +32,8 @@ from evac.core.protocol import (CLIENTS_PATH, FRAMES_PATH, POSES_PATH, STREAM_PA
 
 UNAUTHORIZED = (401, 403)
 """HTTP statuses of a refused token (a WebSocket handshake refused before acceptance comes back as 403)."""
+REFUSED_FOR_LOAD = (429, 503)
+"""Statuses of a request the server shed (with ``Retry-After``): per-client rate, or overload."""
 ANSWER_QUEUE = 1024
 """Answers kept for :meth:`Stream.answers` before the oldest are dropped."""
 
@@ -109,15 +112,22 @@ class Throttle:
 
 
 def http_answer(response: httpx.Response) -> Answer:
-    """The typed answer of an HTTP reply (503 with its ``Retry-After``)."""
-    if response.status_code == 200:
-        return reply_from(response.json(), seq=None, latency_s=response.elapsed.total_seconds())
-    detail = response.json().get("detail", response.text) if response.headers.get("content-type", "").startswith(
-        "application/json") else response.text
-    if response.status_code == 503:
-        return Throttled(retry_after_s=float(response.headers.get("retry-after", 1)), detail=str(detail),
-                         latency_s=response.elapsed.total_seconds())
-    return Refused(status=response.status_code, detail=str(detail), latency_s=response.elapsed.total_seconds())
+    """The typed answer of an HTTP reply (429 and 503 with their ``Retry-After``: the server sheds load)."""
+    return answer_of_http(response.status_code, response.headers, response.content,
+                          latency_s=response.elapsed.total_seconds())
+
+
+def answer_of_http(status: int, headers: Mapping[str, str], body: bytes, *, latency_s: float) -> Answer:
+    """The typed answer of an HTTP status, headers (lower-case names, or case-insensitive) and body."""
+    if status == 200:
+        return reply_from(json.loads(body), seq=None, latency_s=latency_s)
+    detail = body.decode(errors="replace")
+    if headers.get("content-type", "").startswith("application/json"):
+        with contextlib.suppress(ValueError, AttributeError):
+            detail = json.loads(body).get("detail", detail)
+    if status in REFUSED_FOR_LOAD:
+        return Throttled(retry_after_s=float(headers.get("retry-after", 1)), detail=str(detail), latency_s=latency_s)
+    return Refused(status=status, detail=str(detail), latency_s=latency_s)
 
 
 class AsyncClient:
@@ -157,7 +167,11 @@ class AsyncClient:
     async def register(self) -> str:
         """Register (again); the device id. ClientError when refused or unreachable."""
         headers = {"Authorization": f"Bearer {self.config.enrolment_key}"} if self.config.enrolment_key else {}
-        response = await self.request(CLIENTS_PATH, headers=headers, json={"name": self.config.name})
+        for _ in range(self.config.attempts):
+            response = await self.request(CLIENTS_PATH, headers=headers, json={"name": self.config.name})
+            if response.status_code not in REFUSED_FOR_LOAD:
+                break
+            await asyncio.sleep(float(response.headers.get("retry-after", 1)))  # an enrolment stampede is shed
         if response.status_code != 200:
             raise ClientError(f"registration refused: HTTP {response.status_code} {response.text[:200]}")
         body = response.json()

@@ -384,7 +384,8 @@ def _align(poses: np.ndarray, points: np.ndarray, plan: floorplan.Floorplan, con
     elif anchor_rows is not None and _anchors_3d(anchor_rows):
         floor = align.identity("anchor-heights")
     else:
-        floor = align.floor(coarse.apply_poses(poses), coarse.apply_points(points), config, plan=plan)
+        floor = align.floor(coarse.apply_poses(poses), coarse.apply_points(points), config, plan=plan,
+                            floorplan_frame=anchor_rows is None)
     coarse = _keep_anchor_stats(coarse.then(floor, method=f"{coarse.method}+{floor.method}"), coarse)
     coarse.floor_shift_m = float(floor.translation[2])
     placed = coarse.apply_points(points)

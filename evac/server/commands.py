@@ -13,6 +13,7 @@ from evac.localize.localizer import LOCALIZER_CONFS
 from evac.routing.grid import BETA
 from evac.routing.policy import RECOMMENDED, PolicyName, resolve
 from evac.server.config import BACKENDS, ServerConfig
+from evac.server.registry import TOKEN_TTL_S
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -50,11 +51,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="seconds until a silent client expires")
     add_step_cost_arguments(serve, beta=BETA, gamma=GAMMA)
     add_conf_arguments(serve, LOCALIZER_CONFS, what="localizer")
+    serve.add_argument("--state", type=Path, default=None, metavar="DIR",
+                       help="folder of the persistent state: keys.json (written on first start, mode 0600) and the "
+                       "device database (default: $XDG_STATE_HOME/evac, else ~/.local/state/evac)")
+    serve.add_argument("--keys", type=Path, default=None, metavar="FILE",
+                       help="keys.json with the 'enrolment' and 'operator' keys to use instead of DIR/keys.json")
+    serve.add_argument("--certfile", type=Path, default=None, metavar="FILE",
+                       help="PEM certificate (chain): serve HTTPS and WSS (phones' browsers open the camera on "
+                       "HTTPS pages only); needs --keyfile (default: plain HTTP)")
+    serve.add_argument("--keyfile", type=Path, default=None, metavar="FILE", help="PEM private key of --certfile")
+    serve.add_argument("--cors-origin", action="append", default=[], metavar="ORIGIN", dest="cors_origins",
+                       help="a browser origin (e.g. https://app.example.org) whose pages may call the API; "
+                       "repeatable (default: same origin only)")
+    serve.add_argument("--token-ttl", type=positive_float, default=TOKEN_TTL_S, metavar="S",
+                       help="lifetime of a device token from its enrolment, seconds")
     serve.set_defaults(func=run_serve)
 
 
 def run_serve(args: argparse.Namespace) -> int:
     """Serve until interrupted."""
+    from evac.server.auth import default_state_dir
     from evac.server.launch import build_service, serve
 
     if args.backend != "ray" and (args.replicas is not None or args.ray_address is not None):
@@ -64,6 +80,8 @@ def run_serve(args: argparse.Namespace) -> int:
                           workers=args.replicas or args.workers, policy=args.policy, tick_hz=args.tick_hz,
                           replan_hz=args.replan_hz, client_ttl_s=args.client_ttl,
                           beta=args.beta, gamma=args.gamma, localizer=resolve_conf(args, LOCALIZER_CONFS),
-                          backend=args.backend, ray_address=args.ray_address, pin_clients=not args.no_pinning)
+                          backend=args.backend, ray_address=args.ray_address, pin_clients=not args.no_pinning,
+                          state_dir=args.state or default_state_dir(), keys_file=args.keys, token_ttl_s=args.token_ttl,
+                          certfile=args.certfile, keyfile=args.keyfile, cors_origins=tuple(args.cors_origins))
     serve(build_service(config), host=args.host, port=args.port)
     return 0

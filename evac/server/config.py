@@ -8,6 +8,8 @@ from typing import TYPE_CHECKING
 
 from evac.density.kernel import GAMMA
 from evac.routing.grid import BETA
+from evac.server.registry import TOKEN_TTL_S
+from evac.server.shedding import SheddingConfig
 
 if TYPE_CHECKING:
     from evac.localize.localizer import LocalizerConfig
@@ -28,6 +30,8 @@ class ServerConfig:
         workers: localization workers (processes, or Ray replicas).
         queue_per_worker: frames waiting or running per worker before the server answers 503.
         policy: the advice policy (:class:`evac.routing.policy.PolicyName`; ``best`` is the recommended one).
+        frame_budget_s: a frame that would be answered later than this (s; the frames queued ahead of it at
+            the worker's mean frame time) is refused with 503 instead of waiting.
         tick_hz: rate (Hz) at which the density map and the routes' ETAs are recomputed.
         replan_hz: rate (Hz) at which the policy re-plans every client's exit (and at once on a hazard change);
             a re-plan of 2,000 people on the bundled school takes tens of milliseconds (``evac bench advice``).
@@ -38,9 +42,19 @@ class ServerConfig:
         gamma: density kernel gain (the paper's value, :data:`evac.density.kernel.GAMMA`; ``evac serve --gamma``).
         localizer: the workers' localizer settings (``evac serve --conf/--config``, a preset of
             :data:`evac.localize.localizer.LOCALIZER_CONFS` with overrides); None: the ``default`` preset.
-        retry_after_s: the Retry-After (s) a client is told when the server is overloaded.
+        retry_after_s: the Retry-After (s) a client is told when the server is overloaded or it sends too fast.
+        shedding: limits of the overload shedder (:class:`evac.server.shedding.SheddingConfig`).
         alignment_interval_s: a device's frame alignment is refitted at most this often (s; a robust refit
             costs tens of milliseconds of the master's time; device drift is slow).
+        state_dir: folder of the persistent state (``keys.json``, the device database); None keeps
+            everything in memory with fresh keys (a server in a test). ``evac serve --state``.
+        keys_file: ``keys.json`` to use instead of the state folder's (``evac serve --keys``).
+        token_ttl_s: lifetime (s) of a device token from enrolment (:data:`evac.server.registry.TOKEN_TTL_S`).
+        certfile: PEM certificate (chain): serve HTTPS and WSS (phones' browsers give the camera to HTTPS pages
+            only); None serves plain HTTP. ``evac serve --certfile``.
+        keyfile: PEM private key of ``certfile`` (``evac serve --keyfile``).
+        cors_origins: browser origins allowed to call the API from their pages (``evac serve --cors-origin``,
+            repeatable); empty: same origin only.
         backend: where the localization workers run: ``process`` (local processes) or ``ray`` (Ray actors,
             :mod:`evac.server.ray_backend`).
         ray_address: the Ray cluster to join (``ray start``'s address, or ``auto``); None starts a local
@@ -55,6 +69,7 @@ class ServerConfig:
     workers: int = 2
     queue_per_worker: int = 4
     policy: str = "best"
+    frame_budget_s: float = 1.0
     tick_hz: float = 5.0
     replan_hz: float = 1.0
     client_ttl_s: float = 10.0
@@ -63,7 +78,14 @@ class ServerConfig:
     gamma: float = GAMMA
     localizer: LocalizerConfig | None = None
     retry_after_s: int = 1
+    shedding: SheddingConfig = SheddingConfig()
     alignment_interval_s: float = 1.0
+    state_dir: Path | None = None
+    keys_file: Path | None = None
+    token_ttl_s: float = TOKEN_TTL_S
+    certfile: Path | None = None
+    keyfile: Path | None = None
+    cors_origins: tuple[str, ...] = ()
     backend: str = "process"
     ray_address: str | None = None
     pin_clients: bool = True

@@ -21,9 +21,11 @@ class HazardIn(BaseModel):
                                               description="[[x, y], ...] world metres, 3 to 64 vertices")
 
 
-def hazard_router(service, *, dependencies: Sequence[Depends] = ()) -> APIRouter:
-    """The hazard endpoints of one :class:`server.service.EvacService`, behind ``dependencies``."""
-    router = APIRouter(prefix="/v1/hazards", tags=["hazards"], dependencies=list(dependencies))
+def hazard_router(service, *, dependencies: Sequence[Depends] = (), responses: dict | None = None) -> APIRouter:
+    """The hazard endpoints of one :class:`evac.server.service.EvacService`, behind ``dependencies``
+    (the operator-key check) and documenting ``responses`` (its error answers)."""
+    router = APIRouter(prefix="/v1/hazards", tags=["hazards"], dependencies=list(dependencies),
+                       responses=responses or {})
 
     @router.get("")
     async def list_hazards() -> JSONResponse:

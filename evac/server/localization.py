@@ -170,6 +170,19 @@ def forget_client(client_id: str) -> None:
     _backend.forget(client_id)
 
 
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (exists and is no zombie; Linux ``/proc``)."""
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+FRAME_TIME_WEIGHT = 0.2
+"""Weight of the newest frame in a worker's running mean frame time (about the last five frames count)."""
+
+
 class Shard(Protocol):
     """One worker as the master sees it: started, stopped, called; ``depth`` counts its frames in flight."""
 
@@ -200,13 +213,22 @@ class Launcher(Protocol):
 
 @dataclass
 class WorkerShard:
-    """One single-process executor and the number of its frames waiting or running."""
+    """One single-process executor, the number of its frames waiting or running, and its process id."""
 
     factory: BackendFactory
     args: tuple
     retry_after_s: int = 1
     executor: ProcessPoolExecutor | None = None
     depth: int = 0
+    pid: int = 0
+
+    def alive(self) -> bool:
+        """Whether its process runs (False while it restarts after a crash)."""
+        return self.executor is not None and self.pid > 0 and process_alive(self.pid)
+
+    async def learn_pid(self) -> None:
+        """Ask the (re)started process for its id (it answers once its backend has loaded)."""
+        self.pid = await asyncio.wrap_future(self.executor.submit(worker_ready))
 
     def start(self) -> None:
         """(Re)start the process; the backend loads in it."""
@@ -228,6 +250,8 @@ class WorkerShard:
             if self.executor is executor:  # the first caller to notice restarts it
                 self.stop()
                 self.start()
+                self.pid = 0
+                asyncio.get_running_loop().create_task(self.learn_pid())
             raise Overloaded("a localization worker crashed and is restarting: retry later",
                              retry_after_s=self.retry_after_s) from None
 
@@ -258,6 +282,8 @@ class LocalizationPool:
         args: its arguments (e.g. the map directory).
         workers: number of workers.
         queue_per_worker: frames waiting or running per worker before :class:`Overloaded`.
+        budget_s: a frame whose expected answer time (frames ahead of it and itself, at the worker's mean
+            frame time) is above this is refused with :class:`Overloaded` instead of waiting.
         retry_after_s: what an overloaded client is told to wait.
         pinned: a client's frames go to its own worker; False: to the worker with the fewest frames in
             flight (frames then need their prior to be tracked rather than relocalized).
@@ -268,10 +294,12 @@ class LocalizationPool:
     args: tuple = ()
     workers: int = 2
     queue_per_worker: int = 4
+    budget_s: float = 1.0
     retry_after_s: int = 1
     pinned: bool = True
     launcher: Launcher | None = None
     shards: list[Shard] = field(default_factory=list)
+    frame_s: list[float] = field(default_factory=list)
 
     async def start(self) -> list[int]:
         """Start every worker and wait until each has loaded its backend; returns their pids."""
@@ -280,7 +308,22 @@ class LocalizationPool:
         self.shards = [self.launcher.shard(self.factory, self.args, i) for i in range(self.workers)]
         for shard in self.shards:
             shard.start()
-        return list(await asyncio.gather(*(s.call(worker_ready) for s in self.shards)))
+        pids = list(await asyncio.gather(*(s.call(worker_ready) for s in self.shards)))
+        for shard, pid in zip(self.shards, pids):
+            shard.pid = pid
+        self.frame_s = [0.0] * len(self.shards)
+        return pids
+
+    def worker_states(self) -> list[dict]:
+        """Each worker's pid and whether it is alive (None where the backend cannot tell, e.g. Ray actors)."""
+        return [{"pid": getattr(s, "pid", None), "alive": s.alive() if hasattr(s, "alive") else None}
+                for s in self.shards]
+
+    def note_frame(self, index: int, seconds: float) -> None:
+        """Worker ``index`` took ``seconds`` for a frame (exponential mean, weight ``FRAME_TIME_WEIGHT``; the
+        first sets it)."""
+        mean = self.frame_s[index]
+        self.frame_s[index] = seconds if mean == 0.0 else mean + FRAME_TIME_WEIGHT * (seconds - mean)
 
     def stop(self) -> None:
         """Stop every worker."""
@@ -300,16 +343,19 @@ class LocalizationPool:
         return index, self.shards[index]
 
     async def localize(self, job: FrameJob, *, worker: int) -> FrameOutcome:
-        """Run a frame on its worker; Overloaded when that worker's queue is full."""
+        """Run a frame on its worker; Overloaded when that worker's queue is full or the frame would be answered
+        later than ``budget_s``."""
         index, shard = self.shard_for(worker)
-        if shard.depth >= self.queue_per_worker:
-            raise Overloaded(f"localization worker {index} is busy ({shard.depth} frames queued): retry later",
-                             retry_after_s=self.retry_after_s)
+        if shard.depth >= self.queue_per_worker or (shard.depth + 1) * self.frame_s[index] > self.budget_s:
+            raise Overloaded(f"localization worker {index} is busy ({shard.depth} frames queued, "
+                             f"{self.frame_s[index]:.2f} s each): retry later", retry_after_s=self.retry_after_s)
         shard.depth += 1
         try:
-            return await shard.call(run_frame_job, job)
+            outcome = await shard.call(run_frame_job, job)
         finally:
             shard.depth -= 1
+        self.note_frame(index, outcome.worker_seconds)
+        return outcome
 
     async def forget(self, client_id: str, *, worker: int) -> None:
         """Tell a client's worker (every worker when not pinned) to drop its state."""

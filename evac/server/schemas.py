@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
+
+from evac.server.poses import MAX_COORDINATE_M, QUATERNION_NORM_TOLERANCE
+
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)]
+"""A world coordinate (m), bounded by :data:`evac.server.poses.MAX_COORDINATE_M`."""
 
 
 class ClientCreate(BaseModel):
@@ -29,9 +34,12 @@ CONVENTION_HELP = ("axes of the reported pose: opencv (the project's: world z up
 class PoseIn(BaseModel):
     """A camera-to-world pose tracked on the device, in the axes of its ``convention``."""
 
+    model_config = ConfigDict(allow_inf_nan=False)
+
     timestamp: float = Field(description="device time of the pose, seconds")
-    position: list[float] = Field(description="[x, y, z] metres", min_length=3, max_length=3)
-    orientation: list[float] = Field(description="unit quaternion [qx, qy, qz, qw]", min_length=4, max_length=4)
+    position: list[Coordinate] = Field(description="[x, y, z] metres", min_length=3, max_length=3)
+    orientation: list[Annotated[float, Field(ge=-1 - QUATERNION_NORM_TOLERANCE, le=1 + QUATERNION_NORM_TOLERANCE)]] = Field(
+        description="unit quaternion [qx, qy, qz, qw] (norm within 0.05 of 1)", min_length=4, max_length=4)
     frame: Literal["floorplan", "device"] = Field("floorplan", description="floorplan frame, or the device's own "
                                                   "frame once its frames have been localized")
     convention: ConventionName = Field("opencv", description=CONVENTION_HELP)
@@ -91,3 +99,28 @@ class RouteReply(BaseModel):
 
     route: RouteOut
     density_version: int
+
+
+class ErrorOut(BaseModel):
+    """A refused request."""
+
+    detail: str = Field(description="what was wrong, for a person to read")
+
+
+def error_responses(*statuses: int) -> dict[int, dict]:
+    """OpenAPI ``responses`` entries of the given error statuses (the JSON body is :class:`ErrorOut`)."""
+    return {status: {"model": ErrorOut, "description": ERROR_MEANINGS[status]} for status in statuses}
+
+
+ERROR_MEANINGS = {
+    400: "bad image (empty, corrupt, not JPEG/PNG)",
+    401: "missing or unknown bearer credentials",
+    403: "valid credentials of the wrong scope (device token, enrolment key, operator key)",
+    404: "this server has no map bundle: it takes no frames",
+    409: "a device-frame pose before the device's frame is aligned",
+    413: "image above the size limit",
+    422: "a value that is missing, non-finite or out of range, or a position off the walkable floor",
+    429: "this client sends faster than its share: retry after Retry-After seconds",
+    503: "the server is overloaded: retry after Retry-After seconds",
+}
+"""What each error status of the API means (documented on every endpoint that can answer it)."""

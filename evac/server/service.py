@@ -14,17 +14,22 @@ from evac import floorplan
 from evac.core.errors import AlignmentError
 from evac.floorplan.check import refuse_leaks
 from evac.localize.alignment import DeviceFrameAlignment
+from evac.server.auth import Guard, server_keys
 from evac.server.config import ServerConfig
 from evac.routing.hazards import HazardError, NoExitLeft
 from evac.server.errors import (BadHazard, BadImage, InvalidInput, NoExitWouldRemain, NoMap, NotAligned, NotFound,
                                 OutOfMap, Overloaded)
 from evac.server.localization import FrameJob, LocalizationPool, Localized, check_image_bytes
 from evac.server.messages import FrameUpload, PoseFrame, PoseReport
-from evac.server.metrics import Metrics, probe_loop_lag, server_rss_bytes
+from evac.server.metrics import RATE_WINDOW_S, LiveValue, Metrics, probe_loop_lag, server_rss_bytes
 from evac.server.navigator import Navigator
 from evac.server.poses import Pose, alignment_to_api, heading_deg, pose_to_api
 from evac.server.registry import Client, PoseSource, Registry
+from evac.server.shedding import LoadShedder
+from evac.server.state import DeviceStore
 
+TICK_FRESH_PERIODS = 5
+"""The tick counts as fresh while its field is younger than this many tick periods (at least 1 s)."""
 WORKER_ERRORS = {BadImage.status: BadImage, InvalidInput.status: InvalidInput}
 """The request errors a worker can report for a frame, by status."""
 
@@ -49,9 +54,14 @@ class EvacService:
             refuse_leaks(self.plan)
         self.navigator = Navigator(self.plan, policy=self.config.policy, beta=self.config.beta,
                                    gamma=self.config.gamma, max_age_s=self.config.client_ttl_s)
-        self.registry = Registry(workers=self.config.workers)
+        self.keys = server_keys(self.config.state_dir, self.config.keys_file)
+        self.registry = Registry(workers=self.config.workers, store=DeviceStore(self.config.state_dir),
+                                 token_ttl_s=self.config.token_ttl_s)
+        self.guard = Guard(self.keys, self.registry)
+        self.shedder = LoadShedder(config=self.config.shedding, retry_after_s=self.config.retry_after_s)
         self._tasks: list[asyncio.Task] = []
         self._replan_now = asyncio.Event()
+        self.metrics.live(self.live_values)
 
     async def start(self) -> None:
         """Start the workers (waiting for their maps to load), the tick loop and the loop-lag probe.
@@ -67,7 +77,11 @@ class EvacService:
         gc.collect()
         gc.freeze()
         self._tasks = [asyncio.create_task(self._tick_forever()), asyncio.create_task(self._replan_forever()),
-                       asyncio.create_task(probe_loop_lag(self.metrics.loop_lag.observe))]
+                       asyncio.create_task(probe_loop_lag(self._on_loop_lag, period_s=self.config.shedding.probe_s))]
+
+    def _on_loop_lag(self, lag_s: float) -> None:
+        self.metrics.loop_lag.observe(lag_s)
+        self.shedder.note_lag(lag_s)
 
     async def stop(self) -> None:
         """Stop the tick loop, the probe and the workers."""
@@ -77,6 +91,7 @@ class EvacService:
                 await task
         if self.pool is not None:
             self.pool.stop()
+        self.registry.store.close()
 
     async def _tick_forever(self) -> None:
         """Every 1/tick_hz: expire silent clients, recompute density and field."""
@@ -206,15 +221,15 @@ class EvacService:
                 await self.feed_alignment(client, upload, localized.pose)
         return self.reply(client, success=localized.success, frame_ts=upload.timestamp, localized=localized)
 
-    @staticmethod
-    async def feed_alignment(client: Client, upload: FrameUpload, floor_pose: np.ndarray) -> None:
+    async def feed_alignment(self, client: Client, upload: FrameUpload, floor_pose: np.ndarray) -> None:
         """Refit the client's alignment with a localized frame's device pose (a degenerate refit keeps the
-        previous fit); a change of convention starts the alignment afresh."""
+        previous fit) and persist its pose pairs; a change of convention starts the alignment afresh."""
         if upload.convention is not client.convention:
             client.alignment, client.fitted_at, client.convention = DeviceFrameAlignment(), None, upload.convention
         with contextlib.suppress(AlignmentError):
             if await asyncio.to_thread(client.alignment.add, upload.device_pose, floor_pose) is not None:
                 client.fitted_at = time.monotonic()
+        await asyncio.to_thread(self.registry.save_alignment, client)
 
     def route_for(self, x: float, y: float) -> dict:
         """``GET /v1/route``: the route from any position, with no client attached."""
@@ -251,18 +266,46 @@ class EvacService:
                 "localized_fraction": self.metrics.localized_fraction(),
                 "uptime_s": round(now - self.started_at, 1)}
 
-    def metrics_text(self) -> str:
-        """``GET /metrics``: Prometheus text."""
+    def live_values(self) -> list[LiveValue]:
+        """The service's state as metrics, read at every scrape."""
         depths = self.pool.queue_depths() if self.pool is not None else []
-        return self.metrics.render(queue_depths=depths, gauges={
-            "clients": len(self.registry.clients),
-            "density_version": self.navigator.density_version,
-            "field_compute_seconds": self.navigator.field_seconds,
-            "ticks_total": self.navigator.ticks,
-            "replans_total": self.navigator.replans,
-            "replan_seconds": self.navigator.replan_seconds,
-            "hazards": len(self.navigator.hazards.hazards),
-            **{f"route_changes_{k}": v for k, v in self.route_changes().items()},
-            "rss_bytes": server_rss_bytes(),
-            "master_cpu_seconds": time.process_time(),
-        })
+        changes = self.route_changes()
+        return [
+            LiveValue(name="clients", help="Devices live (reported within the client TTL)", value=len(self.registry.clients)),
+            LiveValue(name="density_version", help="Version of the density map the routes use",
+                      value=self.navigator.density_version),
+            LiveValue(name="field_compute_seconds", help="Time the last density + cost-to-go recomputation took",
+                      value=self.navigator.field_seconds),
+            LiveValue(name="field_age_seconds", help="Age of the cost-to-go field the routes come from",
+                      value=time.monotonic() - self.navigator.computed_at),
+            LiveValue(name="ticks", help="Density and field recomputations", value=self.navigator.ticks, counter=True),
+            LiveValue(name="replans", help="Re-plans of every client's exit by the advice policy",
+                      value=self.navigator.replans, counter=True),
+            LiveValue(name="replan_seconds", help="Time the last re-plan took", value=self.navigator.replan_seconds),
+            LiveValue(name="hazards", help="Hazards in force", value=len(self.navigator.hazards.hazards)),
+            LiveValue(name="route_changes_total", help="Route changes (exit reassignments) of the connected clients",
+                      value=changes["total"]),
+            LiveValue(name="route_changes_per_client", help="Route changes per connected client", label="statistic",
+                      value={k: changes[k] for k in ("median", "p95", "max")}),
+            LiveValue(name="queue_depth", help="Frames waiting or running per localization worker",
+                      value={str(i): d for i, d in enumerate(depths)}, label="worker"),
+            LiveValue(name="frames_per_second", help=f"Frames processed per second over the last {RATE_WINDOW_S:g} s",
+                      value=self.metrics.frames_per_second()),
+            LiveValue(name="localized_fraction", help="Fraction of processed frames that were localized",
+                      value=self.metrics.localized_fraction()),
+            LiveValue(name="refused", help="Requests the load shedder refused, by status", label="status",
+                      value={str(k): v for k, v in self.shedder.refused.items()}),
+            LiveValue(name="rss_bytes", help="Resident memory of the master and its worker processes",
+                      value=server_rss_bytes()),
+            LiveValue(name="master_cpu_seconds", help="CPU time of the master process", value=time.process_time()),
+        ]
+
+    def readiness(self) -> dict:
+        """``GET /readyz``: whether the map is loaded, the workers are alive and the tick is fresh."""
+        tick_age = time.monotonic() - self.navigator.computed_at
+        tick_fresh = self.navigator.ticks > 0 and tick_age <= max(TICK_FRESH_PERIODS / self.config.tick_hz, 1.0)
+        workers = self.pool.worker_states() if self.pool is not None else []
+        map_loaded = self.pool is not None and bool(workers) and all(w["alive"] is not False for w in workers)
+        return {"ready": tick_fresh and (self.pool is None or map_loaded), "map_loaded": map_loaded,
+                "map": None if self.config.map_dir is None else str(self.config.map_dir), "workers": workers,
+                "tick_age_s": round(tick_age, 3), "tick_fresh": tick_fresh}

@@ -19,7 +19,7 @@ from fastapi import WebSocket, WebSocketDisconnect
 
 from evac.core.protocol import POLICY_VIOLATION, AnswerType, MessageType, ProtocolError, pack
 from evac.core.protocol import unpack as unpack_message
-from evac.server.errors import BadImage, InvalidInput, Overloaded, RequestError, Unauthorized
+from evac.server.errors import BadImage, InvalidInput, Overloaded, RequestError
 from evac.server.messages import FrameUpload, parse_frame_upload, parse_pose_report
 from evac.server.registry import Client
 from evac.server.service import EvacService
@@ -81,9 +81,7 @@ class StreamSession:
         try:
             message = unpack(data)
             seq = message.get("seq")
-            self.client.last_seen = time.monotonic()
-            if self.client.id not in self.service.registry.clients:
-                raise Unauthorized("this client expired: register again with POST /v1/clients")
+            self.service.registry.touch(self.client)
             if message.get("type") == MessageType.POSE.value:
                 reply = self.service.handle_pose(self.client, parse_pose_report(message))
                 return await self.send({"type": AnswerType.REPLY.value, "seq": seq, **reply}, "ws_pose", received)
@@ -93,7 +91,7 @@ class StreamSession:
         except RequestError as error:
             return await self.send_error(error, seq, "ws_message", received)
         if self.pending is not None:
-            self.service.metrics.frames_dropped += 1
+            self.service.metrics.observe_dropped_frame()
             await self.send({"type": AnswerType.DROPPED.value, "seq": self.pending.seq, "frame_ts": self.pending.upload.timestamp,
                              "detail": "superseded by a newer frame"}, "ws_frame", self.pending.received, status=409)
         self.pending = PendingFrame(seq, upload, received)
@@ -142,10 +140,10 @@ def stream_endpoint(service: EvacService) -> Callable[[WebSocket], Awaitable[Non
     """The ``/v1/stream`` handler bound to a service."""
 
     async def stream(websocket: WebSocket) -> None:
-        """Authenticate (handshake refused without a valid token), then serve the session."""
+        """Authenticate (handshake refused without a valid device token), then serve the session."""
         try:
-            client = service.registry.authenticate(bearer(websocket))
-        except Unauthorized as error:
+            client = service.guard.device(bearer(websocket))
+        except RequestError as error:
             await websocket.close(code=POLICY_VIOLATION, reason=str(error)[:120])
             return
         await websocket.accept()

@@ -1,6 +1,8 @@
 // Live dashboard: floorplan, density heatmap, clients with heading, their routes, exits with counts, hazards.
-// Polls /v1/state (clients, exits, hazards) and /v1/density (grid); closes and reopens exits and areas through
-// /v1/hazards; no build step, plain canvas.
+// Polls /v1/state (clients, exits, hazards) and /v1/density (grid) with the operator key, closes and reopens
+// exits and areas through /v1/hazards; no build step, plain canvas. The operator key is asked for in a form
+// (or taken once from the address's #operator=... fragment, which never reaches the server) and kept in
+// sessionStorage for this tab only.
 "use strict";
 
 const STATE_PERIOD_MS = 500;
@@ -44,6 +46,47 @@ function freshnessColour(client) {
   return age < 2 ? "#4cd964" : age < 5 ? "#ffcc00" : "#ff3b30";
 }
 
+const KEY_STORAGE = "evac-operator-key";
+
+function takeKeyFromAddress() {
+  // #operator=... hands the operator key over once; it is then dropped from the address (other fields stay)
+  const fields = new URLSearchParams(location.hash.slice(1));
+  if (fields.has("operator")) {
+    sessionStorage.setItem(KEY_STORAGE, fields.get("operator"));
+    fields.delete("operator");
+    const rest = fields.toString();
+    history.replaceState(null, "", location.pathname + location.search + (rest ? `#${rest}` : ""));
+  }
+}
+
+function askForKey(message) {
+  sessionStorage.removeItem(KEY_STORAGE);
+  const form = document.getElementById("login");
+  document.getElementById("login-message").textContent = message;
+  form.hidden = false;
+  return new Promise(resolve => form.addEventListener("submit", event => {
+    event.preventDefault();
+    sessionStorage.setItem(KEY_STORAGE, document.getElementById("key").value.trim());
+    form.hidden = true;
+    resolve();
+  }, { once: true }));
+}
+
+async function operatorFetch(path) {
+  // An operator endpoint: 401/403 (no or a wrong key) asks for the key again.
+  for (;;) {
+    const key = sessionStorage.getItem(KEY_STORAGE);
+    if (!key) { await askForKey("Enter the operator key (keys.json of the server)."); continue; }
+    const response = await fetch(path, { headers: { Authorization: `Bearer ${key}` } });
+    if (response.status === 401 || response.status === 403) {
+      await askForKey(`The server refused this key (HTTP ${response.status}); enter the operator key.`);
+      continue;
+    }
+    if (!response.ok) throw new Error(`${path}: HTTP ${response.status}`);
+    return response.json();
+  }
+}
+
 async function loadPlan() {
   plan = await (await fetch("/v1/floorplan")).json();
   canvas.height = Math.round(canvas.width * plan.size_m[1] / plan.size_m[0]);
@@ -53,7 +96,7 @@ async function loadPlan() {
 }
 
 async function loadDensity() {
-  const density = await (await fetch("/v1/density")).json();
+  const density = await operatorFetch("/v1/density");
   const off = document.createElement("canvas");
   off.width = density.cols;
   off.height = density.rows;
@@ -185,7 +228,9 @@ function button(label, onClick) {
 
 async function hazardRequest(method, path, body) {
   const message = document.getElementById("hazard-message");
-  const response = await fetch(path, {method, headers: {"Content-Type": "application/json"},
+  const key = sessionStorage.getItem(KEY_STORAGE);
+  const response = await fetch(path, {method, headers: {"Content-Type": "application/json",
+                                                        Authorization: `Bearer ${key}`},
                                       body: body ? JSON.stringify(body) : undefined});
   message.textContent = response.ok ? "" : (await response.json()).detail;
   await pollState();
@@ -223,7 +268,7 @@ function setUpHazardControls() {
 async function pollState() {
   const status = document.getElementById("status");
   try {
-    state = await (await fetch("/v1/state")).json();
+    state = await operatorFetch("/v1/state");
     renderTables();
     draw();
     dashboard.updates += 1;
@@ -251,6 +296,7 @@ function showEnrolment() {
 
 async function main() {
   showEnrolment();
+  takeKeyFromAddress();
   await loadPlan();
   setUpHazardControls();
   await Promise.all([pollDensity(), pollState()]);
