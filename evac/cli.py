@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, ...]] = {
     "demo": ("evac.harness.commands",),
     "route": ("evac.routing.commands",),
     "bench": ("evac.routing.commands", "evac.synth.commands"),
+    "floorplan": ("evac.floorplan.commands",),
     "map": ("evac.mapping.commands",),
     "localize": ("evac.localize.commands",),
     "simulate": ("evac.sim.commands",),
