@@ -95,4 +95,5 @@ def toy_bundle():
         point_descriptors=representative_descriptors(200, feature_point[obs], obs, descriptors),
         point_normals=normals, point_distance_range=ranges,
         covisibility=covisibility_edges(feature_point[obs], feature_kf[obs]), vocabulary=vocab,
-        floorplan_checksum="abc123", alignment={"method": "toy"}, stats={"mean_reprojection_px": 0.0})
+        floorplan_checksum="abc123", alignment={"method": "toy"},
+        stats={"mean_reprojection_px": 0.0, "selfcheck": {"passed": True, "failures": []}})  # a toy, not checked

@@ -124,7 +124,8 @@ def build_hall():
         feature_word=vocabulary.words(flat["descriptors"]), points_xyz=xyz,
         point_descriptors=representative_descriptors(len(xyz), obs_point, has, flat["descriptors"]),
         point_normals=normals, point_distance_range=ranges, covisibility=covisibility_edges(obs_point, obs_keyframe),
-        vocabulary=vocabulary, floorplan_checksum="synthetic-hall")
+        vocabulary=vocabulary, floorplan_checksum="synthetic-hall",
+        stats={"selfcheck": {"passed": True, "failures": []}})  # synthetic, not checked
     return bundle, points, descriptors, angles
 
 

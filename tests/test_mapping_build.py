@@ -111,3 +111,42 @@ def test_read_anchors_checks_rows(tmp_path):
     bad.write_text("0,1,x\n1,2,3\n")
     with pytest.raises(AlignmentError):
         read_anchors(bad)
+
+
+@pytest.mark.slow
+def test_a_map_on_shuffled_anchors_fails_its_self_check_and_is_not_written(built, clip, tmp_path, capsys):
+    work, truth = built
+    assert load_bundle(work / "map").stats["selfcheck"]["passed"]
+    anchors = read_anchors(work / "anchors.csv")
+    anchors[:, 1:3] = np.random.default_rng(1).permutation(anchors[:, 1:3])
+    np.savetxt(tmp_path / "shuffled.csv", anchors, delimiter=",", fmt=["%d", "%.3f", "%.3f"], header="frame,x,y",
+               comments="")
+    capsys.readouterr()
+    code = evac(["map", "build", "--footage", str(clip / "frames"), "--camera", str(clip / "camera.yaml"),
+                 "--floorplan", str(bundled_path("small")), "--device-poses", str(clip / "device_poses.txt"),
+                 "--anchors", str(tmp_path / "shuffled.csv"), "--out", str(tmp_path / "map"), "--conf", "fast"])
+    err = capsys.readouterr().err
+    assert code == 2 and "failed its self-check" in err and "anchors are up to" in err
+    assert not (tmp_path / "map").exists()
+    assert (tmp_path / "map-failed.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_localize_and_serve_refuse_a_bundle_that_did_not_pass(built, clip, tmp_path, capsys):
+    import shutil
+
+    from evac.mapping.selfcheck import MapCheckError
+    from evac.server.config import ServerConfig
+    from evac.server.launch import check_map
+
+    work, _ = built
+    failed = shutil.copytree(work / "map", tmp_path / "map")
+    manifest = json.loads((failed / "manifest.json").read_text())
+    manifest["stats"]["selfcheck"] = {"passed": False, "failures": ["the camera path crosses walls in 9% of its steps"]}
+    (failed / "manifest.json").write_text(json.dumps(manifest))
+    capsys.readouterr()
+    assert evac(["localize", "--map", str(failed), "--footage", str(clip / "frames"), "--camera",
+                 str(clip / "camera.yaml"), "--out", str(tmp_path / "traj.txt")]) == 2
+    assert "did not pass its self-check: the camera path crosses walls" in capsys.readouterr().err
+    with pytest.raises(MapCheckError, match="did not pass"):
+        check_map(ServerConfig(floorplan=bundled_path("small"), map_dir=failed))

@@ -27,12 +27,13 @@ def sample_map(floorplan_yaml: str | Path, *, seconds: float | None = None, fps:
     """
     from evac.mapping.alignment import write_anchors
     from evac.mapping.build import main as build_map
+    from evac.mapping.bundle import read_manifest
     from evac.synth.footage import cached_walk
 
     footage = cached_walk(floorplan_yaml, walk="mapping", seconds=seconds, fps=fps, seed=seed, progress=progress)
     out = cache_dir("maps") / footage.name
-    if (out / "manifest.json").is_file():
-        return out
+    if (out / "manifest.json").is_file() and read_manifest(out).get("stats", {}).get("selfcheck", {}).get("passed"):
+        return out  # (a bundle of an older evac, without a self-check, is rebuilt)
     truth = read_tum(footage / "groundtruth.txt")
     every = max(int(round(ANCHOR_EVERY_S / max(float(truth.timestamps[1] - truth.timestamps[0]), 1e-6))), 1)
     anchors = write_anchors(truth, cache_dir("maps", "anchors") / f"{footage.name}.csv", every=every)

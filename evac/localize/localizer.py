@@ -27,6 +27,7 @@ from evac.localize.pose import (CHI2_2DOF_95, PnPConfig, chi2_inliers, estimate_
                            spatial_support)
 from evac.localize.timing import StageTimer
 from evac.mapping.bundle import MapBundle, load_bundle
+from evac.mapping.selfcheck import require_passed
 from evac.mapping.features import OrbConfig, extract
 
 
@@ -231,11 +232,16 @@ class Localizer:
             map_dir: the map bundle folder.
             config: thresholds.
             bundle: an already loaded bundle of ``map_dir`` (skips reading it again).
+
+        Raises:
+            MapCheckError: for a bundle read from ``map_dir`` that did not pass its self-check.
         """
         self.map_dir = Path(map_dir)
         self.config = config
-        self.world = LocalizationMap(bundle if bundle is not None else load_bundle(self.map_dir),
-                                     min_parallax_deg=config.min_parallax_deg)
+        if bundle is None:
+            bundle = load_bundle(self.map_dir)
+            require_passed(bundle.stats, self.map_dir)
+        self.world = LocalizationMap(bundle, min_parallax_deg=config.min_parallax_deg)
         self.orb = config.orb or self.world.bundle.orb
         self.dense_orb = (None if config.dense_fast_threshold is None
                           else replace(self.orb, fast_threshold=config.dense_fast_threshold,

@@ -28,6 +28,7 @@ from evac.mapping.frames import open_footage
 from evac.mapping.keyframes import Keyframe, KeyframePolicy, select_keyframes
 from evac.mapping.points import covisibility_edges, representative_descriptors, viewing_geometry
 from evac.mapping.priors import PriorConfig, adjust_with_position_priors
+from evac.mapping.selfcheck import MapCheckError, SelfCheck, SelfCheckConfig, check_map
 from evac.mapping.sfm import SfmConfig, reconstruct_without_poses
 from evac.mapping.tracks import PairConfig, Tracks, build_tracks, candidate_pairs, match_pairs
 from evac.mapping.triangulation import PointCloud, TriangulationConfig, bundle_adjust, triangulate_tracks
@@ -55,6 +56,7 @@ class BuildConfig:
         fps: frame rate assumed for an image folder without timestamps (frames/s).
         pose_tolerance_s: a device pose counts for a keyframe when its timestamp is this close (s).
         anchor_gap_s: with SfM, an anchor is used only within this time (s) of a registered keyframe.
+        selfcheck: the limits the finished map must keep to be written (:mod:`mapping.selfcheck`).
     """
 
     orb: OrbConfig = OrbConfig()
@@ -68,6 +70,7 @@ class BuildConfig:
     fps: float = 30.0
     pose_tolerance_s: float = 0.02
     anchor_gap_s: float = 1.0
+    selfcheck: SelfCheckConfig = SelfCheckConfig()
 
 
 BUILD_CONFS: dict[str, BuildConfig] = {
@@ -121,6 +124,7 @@ class BuildReport:
     alignment_residual_m: float
     build_seconds: float
     frames: int
+    selfcheck: dict = field(default_factory=dict)
     plot: Path | None = None
 
 
@@ -148,6 +152,7 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
     started = time.perf_counter()
     cam, plan, frames = read_camera(camera), floorplan.load(floorplan_path), open_footage(footage, fps=config.fps)
     anchor_rows = align.read_anchors(anchors) if anchors is not None else None
+    all_anchors = anchor_rows
     if anchor_rows is None and device_poses is None:
         raise MapBuildError("without --device-poses the map's scale and place are unknown: give --anchors")
     if anchor_rows is not None and (anchor_rows[:, 0].min() < 0 or anchor_rows[:, 0].max() >= len(frames)):
@@ -205,14 +210,37 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
                     "build_seconds": seconds, "stage_seconds": laps.seconds, "keyframes_selected": len(keyframes),
                     "keyframe_pairs": len(pairs), "matches": len(matches), "sfm_models": sfm_models,
                     "sfm_reprojection_px": sfm_reprojection}
+    check = _self_check(bundle, plan, transform.residual_m, all_anchors, frames.timestamps, config.selfcheck)
+    bundle.stats["selfcheck"] = check.summary()
+    if not check.passed:
+        picture = _failure_picture(bundle, plan, Path(out), check) if plot else None
+        raise MapCheckError(f"the map failed its self-check, no bundle written: {'; '.join(check.failures)}"
+                            + (f"; see {picture}" if picture else ""))
     written = save_bundle(bundle, out)
     report = BuildReport(out=written, keyframes=bundle.num_keyframes, map_points=bundle.num_points,
                          mean_reprojection_px=reprojection, alignment_residual_m=transform.residual_m,
-                         build_seconds=seconds, frames=len(frames))
+                         build_seconds=seconds, frames=len(frames), selfcheck=bundle.stats["selfcheck"])
     if plot:
         from evac.mapping.plot import plot_overview
         report.plot = plot_overview(bundle, plan, written / "overview.png")
     return report
+
+
+def _self_check(bundle: MapBundle, plan: floorplan.Floorplan, wall_residual_m: float, anchor_rows: np.ndarray | None,
+                frame_stamps: np.ndarray, config: SelfCheckConfig) -> SelfCheck:
+    """The finished map's self-check, against every anchor given (also those the build left out)."""
+    anchor_xy = None if anchor_rows is None else anchor_rows[:, 1:3]
+    anchor_stamps = None if anchor_rows is None else frame_stamps[anchor_rows[:, 0].astype(int)]
+    return check_map(bundle.keyframe_poses[:, :3, 3], bundle.keyframe_timestamps, plan,
+                     wall_residual_m=wall_residual_m, anchor_xy=anchor_xy, anchor_timestamps=anchor_stamps,
+                     config=config)
+
+
+def _failure_picture(bundle: MapBundle, plan: floorplan.Floorplan, out: Path, check: SelfCheck) -> Path:
+    """The overview of a map that failed, with the failures marked, beside the bundle folder: ``OUT-failed.png``."""
+    from evac.mapping.plot import plot_overview
+
+    return plot_overview(bundle, plan, out.with_name(f"{out.name}-failed.png"), check=check)
 
 
 class _Laps:

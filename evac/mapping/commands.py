@@ -59,12 +59,12 @@ def run_build(args: argparse.Namespace) -> int:
     summary = {"out": str(report.out), "conf": conf, "frames": report.frames, "keyframes": report.keyframes,
                "map_points": report.map_points, "mean_reprojection_px": _finite(report.mean_reprojection_px),
                "alignment_residual_m": _finite(report.alignment_residual_m),
-               "build_seconds": round(report.build_seconds, 2),
+               "build_seconds": round(report.build_seconds, 2), "selfcheck": report.selfcheck,
                "plot": str(report.plot) if report.plot else None}
     print_result(summary, as_json=args.json,
                  text=f"map bundle {report.out} ({conf}): {report.keyframes} keyframes from {report.frames} frames, "
                  f"{report.map_points} map points, mean reprojection {report.mean_reprojection_px:.2f} px, "
-                 f"wall alignment residual {report.alignment_residual_m:.3f} m, {report.build_seconds:.1f} s"
+                 f"wall alignment residual {report.alignment_residual_m:.3f} m, self-check passed, {report.build_seconds:.1f} s"
                  + (f"; overview {report.plot}" if report.plot else ""))
     return 0
 

@@ -46,11 +46,14 @@ def build_service(config: ServerConfig, *, backend: BackendFactory | None = None
 
 
 def check_map(config: ServerConfig) -> None:
-    """Refuse, with the bundle's own message, a map that is missing, corrupt or built for another floor."""
+    """Refuse, with the bundle's own message, a map that is missing, corrupt, built for another floor or did
+    not pass its self-check."""
     from evac import floorplan
     from evac.mapping.bundle import load_bundle
+    from evac.mapping.selfcheck import require_passed
 
-    load_bundle(config.map_dir, floorplan=floorplan.load(config.floorplan))
+    bundle = load_bundle(config.map_dir, floorplan=floorplan.load(config.floorplan))
+    require_passed(bundle.stats, config.map_dir)
 
 
 def uvicorn_config(service: EvacService, *, host: str, port: int) -> uvicorn.Config:
