@@ -17,7 +17,7 @@ from evac.core.camera import read_camera
 from evac.core.trajectory import Trajectory, read_tum
 from evac.floorplan.bundled import path as bundled_path
 from evac.localize.evaluate import evaluate
-from evac.localize.localizer import Localizer
+from evac.localize.localizer import Localizer, Stage
 from evac.localize.timing import StageTimer
 from evac.localize.tracker import Tracker
 from truth import assert_poses_close
@@ -30,11 +30,12 @@ MAPPING_CLIP = {"walk": "mapping", "seconds": 40.0, "fps": 2.5, "seed": 3, "scen
 def make_scene():
     """(localizer, renderer, mapping ground truth, camera); the map is cached between runs."""
     from evac.mapping.build import BuildConfig, main as build_map
+    from evac.mapping.bundle import read_manifest
     from evac.synth import Renderer, build_building, cached_walk
     from evac import floorplan
     footage = cached_walk(bundled_path("small"), progress=False, **MAPPING_CLIP)
     map_dir = cache_dir("test-maps") / f"{footage.name}-known-poses"
-    if not (map_dir / "manifest.json").is_file():
+    if not (map_dir / "manifest.json").is_file() or "selfcheck" not in read_manifest(map_dir).get("stats", {}):
         build_map(footage / "frames", footage / "camera.yaml", bundled_path("small"), map_dir,
                   device_poses=footage / "groundtruth.txt", config=BuildConfig(fps=MAPPING_CLIP["fps"]), plot=False,
                   progress=False)
@@ -146,6 +147,7 @@ def test_frames_from_elsewhere_are_rejected(scene):
     for image in images:
         result = localizer.localize(image, camera)
         assert not result.success and result.pose is None
+        assert result.stage < Stage.LOCALIZED  # the funnel names the stage that refused it
 
 
 QUERY_WALK = {"walk": "query", "seconds": 10.0, "fps": 10.0, "seed": 21, "scene_seed": 0, "width": 480, "height": 360}

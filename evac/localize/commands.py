@@ -13,7 +13,7 @@ from evac.core.arguments import (add_conf_arguments, add_json_switch, add_map_ar
 from evac.core.camera import read_camera
 from evac.core.trajectory import read_tum, write_tum
 from evac.localize.errors import LocalizeError
-from evac.localize.evaluate import evaluate
+from evac.localize.evaluate import evaluate, funnel
 from evac.localize.localizer import LOCALIZER_CONFS, Localizer
 from evac.localize.run import LocalizeMode, localize_footage
 from evac.mapping.frames import open_footage
@@ -61,7 +61,9 @@ def run(args: argparse.Namespace) -> int:
     summary = {"frames": result.frames, "localized": len(result.trajectory)}
     if truth is not None:
         summary = evaluate(result.trajectory, truth, frames=result.frames, ms_per_frame=result.ms_per_frame).to_json()
+        summary["funnel"], per_frame = funnel(result.stages, result.timestamps, result.candidates, result.trajectory,
+                                              truth, localizer.world.bundle.keyframe_poses)
         if args.report is not None:
-            write_json(args.report, summary)
+            write_json(args.report, summary | {"per_frame": per_frame})
     print_result(summary, as_json=args.json)
     return 0

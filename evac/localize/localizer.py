@@ -13,6 +13,7 @@ at >= ``min_inliers`` inliers; otherwise ``success`` is False and there is no po
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from enum import IntEnum
 from pathlib import Path
 
 import numpy as np
@@ -132,6 +133,18 @@ LOCALIZER_CONFS: dict[str, LocalizerConfig] = {
 """Named :class:`LocalizerConfig` presets (``evac localize --conf``, ``evac serve --conf``)."""
 
 
+class Stage(IntEnum):
+    """How far a frame got through relocalization: the stage that lost it, or ``LOCALIZED`` (the per-frame
+    funnel of ``evac localize --report``). Over several candidates and retries, the furthest counts."""
+
+    RETRIEVAL = 0  # no candidate keyframe (neither BoW nor the descriptor vote)
+    MATCHING = 1  # candidates, none with ``min_bow_matches`` BoW matches
+    PNP = 2  # matches, but no PnP RANSAC pose with ``min_pnp_inliers`` chi-square inliers
+    INLIERS = 3  # a PnP pose, fewer than ``min_inliers`` after projection
+    GATES = 4  # enough inliers, refused by the spatial-support or uncertainty gate
+    LOCALIZED = 5
+
+
 @dataclass
 class LocalizationResult:
     """The outcome for one image.
@@ -145,6 +158,8 @@ class LocalizationResult:
         position_std_m: first-order standard deviation of the camera centre (m; inf on failure).
         timings_ms: milliseconds per stage.
         matches: the inlier correspondences (query feature, map point); for trackers.
+        stage: how far the frame got (:class:`Stage`).
+        candidates: the keyframes tried, in order (BoW candidates, then the vote's).
     """
 
     success: bool
@@ -155,6 +170,8 @@ class LocalizationResult:
     position_std_m: float = float("inf")
     timings_ms: dict[str, float] = field(default_factory=dict)
     matches: Matches = field(default_factory=Matches.empty, repr=False)
+    stage: Stage = Stage.RETRIEVAL
+    candidates: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64), repr=False)
 
     @property
     def x(self) -> float | None:
@@ -322,7 +339,11 @@ class Localizer:
         retry = dense or self.denser_frame(image, frame, timer=timer)
         if retry is None:
             return result, frame
-        return self.relocalize(retry, timer=timer), retry
+        second = self.relocalize(retry, timer=timer)
+        if not second.success:
+            second.stage = max(second.stage, result.stage)
+            second.candidates = np.unique(np.r_[result.candidates, second.candidates])
+        return second, retry
 
     def relocalize(self, frame: QueryFrame, *, timer: StageTimer, vote: bool = True) -> LocalizationResult:
         """Place a query frame from scratch (no pose guess), or report failure.
@@ -334,63 +355,74 @@ class Localizer:
             bow = frame.bow
         with timer.stage("candidates"):
             candidates = relocalization_candidates(bow, self.world, config=config.candidates)[:config.max_candidates]
-        best = self.best_hypothesis(frame, candidates, timer=timer)
+        best, stage = self.best_hypothesis(frame, candidates, timer=timer)
+        tried = np.asarray(candidates, dtype=np.int64)
         if best is None and vote and config.vote is not None:
             with timer.stage("vote"):
                 voted = descriptor_vote_candidates(frame.features.descriptors, self.world, exclude=candidates,
                                                    config=config.vote)
-            best = self.best_hypothesis(frame, voted, timer=timer, voted=True)
+            best, voted_stage = self.best_hypothesis(frame, voted, timer=timer, voted=True)
+            stage, tried = max(stage, voted_stage), np.r_[tried, np.asarray(voted, dtype=np.int64)]
         if best is not None:
-            return self.result(best, timer=timer)
+            result = self.result(best, timer=timer)
+            result.candidates = tried
+            return result
         return LocalizationResult(success=False, keyframe=int(candidates[0]) if len(candidates) else None,
-                                  timings_ms=dict(timer.stages))
+                                  timings_ms=dict(timer.stages), stage=stage, candidates=tried)
 
     def best_hypothesis(self, frame: QueryFrame, candidates: np.ndarray, *, timer: StageTimer,
-                        voted: bool = False) -> PoseHypothesis | None:
-        """The acceptable pose with most inliers over the candidates, tried in order until a decisive one.
+                        voted: bool = False) -> tuple[PoseHypothesis | None, Stage]:
+        """The acceptable pose with most inliers over the candidates, tried in order until a decisive one,
+        and the furthest :class:`Stage` any candidate reached.
 
         Arguments:
             voted: the candidates came from the descriptor vote (``vote_min_spread`` applies).
         """
         config = self.config
         best: PoseHypothesis | None = None
+        reached = Stage.MATCHING if len(candidates) else Stage.RETRIEVAL
         for keyframe in candidates.tolist():
-            hypothesis = self.verify_candidate(frame, keyframe, timer=timer)
+            hypothesis, stage = self.verify_candidate(frame, keyframe, timer=timer)
+            reached = max(reached, stage)
             if hypothesis is None or len(hypothesis.matches) < config.min_inliers:
                 continue
             hypothesis = self.assess(frame, hypothesis, timer=timer)
+            reached = max(reached, Stage.GATES)
             better = best is None or len(hypothesis.matches) > len(best.matches)
             if better and self.acceptable(hypothesis, frame, voted=voted):
                 best = hypothesis
             if best is not None and len(best.matches) >= config.decisive_inliers:
                 break
-        return best
+        return best, Stage.LOCALIZED if best is not None else reached
 
-    def verify_candidate(self, frame: QueryFrame, keyframe: int, *, timer: StageTimer) -> PoseHypothesis | None:
-        """BoW matching (candidate + covisible group), PnP RANSAC + refinement, projection of the covisible keyframes' points, refinement."""
+    def verify_candidate(self, frame: QueryFrame, keyframe: int, *, timer: StageTimer
+                         ) -> tuple[PoseHypothesis | None, Stage]:
+        """BoW matching (candidate + covisible group), PnP RANSAC + refinement, projection of the covisible
+        keyframes' points, refinement; with the stage that stopped it (``INLIERS`` when it got through:
+        the caller counts the inliers)."""
         config, world, pnp = self.config, self.world, self.pnp_config(frame)
         group = np.r_[keyframe, world.best_covisible(keyframe, count=config.bow_covisible)]
         with timer.stage("bow_matching"):
             matches = match_by_bow(frame, world, group, config=config.bow_matching)
         if len(matches) < config.min_bow_matches:
-            return None
+            return None, Stage.MATCHING
         with timer.stage("pnp"):
             estimate = estimate_pose(frame.features.xy[matches.features], world.bundle.points_xyz[matches.points],
                                      frame.camera, config=pnp)
         if estimate is None or estimate.num_inliers < config.min_pnp_inliers:
-            return None
+            return None, Stage.PNP
         pose = estimate.cam_from_world  # already refined on the RANSAC inliers: classify by chi-square
         matches = matches.subset(chi2_inliers(pose, frame.features.xy[matches.features],
                                               world.bundle.points_xyz[matches.points],
                                               frame.features.octave[matches.features], frame.camera, config=pnp))
         if len(matches) < config.min_pnp_inliers:
-            return None
+            return None, Stage.PNP
         local = np.unique(np.r_[keyframe, world.best_covisible(keyframe, count=config.covisible),
                                 viewing_keyframes(world, pose, frame.camera, count=config.nearby)])
         with timer.stage("projection"):
             pose, matches = extend_by_projection(frame, world, pose, matches, local, projection=config.projection,
                                                  pnp=pnp)
-        return PoseHypothesis(cam_from_world=pose, matches=matches, keyframe=keyframe)
+        return PoseHypothesis(cam_from_world=pose, matches=matches, keyframe=keyframe), Stage.INLIERS
 
     def localize_near(self, frame: QueryFrame, cam_from_world: np.ndarray, *, timer: StageTimer,
                       keyframes: int = 3) -> LocalizationResult:
@@ -398,7 +430,7 @@ class Localizer:
         world = self.world
         nearest = viewing_keyframes(world, cam_from_world, frame.camera, count=keyframes)
         if len(nearest) == 0:
-            return LocalizationResult(success=False, timings_ms=dict(timer.stages))
+            return LocalizationResult(success=False, timings_ms=dict(timer.stages), stage=Stage.RETRIEVAL)
         local = np.unique(np.concatenate([nearest] + [world.best_covisible(k, count=self.config.covisible)
                                                       for k in nearest]))
         with timer.stage("projection"):
@@ -407,7 +439,9 @@ class Localizer:
         hypothesis = self.assess(frame, PoseHypothesis(cam_from_world=pose, matches=matches, keyframe=int(nearest[0])),
                                  timer=timer)
         if not self.acceptable(hypothesis, frame):
-            return LocalizationResult(success=False, keyframe=int(nearest[0]), timings_ms=dict(timer.stages))
+            stage = Stage.GATES if len(hypothesis.matches) >= self.config.min_inliers else Stage.INLIERS
+            return LocalizationResult(success=False, keyframe=int(nearest[0]), timings_ms=dict(timer.stages),
+                                      stage=stage)
         return self.result(hypothesis, timer=timer)
 
     def assess(self, frame: QueryFrame, hypothesis: PoseHypothesis, *, timer: StageTimer) -> PoseHypothesis:
@@ -443,4 +477,4 @@ class Localizer:
         return LocalizationResult(success=True, pose=np.linalg.inv(hypothesis.cam_from_world), inliers=inliers,
                                   keyframe=hypothesis.keyframe, confidence=confidence,
                                   position_std_m=hypothesis.position_std_m,
-                                  timings_ms=dict(timer.stages), matches=hypothesis.matches)
+                                  timings_ms=dict(timer.stages), matches=hypothesis.matches, stage=Stage.LOCALIZED)

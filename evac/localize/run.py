@@ -31,11 +31,17 @@ class FootageRun:
         trajectory: camera-to-world poses of the localized frames (footage timestamps).
         ms_per_frame: (frames,) processing time per frame, failed ones included.
         frames: number of frames in the footage.
+        timestamps: (frames,) every frame's timestamp.
+        stages: (frames,) how far each frame got (:class:`evac.localize.localizer.Stage` values).
+        candidates: per frame, the keyframes relocalization tried (empty for tracked frames).
     """
 
     trajectory: Trajectory
     ms_per_frame: np.ndarray
     frames: int
+    timestamps: np.ndarray
+    stages: np.ndarray
+    candidates: list[np.ndarray]
 
 
 def localize_footage(localizer: Localizer, footage: Footage, camera: Camera, *,
@@ -53,15 +59,20 @@ def localize_footage(localizer: Localizer, footage: Footage, camera: Camera, *,
         The localized trajectory and the per-frame timings.
     """
     tracker = Tracker(localizer) if mode is LocalizeMode.TRACK else None
-    stamps, poses, times = [], [], []
+    stamps, poses, times, every, stages, candidates = [], [], [], [], [], []
     for _, stamp, image in progress_bar(footage.frames(), show=progress, total=len(footage),
                                         desc=f"localize ({mode.value})", unit="frame"):
         start = time.perf_counter()
         result = tracker.track(image, camera) if tracker is not None else localizer.localize(image, camera)
         times.append(1000.0 * (time.perf_counter() - start))
+        every.append(stamp)
+        stages.append(int(result.stage))
+        candidates.append(result.candidates)
         if result.success:
             stamps.append(stamp)
             poses.append(result.pose)
     trajectory = Trajectory(timestamps=np.asarray(stamps, dtype=float),
                             poses=np.stack(poses) if poses else np.zeros((0, 4, 4)))
-    return FootageRun(trajectory=trajectory, ms_per_frame=np.asarray(times), frames=len(footage))
+    return FootageRun(trajectory=trajectory, ms_per_frame=np.asarray(times), frames=len(footage),
+                      timestamps=np.asarray(every, dtype=float), stages=np.asarray(stages, dtype=int),
+                      candidates=candidates)
