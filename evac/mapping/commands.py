@@ -39,6 +39,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_quiet_argument(build)
     build.set_defaults(func=run_build)
 
+    extend = commands.add_parser(
+        "extend", help="add a new walk to a map bundle without rebuilding it",
+        description="Add a walk (a wing mapped later, a renovated corridor) to a map bundle: its keyframes are "
+        "placed through the views it shares with the map, matched with the old keyframes near them, their points "
+        "joined to the map's or triangulated; the covisibility graph and the BoW index are updated and the bundle "
+        "is written atomically as its next revision. Needs the walk's device poses.")
+    add_map_argument(extend, help="map bundle folder to extend (from 'evac map build')")
+    extend.add_argument("--footage", required=True, type=Path, metavar="VIDEO|DIR", help="the new walk: video file "
+                        "or folder of frames")
+    extend.add_argument("--camera", required=True, type=Path, metavar="CAMERA.yaml",
+                        help="its intrinsics, OpenCV FileStorage YAML")
+    add_floorplan_argument(extend, help="floorplan YAML the map was built on (another floor is refused)")
+    extend.add_argument("--device-poses", required=True, type=Path, metavar="POSES.txt",
+                        help="TUM poses of the recording device for the new walk")
+    extend.add_argument("--anchors", type=Path, metavar="ANCHORS.csv",
+                        help="CSV frame,x,y of the new walk: checked against where the walk is placed")
+    extend.add_argument("--out", type=Path, metavar="DIR", help="write the extended bundle here (default: over --map)")
+    add_json_switch(extend, help="print the summary as JSON on stdout")
+    add_quiet_argument(extend)
+    extend.set_defaults(func=run_extend)
+
     info = commands.add_parser("info", help="manifest, statistics and build config of a map bundle",
                                description="Counts, statistics, alignment, identity and the build config "
                                "(preset and every setting) of a map bundle.")
@@ -66,6 +87,23 @@ def run_build(args: argparse.Namespace) -> int:
                  f"{report.map_points} map points, mean reprojection {report.mean_reprojection_px:.2f} px, "
                  f"wall alignment residual {report.alignment_residual_m:.3f} m, self-check passed, {report.build_seconds:.1f} s"
                  + (f"; overview {report.plot}" if report.plot else ""))
+    return 0
+
+
+def run_extend(args: argparse.Namespace) -> int:
+    """Extend a map with a walk and print what was added."""
+    from dataclasses import asdict
+
+    from evac.mapping.extend import extend_map
+
+    report = extend_map(args.map, args.footage, args.camera, args.floorplan, device_poses=args.device_poses,
+                        anchors=args.anchors, out=args.out, progress=not args.quiet)
+    summary = {**asdict(report), "out": str(report.out)}
+    print_result(summary, as_json=args.json,
+                 text=f"map bundle {report.out} revision {report.revision}: +{report.keyframes_added} keyframes "
+                 f"(placed by {report.shared_views} shared views, {report.placement_residual_m:.3f} m), "
+                 f"+{report.points_added} map points, +{report.observations_added} observations of old points, "
+                 f"self-check passed, {report.seconds:.1f} s")
     return 0
 
 
