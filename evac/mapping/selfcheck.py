@@ -31,9 +31,12 @@ class MapCheckError(EvacError):
 class SelfCheckConfig:
     """Limits a map must keep to be written.
 
-    Chosen on two generated floors (``office`` seed 1, ``hall`` seed 2; device poses + anchors every
-    10 s, and the same maps with shuffled anchors) and on the bundled small floor; see
-    docs/results/mapping.md ("The map's self-check") for the measured values.
+    Chosen on none of the generated floors the results report: from the bundled small floor's 40 s test
+    clip (device poses + anchors every 4 s passes; the same anchors shuffled fails on the anchor residual
+    and the steps through walls) and from the measured school maps of docs/results/mapping.md (wall
+    residual 3.7-6.0 cm for good device-pose and SfM maps; 1.05 m, with the path through walls
+    everywhere, for the SfM map that was 15.8 m off), with room on both sides. The values measured on
+    the generated floors are in docs/results/localization.md.
 
     Attributes:
         max_crossing_fraction: share of consecutive keyframe pairs whose straight step crosses a wall.
