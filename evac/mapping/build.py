@@ -18,7 +18,7 @@ import numpy as np
 
 from evac import floorplan
 from evac.core.camera import Camera, read_camera
-from evac.core.confs import to_dict
+from evac.core.confs import ConfigError, from_dict, to_dict
 from evac.core.errors import EvacError
 from evac.core.trajectory import read_tum
 from evac.mapping import alignment as align
@@ -241,6 +241,18 @@ def _failure_picture(bundle: MapBundle, plan: floorplan.Floorplan, out: Path, ch
     from evac.mapping.plot import plot_overview
 
     return plot_overview(bundle, plan, out.with_name(f"{out.name}-failed.png"), check=check)
+
+
+def build_config_of(manifest: dict) -> tuple[BuildConfig | None, str | None]:
+    """The :class:`BuildConfig` a bundle was built with (None for bundles that did not record it), and why
+    it could not be read back when it could not (a bundle from another version of ``evac``)."""
+    recorded = manifest.get("build", {}).get("config")
+    if recorded is None:
+        return None, "not recorded in the manifest"
+    try:
+        return from_dict(BuildConfig, recorded, source="manifest build config"), None
+    except ConfigError as err:
+        return None, str(err)
 
 
 class _Laps:

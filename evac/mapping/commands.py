@@ -8,9 +8,9 @@ from pathlib import Path
 
 from evac.core.arguments import (add_conf_arguments, add_floorplan_argument, add_json_switch, add_map_argument,
                                  add_quiet_argument, print_result, resolve_conf, subcommand_group)
-from evac.core.confs import ConfigError, from_dict, to_dict
+from evac.core.confs import to_dict
 from evac.core.trajectory import Trajectory, write_tum
-from evac.mapping.build import BUILD_CONFS, BuildConfig
+from evac.mapping.build import BUILD_CONFS, build_config_of
 from evac.mapping.build import main as build_main
 from evac.mapping.bundle import load_bundle, read_manifest
 
@@ -85,7 +85,8 @@ def run_build(args: argparse.Namespace) -> int:
     print_result(summary, as_json=args.json,
                  text=f"map bundle {report.out} ({conf}): {report.keyframes} keyframes from {report.frames} frames, "
                  f"{report.map_points} map points, mean reprojection {report.mean_reprojection_px:.2f} px, "
-                 f"wall alignment residual {report.alignment_residual_m:.3f} m, self-check passed, {report.build_seconds:.1f} s"
+                 f"wall alignment residual {report.alignment_residual_m:.3f} m, self-check passed, "
+                 f"{report.build_seconds:.1f} s"
                  + (f"; overview {report.plot}" if report.plot else ""))
     return 0
 
@@ -116,18 +117,6 @@ def run_info(args: argparse.Namespace) -> int:
         info["keyframes_tum"] = str(Path(args.keyframes))
     print_result(info, as_json=args.json)
     return 0
-
-
-def build_config_of(manifest: dict) -> tuple[BuildConfig | None, str | None]:
-    """The :class:`BuildConfig` a bundle was built with (None for bundles that did not record it), and why
-    it could not be read back when it could not (a bundle from another version of ``evac``)."""
-    recorded = manifest.get("build", {}).get("config")
-    if recorded is None:
-        return None, "not recorded in the manifest"
-    try:
-        return from_dict(BuildConfig, recorded, source="manifest build config"), None
-    except ConfigError as err:
-        return None, str(err)
 
 
 def info_dict(manifest: dict) -> dict:

@@ -28,12 +28,11 @@ import numpy as np
 
 from evac import floorplan
 from evac.core.camera import Camera, read_camera
-from evac.core.confs import ConfigError, from_dict
 from evac.core.errors import AlignmentError, EvacError
 from evac.core.geometry import Similarity, project, umeyama
 from evac.core.trajectory import read_tum
 from evac.mapping import alignment as align
-from evac.mapping.build import BuildConfig
+from evac.mapping.build import BuildConfig, build_config_of
 from evac.mapping.bundle import MapBundle, load_bundle, save_bundle
 from evac.mapping.frames import open_footage
 from evac.mapping.keyframes import Keyframe, select_keyframes, verified_matches
@@ -107,7 +106,7 @@ def extend_map(map_dir: str | Path, footage: str | Path, camera: str | Path, flo
     bundle = load_bundle(map_dir, floorplan=plan)
     require_passed(bundle.stats, map_dir)
     cam, frames = read_camera(camera), open_footage(footage)
-    build = _build_config(bundle)
+    build = build_config_of({"build": bundle.build})[0] or BuildConfig()
     walk = select_keyframes(frames, camera=cam, orb=bundle.orb, policy=build.keyframes, progress=progress)
     if len(walk) < config.min_shared:
         raise MapExtendError(f"only {len(walk)} keyframes in {footage}: the footage is too short or featureless")
@@ -133,7 +132,8 @@ def extend_map(map_dir: str | Path, footage: str | Path, camera: str | Path, flo
     if not check.passed:
         raise MapCheckError(f"the extended map failed its self-check, nothing written: {'; '.join(check.failures)}")
     revision = int(bundle.build.get("revision", 1)) + 1
-    walks = list(bundle.build.get("walks", [{"footage": bundle.build.get("footage"), "keyframes": bundle.num_keyframes}]))
+    first = {"footage": bundle.build.get("footage"), "keyframes": bundle.num_keyframes}
+    walks = list(bundle.build.get("walks", [first]))
     walks.append({"footage": str(footage), "keyframes": len(walk), "shared_views": len(shared),
                   "placement_residual_m": residual})
     extended.build = {**bundle.build, "revision": revision, "walks": walks}
@@ -145,15 +145,6 @@ def extend_map(map_dir: str | Path, footage: str | Path, camera: str | Path, flo
                         points_added=extended.num_points - bundle.num_points, observations_added=added,
                         shared_views=len(shared), placement_residual_m=residual,
                         seconds=time.perf_counter() - started, selfcheck=check.summary())
-
-
-def _build_config(bundle: MapBundle) -> BuildConfig:
-    """The configuration the map was built with (the default for bundles that did not record it)."""
-    recorded = bundle.build.get("config")
-    try:
-        return BuildConfig() if recorded is None else from_dict(BuildConfig, recorded, source="manifest build config")
-    except ConfigError:
-        return BuildConfig()
 
 
 def _shared_view(bundle: MapBundle, database, keyframe: Keyframe, words: np.ndarray, camera: Camera,
