@@ -129,6 +129,7 @@ def test_a_map_on_shuffled_anchors_fails_its_self_check_and_is_not_written(built
     assert code == 2 and "failed its self-check" in err and "anchors are up to" in err
     assert not (tmp_path / "map").exists()
     assert (tmp_path / "map-failed.png").stat().st_size > 10_000
+    assert len(read_tum(tmp_path / "map-failed-keyframes.txt")) >= 8
 
 
 @pytest.mark.slow

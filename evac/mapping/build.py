@@ -20,7 +20,7 @@ from evac import floorplan
 from evac.core.camera import Camera, read_camera
 from evac.core.confs import ConfigError, from_dict, to_dict
 from evac.core.errors import EvacError
-from evac.core.trajectory import read_tum
+from evac.core.trajectory import Trajectory, read_tum, write_tum
 from evac.mapping import alignment as align
 from evac.mapping.bundle import MapBundle, save_bundle
 from evac.mapping.features import OrbConfig
@@ -213,9 +213,9 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
     check = _self_check(bundle, plan, transform.residual_m, all_anchors, frames.timestamps, config.selfcheck)
     bundle.stats["selfcheck"] = check.summary()
     if not check.passed:
-        picture = _failure_picture(bundle, plan, Path(out), check) if plot else None
-        raise MapCheckError(f"the map failed its self-check, no bundle written: {'; '.join(check.failures)}"
-                            + (f"; see {picture}" if picture else ""))
+        shown = _failure_outputs(bundle, plan, Path(out), check, plot=plot)
+        raise MapCheckError(f"the map failed its self-check, no bundle written: {'; '.join(check.failures)}; "
+                            f"see {' and '.join(str(p) for p in shown)}")
     written = save_bundle(bundle, out)
     report = BuildReport(out=written, keyframes=bundle.num_keyframes, map_points=bundle.num_points,
                          mean_reprojection_px=reprojection, alignment_residual_m=transform.residual_m,
@@ -236,11 +236,19 @@ def _self_check(bundle: MapBundle, plan: floorplan.Floorplan, wall_residual_m: f
                      config=config)
 
 
-def _failure_picture(bundle: MapBundle, plan: floorplan.Floorplan, out: Path, check: SelfCheck) -> Path:
-    """The overview of a map that failed, with the failures marked, beside the bundle folder: ``OUT-failed.png``."""
-    from evac.mapping.plot import plot_overview
+def _failure_outputs(bundle: MapBundle, plan: floorplan.Floorplan, out: Path, check: SelfCheck, *,
+                     plot: bool) -> list[Path]:
+    """What is left of a map that failed, beside the bundle folder: its keyframe poses
+    (``OUT-failed-keyframes.txt``, TUM) and, with ``plot``, its overview with the failures marked
+    (``OUT-failed.png``)."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    written = [write_tum(out.with_name(f"{out.name}-failed-keyframes.txt"),
+                         Trajectory(timestamps=bundle.keyframe_timestamps, poses=bundle.keyframe_poses))]
+    if plot:
+        from evac.mapping.plot import plot_overview
 
-    return plot_overview(bundle, plan, out.with_name(f"{out.name}-failed.png"), check=check)
+        written.append(plot_overview(bundle, plan, out.with_name(f"{out.name}-failed.png"), check=check))
+    return written
 
 
 def build_config_of(manifest: dict) -> tuple[BuildConfig | None, str | None]:
