@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import time
 from pathlib import Path
 from typing import Literal
+from urllib.parse import quote
 
+import segno
 from fastapi import Depends, FastAPI, File, Form, Header, Query, Request, UploadFile
 from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, Response
 from fastapi.staticfiles import StaticFiles
@@ -17,7 +20,7 @@ from evac.server.messages import parse_frame_upload, parse_pose_report
 from evac.server.poses import finite_vector
 from evac.server.registry import Client
 from evac.server.render import density_png, floor_png
-from evac.server.schemas import ClientCreate, ClientCreated, PoseIn, Reply, RouteReply
+from evac.server.schemas import CONVENTION_HELP, ClientCreate, ClientCreated, ConventionName, PoseIn, Reply, RouteReply
 from evac.server.service import EvacService
 from evac.server.stream import stream_endpoint
 
@@ -76,6 +79,14 @@ def error_response(error: RequestError) -> Response:
     return json_response({"detail": str(error)}, error.status, error.headers)
 
 
+def client_link_qr(base_url: str, key: str | None) -> bytes:
+    """SVG QR code of ``<base>/client``, the enrolment key in the fragment (kept out of request logs)."""
+    link = base_url.rstrip("/") + "/client" + (f"#key={quote(key, safe='')}" if key else "")
+    out = io.BytesIO()
+    segno.make(link, error="m").save(out, kind="svg", scale=4, border=2, dark="#000", light="#fff")
+    return out.getvalue()
+
+
 def create_app(service: EvacService) -> FastAPI:
     """The application serving one :class:`EvacService`."""
 
@@ -109,11 +120,12 @@ def create_app(service: EvacService) -> FastAPI:
                          dist: str | None = Form(None, description="comma-separated OpenCV coefficients"),
                          device_pose: str | None = Form(None, description="the device's own pose of this "
                                                         "frame: tx,ty,tz,qx,qy,qz,qw (aligns its frame)"),
+                         convention: ConventionName = Form("opencv", description=CONVENTION_HELP),
                          client: Client = Depends(current_client)) -> Response:
         """Localize a camera frame; the reply's pose refers to the frame's timestamp."""
         data = await image.read(service.config.max_image_bytes + 1)
         fields = {"fx": fx, "fy": fy, "cx": cx, "cy": cy, "timestamp": timestamp, "dist": dist,
-                  "device_pose": device_pose}
+                  "device_pose": device_pose, "convention": convention}
         return json_response(await service.handle_frame(client, parse_frame_upload(fields, data)))
 
     @app.post("/v1/poses", response_model=Reply, tags=["devices"])
@@ -176,5 +188,15 @@ def create_app(service: EvacService) -> FastAPI:
     @app.get("/", include_in_schema=False)
     async def dashboard() -> FileResponse:
         return FileResponse(STATIC / "index.html")
+
+    @app.get("/client", include_in_schema=False)
+    async def device_client() -> FileResponse:
+        """The phone-browser client (camera -> /v1/stream -> the way out)."""
+        return FileResponse(STATIC / "client.html")
+
+    @app.get("/client/qr.svg", include_in_schema=False)
+    async def device_client_qr(request: Request, key: str | None = Query(None, max_length=200)) -> Response:
+        """A QR code of the client's link (with the enrolment key in its fragment), for the dashboard."""
+        return Response(client_link_qr(str(request.base_url), key), media_type="image/svg+xml")
 
     return app
