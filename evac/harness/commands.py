@@ -45,6 +45,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     replay.add_argument("--transport", choices=["ws", "http"], default="ws",
                         help="WebSocket /v1/stream or HTTP POST per message")
     replay.add_argument("--seconds", type=float, default=10.0, help="streaming time (s)")
+    replay.add_argument("--no-prior", action="store_true",
+                        help="frames without the headset's prior (its last pose reply): only the worker that "
+                        "served the previous frame can track them")
     replay.add_argument("--keys", type=Path, metavar="FILE",
                         help='keys file {"enrolment": ...} of a server that requires an enrolment key to register '
                         "(default: register without one)")
@@ -72,7 +75,7 @@ def run_replay(args: argparse.Namespace) -> int:
     key = enrolment_key(args.keys) if args.keys is not None else None
     report = replay(ReplayConfig(server=args.server, footage=args.footage, clients=args.clients, rate_hz=args.rate,
                                  mode=args.mode, transport=args.transport, seconds=args.seconds, enrolment_key=key,
-                                 max_frames_in_flight=args.max_in_flight))
+                                 max_frames_in_flight=args.max_in_flight, prior=not args.no_prior))
     if args.report is not None:
         write_json(args.report, report)
     print_result(report, as_json=args.json)

@@ -54,6 +54,8 @@ class ReplayConfig:
         enrolment_key: the key headsets register with (None: the server asks for none).
         max_frames_in_flight: unanswered frames beyond which a streaming headset skips a frame (None: every
             frame is sent on schedule and the server's latest-frame-wins policy answers stale ones ``dropped``).
+        prior: frames carry the headset's prior (its last pose reply, that frame's timestamp and device
+            pose), so that any server replica can track them.
     """
 
     server: str
@@ -66,6 +68,7 @@ class ReplayConfig:
     name: str = "replay"
     enrolment_key: str | None = None
     max_frames_in_flight: int | None = None
+    prior: bool = True
 
     @property
     def messages(self) -> int:
@@ -144,11 +147,31 @@ class Headset:
     client: AsyncClient
     messages: list[dict] = field(default_factory=list)
     stats: HeadsetStats = field(default_factory=HeadsetStats)
+    prior: dict = field(default_factory=dict)
+    prior_index: int = -1
 
     def prepare(self, book: MessageBook, *, count: int, rate_hz: float) -> None:
         """Look up the fields of its ``count`` messages (one per ``1 / rate_hz`` of its walk) before streaming."""
         self.messages = [book.message(self.recording, self.recording.index_at(self.offset_s + k / rate_hz))
                          for k in range(count)]
+
+    def remember(self, answer: Answer, k: int) -> None:
+        """Keep a localized reply to message ``k`` as the prior of the next frames (unless a later one is kept)."""
+        if not isinstance(answer, Reply) or answer.pose is None or k < self.prior_index:
+            return
+        self.prior_index = k
+        self.prior = {"prior_pose": [*answer.pose.position, *answer.pose.orientation], "prior_ts": answer.frame_ts}
+        device_pose = self.messages[k].get("device_pose")
+        if device_pose is not None:
+            self.prior["prior_device_pose"] = device_pose
+
+    def message(self, k: int, *, prior: bool) -> dict:
+        """Message ``k``, with the prior when asked for and known (and not from a later point of the walk,
+        as after the walk wraps around)."""
+        message = self.messages[k]
+        if prior and self.prior and self.prior["prior_ts"] <= message["timestamp"]:
+            return {**message, **self.prior}
+        return message
 
 
 @dataclass
@@ -174,8 +197,16 @@ async def stream_ws(headset: Headset, config: ReplayConfig, line: StartLine, pha
     """Connect and stream one headset over the WebSocket, sending on schedule from the common start; a
     connection that cannot be (re)opened ends it and counts as an error."""
     loop = asyncio.get_running_loop()
-    stream = headset.client.stream(on_answer=headset.stats.record)
+    index_of: dict[int, int] = {}  # the stream's seq -> message index
+
+    def on_answer(answer: Answer) -> None:
+        headset.stats.record(answer)
+        if isinstance(answer, Reply) and answer.seq in index_of:
+            headset.remember(answer, index_of.pop(answer.seq))
+
+    stream = headset.client.stream(on_answer=on_answer)
     headset.stats.counts = stream.counts
+    prior = config.prior and config.mode == "frames"
     arrived = False
     try:
         async with stream:
@@ -183,8 +214,10 @@ async def stream_ws(headset: Headset, config: ReplayConfig, line: StartLine, pha
             start = await line.wait() + phase_s
             for k in range(config.messages):
                 await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
-                if await stream.send(headset.messages[k]) is not None:
+                seq = await stream.send(headset.message(k, prior=prior))
+                if seq is not None:
                     headset.stats.sent += 1
+                    index_of[seq] = k
             await stream.drain(DRAIN_TIMEOUT_S)
     except ClientError:
         headset.stats.errors["connection: ClientError"] += 1
@@ -202,10 +235,12 @@ async def stream_http(headset: Headset, config: ReplayConfig, line: StartLine, p
         await asyncio.sleep(max(0.0, start + k / config.rate_hz - loop.time()))
         headset.stats.sent += 1
         try:
-            headset.stats.record(await post(headset.messages[k]))
+            answer = await post(headset.message(k, prior=config.prior and config.mode == "frames"))
         except ClientError:
             headset.stats.errors["connection: ClientError"] += 1
             return
+        headset.stats.record(answer)
+        headset.remember(answer, k)
         k = max(k + 1, int((loop.time() - start) * config.rate_hz))  # skip slots already missed
 
 

@@ -2,7 +2,8 @@
 
 Thresholds are those of the visual localization benchmarks (visuallocalization.net, hloc): camera-centre
 distance and rotation angle. Fractions are over ALL frames of the footage, so failed frames count
-against the figures; a false positive is a frame reported localized with an error above 1 m or 10 deg.
+against the figures; a false positive is a frame reported localized outside (1 m, 10 deg): more than 1 m off,
+or turned more than 10 deg (a pose facing the wrong way sends its user the wrong way).
 
 :func:`funnel` explains the frames that were not localized right: the relocalization stage that lost
 them (:class:`evac.localize.localizer.Stage`), and whether the map covers the spot and retrieval

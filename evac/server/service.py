@@ -12,6 +12,7 @@ import numpy as np
 
 from evac import floorplan
 from evac.core.errors import AlignmentError
+from evac.floorplan.check import refuse_leaks
 from evac.localize.alignment import DeviceFrameAlignment
 from evac.server.config import ServerConfig
 from evac.server.errors import BadImage, InvalidInput, NoMap, NotAligned, OutOfMap, Overloaded
@@ -42,6 +43,8 @@ class EvacService:
 
     def __post_init__(self) -> None:
         self.plan = floorplan.load(self.config.floorplan)
+        if not self.config.allow_leaks:
+            refuse_leaks(self.plan)
         self.navigator = Navigator(self.plan, beta=self.config.beta, gamma=self.config.gamma,
                                    max_age_s=self.config.client_ttl_s)
         self.registry = Registry(workers=self.config.workers)
@@ -137,7 +140,7 @@ class EvacService:
             raise NoMap("this server was started without a map bundle (--map): it can only take poses")
         check_image_bytes(upload.image, max_bytes=self.config.max_image_bytes)
         job = FrameJob(client_id=client.id, image=upload.image, intrinsics=upload.intrinsics,
-                       timestamp=upload.timestamp)
+                       timestamp=upload.timestamp, device_pose=upload.device_pose, prior=upload.prior)
         outcome = await self.pool.localize(job, worker=self.registry.worker_of(client))
         if outcome.error is not None:
             raise WORKER_ERRORS[outcome.error_status](outcome.error)
