@@ -55,7 +55,10 @@ def office(tum_office, tmp_path_factory):
     anchors = root / "anchors.csv"
     anchors.write_text("frame,x,y\n" + "".join(f"{frame},{truth.poses[mapped[frame], 0, 3]:.4f},"
                                                 f"{truth.poses[mapped[frame], 1, 3]:.4f}\n" for frame in (0, 8, 16)))
+    relaxed = root / "selfcheck.yaml"  # the empty room is no plan of the office's walls: its wall residual means nothing
+    relaxed.write_text("selfcheck:\n  max_wall_residual_m: 10.0\n")
     return {"root": root, "room": str(room), "anchors": str(anchors), "camera": str(tum_office / "camera.yaml"),
+            "selfcheck": str(relaxed),
             "gt": str(tum_office / "groundtruth.txt"),
             "map": listing(tum_office, root / "map", lambda t: t not in HELD_OUT),
             "query": listing(tum_office, root / "query", lambda t: t in HELD_OUT),
@@ -65,7 +68,7 @@ def office(tum_office, tmp_path_factory):
 def build(office, name, *extra) -> list[str]:
     return ["map", "build", "--footage", office["map"], "--camera", office["camera"], "--floorplan", office["room"],
             "--device-poses", office["gt"], "--anchors", office["anchors"], "--out", str(office["root"] / name),
-            "--no-plot", "--quiet", "--json", *extra]
+            "--config", office["selfcheck"], "--no-plot", "--quiet", "--json", *extra]
 
 
 def localize(office, bundle, footage, *extra) -> list[str]:
