@@ -10,7 +10,8 @@ import pytest
 from scipy import ndimage
 
 from evac import cli, floorplan
-from evac.floorplan.generate import KINDS, FloorKind, check_reachable, generate
+from evac.floorplan.check import check
+from evac.floorplan.generate import KINDS, FloorKind, generate
 from evac.floorplan.model import FloorplanError, room_labels
 
 SEEDS = range(4)
@@ -79,14 +80,11 @@ def test_the_same_seed_gives_the_same_floor_and_seeds_differ():
     assert len(checksums) == len(FloorKind) * len(SEEDS)
 
 
-def test_unknown_kind_and_stranded_cells_are_refused():
+def test_unknown_kind_is_refused_and_generated_floors_pass_the_floorplan_check():
     with pytest.raises(FloorplanError, match="unknown floor kind"):
         generate("castle", 0)
-    plan = generate("office", 0)
-    plan.free[1:4, 1:4] = False
-    plan.free[2, 2] = True  # a one-cell pocket walled in on all sides
-    with pytest.raises(FloorplanError, match="reach no exit"):
-        check_reachable(plan)
+    for kind in FloorKind:
+        assert check(generate(kind, 5)) == []
 
 
 def test_cli_generate_writes_a_loadable_floor(tmp_path, capsys):

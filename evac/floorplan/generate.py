@@ -23,8 +23,7 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
-from scipy import ndimage
-
+from evac.floorplan.check import check
 from evac.floorplan.io import validate
 from evac.floorplan.model import Floorplan, FloorplanError
 from evac.floorplan.sketch import Sketch
@@ -128,17 +127,10 @@ def generate(kind: FloorKind | str, seed: int) -> Floorplan:
     _draw_exits(sketch, candidates, spec, rng)
     plan = sketch.finish(f"{kind.value}-{seed}")
     validate(plan)
-    check_reachable(plan)
+    problems = check(plan)
+    if problems:
+        raise FloorplanError(f"generated floor {plan.name}: {problems[0].detail}")
     return plan
-
-
-def check_reachable(plan: Floorplan) -> None:
-    """Raise :class:`FloorplanError` unless every free cell is connected (4-connected) to an exit."""
-    labels, _ = ndimage.label(plan.free)
-    at_exit = np.unique(labels[plan.exit_mask() >= 0])
-    stranded = plan.free & ~np.isin(labels, at_exit)
-    if stranded.any():
-        raise FloorplanError(f"{int(stranded.sum())} free cells of {plan.name} reach no exit")
 
 
 def _cells(metres: float) -> int:
