@@ -18,9 +18,9 @@ import numpy as np
 
 from evac import floorplan
 from evac.core.camera import Camera, read_camera
-from evac.core.confs import to_dict
+from evac.core.confs import ConfigError, from_dict, to_dict
 from evac.core.errors import EvacError
-from evac.core.trajectory import read_tum
+from evac.core.trajectory import Trajectory, read_tum, write_tum
 from evac.mapping import alignment as align
 from evac.mapping.bundle import MapBundle, save_bundle
 from evac.mapping.colmap import model_poses
@@ -29,6 +29,7 @@ from evac.mapping.frames import open_footage
 from evac.mapping.keyframes import Keyframe, KeyframePolicy, select_keyframes
 from evac.mapping.points import covisibility_edges, representative_descriptors, viewing_geometry
 from evac.mapping.priors import PriorConfig, adjust_with_position_priors
+from evac.mapping.selfcheck import MapCheckError, SelfCheck, SelfCheckConfig, check_map
 from evac.mapping.sfm import SfmConfig, reconstruct_without_poses
 from evac.mapping.tracks import PairConfig, Tracks, build_tracks, candidate_pairs, match_pairs
 from evac.mapping.triangulation import PointCloud, TriangulationConfig, bundle_adjust, triangulate_tracks
@@ -56,6 +57,7 @@ class BuildConfig:
         fps: frame rate assumed for an image folder without timestamps (frames/s).
         pose_tolerance_s: a device pose counts for a keyframe when its timestamp is this close (s).
         anchor_gap_s: with SfM, an anchor is used only within this time (s) of a registered keyframe.
+        selfcheck: the limits the finished map must keep to be written (:mod:`mapping.selfcheck`).
     """
 
     orb: OrbConfig = OrbConfig()
@@ -69,6 +71,7 @@ class BuildConfig:
     fps: float = 30.0
     pose_tolerance_s: float = 0.02
     anchor_gap_s: float = 1.0
+    selfcheck: SelfCheckConfig = SelfCheckConfig()
 
 
 BUILD_CONFS: dict[str, BuildConfig] = {
@@ -122,6 +125,7 @@ class BuildReport:
     alignment_residual_m: float
     build_seconds: float
     frames: int
+    selfcheck: dict = field(default_factory=dict)
     floor_shift_m: float = 0.0
     warnings: tuple[str, ...] = ()
     plot: Path | None = None
@@ -157,6 +161,7 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
     started = time.perf_counter()
     cam, plan, frames = read_camera(camera), floorplan.load(floorplan_path), open_footage(footage, fps=config.fps)
     anchor_rows = align.read_anchors(anchors) if anchors is not None else None
+    all_anchors = anchor_rows
     if anchor_rows is None and device_poses is None:
         raise MapBuildError("without --device-poses the map's scale and place are unknown: give --anchors")
     colmap = device_poses is not None and Path(device_poses).is_dir()
@@ -233,15 +238,58 @@ def main(footage: str | Path, camera: str | Path, floorplan_path: str | Path, ou
                     "build_seconds": seconds, "stage_seconds": laps.seconds, "keyframes_selected": len(keyframes),
                     "keyframe_pairs": len(pairs), "matches": len(matches), "sfm_models": sfm_models,
                     "sfm_reprojection_px": sfm_reprojection}
+    check = _self_check(bundle, plan, transform.residual_m, all_anchors, frames.timestamps, config.selfcheck)
+    bundle.stats["selfcheck"] = check.summary()
+    if not check.passed:
+        shown = _failure_outputs(bundle, plan, Path(out), check, plot=plot)
+        raise MapCheckError(f"the map failed its self-check, no bundle written: {'; '.join(check.failures)}; "
+                            f"see {' and '.join(str(p) for p in shown)}")
     written = save_bundle(bundle, out)
     report = BuildReport(out=written, keyframes=bundle.num_keyframes, map_points=bundle.num_points,
                          mean_reprojection_px=reprojection, alignment_residual_m=transform.residual_m,
-                         build_seconds=seconds, frames=len(frames), floor_shift_m=transform.floor_shift_m,
-                         warnings=warnings)
+                         build_seconds=seconds, frames=len(frames), selfcheck=bundle.stats["selfcheck"],
+                         floor_shift_m=transform.floor_shift_m, warnings=warnings)
     if plot:
         from evac.mapping.plot import plot_overview
         report.plot = plot_overview(bundle, plan, written / "overview.png")
     return report
+
+
+def _self_check(bundle: MapBundle, plan: floorplan.Floorplan, wall_residual_m: float, anchor_rows: np.ndarray | None,
+                frame_stamps: np.ndarray, config: SelfCheckConfig) -> SelfCheck:
+    """The finished map's self-check, against every anchor given (also those the build left out)."""
+    anchor_xy = None if anchor_rows is None else anchor_rows[:, 1:3]
+    anchor_stamps = None if anchor_rows is None else frame_stamps[anchor_rows[:, 0].astype(int)]
+    return check_map(bundle.keyframe_poses[:, :3, 3], bundle.keyframe_timestamps, plan,
+                     wall_residual_m=wall_residual_m, anchor_xy=anchor_xy, anchor_timestamps=anchor_stamps,
+                     config=config)
+
+
+def _failure_outputs(bundle: MapBundle, plan: floorplan.Floorplan, out: Path, check: SelfCheck, *,
+                     plot: bool) -> list[Path]:
+    """What is left of a map that failed, beside the bundle folder: its keyframe poses
+    (``OUT-failed-keyframes.txt``, TUM) and, with ``plot``, its overview with the failures marked
+    (``OUT-failed.png``)."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    written = [write_tum(out.with_name(f"{out.name}-failed-keyframes.txt"),
+                         Trajectory(timestamps=bundle.keyframe_timestamps, poses=bundle.keyframe_poses))]
+    if plot:
+        from evac.mapping.plot import plot_overview
+
+        written.append(plot_overview(bundle, plan, out.with_name(f"{out.name}-failed.png"), check=check))
+    return written
+
+
+def build_config_of(manifest: dict) -> tuple[BuildConfig | None, str | None]:
+    """The :class:`BuildConfig` a bundle was built with (None for bundles that did not record it), and why
+    it could not be read back when it could not (a bundle from another version of ``evac``)."""
+    recorded = manifest.get("build", {}).get("config")
+    if recorded is None:
+        return None, "not recorded in the manifest"
+    try:
+        return from_dict(BuildConfig, recorded, source="manifest build config"), None
+    except ConfigError as err:
+        return None, str(err)
 
 
 class _Laps:
