@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from evac.core.camera import Camera
 from evac.core.trajectory import read_tum
-from evac.server.auth import KEYS_FILE, Keys, bearer_headers, write_keys
+from evac.core.keys import KEYS_FILE, Keys, bearer_headers, write_keys
 from evac.server.config import ServerConfig
 from evac.server.launch import BackgroundServer, build_service
 from evac.server.localization import Localized, Prior

@@ -10,7 +10,8 @@ import time
 import httpx
 import pytest
 
-from evac.client import AsyncClient, Client, ClientConfig, ClientError, Dropped, Reply, Throttled, enrolment_key
+from evac.core.keys import KeysError, read_keys
+from evac.client import AsyncClient, Client, ClientConfig, ClientError, Dropped, Reply, Throttled
 from evac.core.camera import read_camera
 from evac.core.conventions import Convention, from_project
 from evac.core.trajectory import pose_matrix, quaternion_xyzw, read_tum
@@ -143,11 +144,11 @@ def test_an_unreachable_server_is_a_client_error_and_keys_files_are_checked(tmp_
     with Client(config) as client, pytest.raises(ClientError, match="cannot reach"):
         client.register()
     keys = tmp_path / "keys.json"
-    keys.write_text(json.dumps({"enrolment": "k1", "operator": "k2"}))
-    assert enrolment_key(keys) == "k1"
+    keys.write_text(json.dumps({"enrolment": "enrolment-key-0001", "operator": "operator-key-00002"}))
+    assert read_keys(keys).enrolment == "enrolment-key-0001"
     keys.write_text("{}")
-    with pytest.raises(ClientError, match="no 'enrolment'"):
-        enrolment_key(keys)
+    with pytest.raises(KeysError, match="'enrolment' must be"):
+        read_keys(keys)
 
 
 def test_registration_sends_the_enrolment_key_when_given():

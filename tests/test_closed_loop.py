@@ -10,15 +10,17 @@ import pytest
 from evac.cli import main
 from evac.server.config import ServerConfig
 from evac.server.launch import BackgroundServer, build_service
+from server_oracle import keys_path
 
 
 @pytest.mark.slow
 def test_a_small_crowd_walks_the_served_routes_and_gets_out(small_yaml, tmp_path, capsys):
-    with BackgroundServer(build_service(ServerConfig(floorplan=small_yaml))) as url:
+    keys = keys_path()
+    with BackgroundServer(build_service(ServerConfig(floorplan=small_yaml, keys_file=keys))) as url:
         assert main(["simulate", "--floorplan", str(small_yaml), "--server", url, "--strategy", "best",
-                     "--trials", "1", "--agents", "20", "--out", str(tmp_path), "--json"]) == 0
+                     "--trials", "1", "--agents", "20", "--out", str(tmp_path), "--json", "--keys", str(keys)]) == 0
         assert main(["simulate", "--floorplan", str(small_yaml), "--server", url, "--strategy", "paper",
-                     "--trials", "1", "--agents", "20", "--out", str(tmp_path)]) == 2
+                     "--trials", "1", "--agents", "20", "--out", str(tmp_path), "--keys", str(keys)]) == 2
     assert "serves 'reserve', not 'paper'" in capsys.readouterr().err
     result = json.loads((tmp_path / "closed_loop.json").read_text())
     assert result["not_evacuated"] == 0 and result["agents"] == 20

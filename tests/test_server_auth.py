@@ -14,7 +14,8 @@ from websockets.asyncio.client import connect
 from websockets.exceptions import InvalidStatus
 
 from evac.core.trajectory import quaternion_xyzw, read_tum
-from evac.server.auth import KEYS_FILE, KeysError, bearer_headers, read_keys, server_keys
+from evac.core.keys import KEYS_FILE, KeysError, bearer_headers, read_keys
+from evac.server.auth import server_keys
 from evac.server.config import ServerConfig
 from evac.server.launch import BackgroundServer, build_service
 from server_oracle import OPERATOR, TEST_KEYS, keys_path, oracle_server, register

@@ -14,7 +14,7 @@ from schemathesis.checks import not_a_server_error
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
 
-from evac.server.auth import bearer_headers
+from evac.core.keys import bearer_headers
 from evac.server.config import ServerConfig
 from evac.server.launch import BackgroundServer, build_service
 from server_oracle import OPERATOR, TEST_KEYS, keys_path, oracle_server, register

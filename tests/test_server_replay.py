@@ -99,4 +99,4 @@ def test_replay_cli_refuses_a_keys_file_without_an_enrolment_key(pose_server, wa
                "--keys", str(keys)]
     assert main(command) == 2
     error = capsys.readouterr().err
-    assert error.count("\n") == 1 and "no 'enrolment'" in error
+    assert error.count("\n") == 1 and "'enrolment' must be" in error

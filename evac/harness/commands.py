@@ -88,10 +88,10 @@ def run_demo(args: argparse.Namespace) -> int:
 
 def run_replay(args: argparse.Namespace) -> int:
     """Replay and print the report (replay draws no progress bars: ``--quiet`` changes nothing)."""
-    from evac.client import enrolment_key
+    from evac.core.keys import read_keys
     from evac.harness.replay import ReplayConfig, replay
 
-    key = enrolment_key(args.keys) if args.keys is not None else None
+    key = read_keys(args.keys).enrolment if args.keys is not None else None
     report = replay(ReplayConfig(server=args.server, footage=args.footage, clients=args.clients, rate_hz=args.rate,
                                  mode=args.mode, transport=args.transport, seconds=args.seconds, enrolment_key=key,
                                  max_frames_in_flight=args.max_in_flight, prior=not args.no_prior))

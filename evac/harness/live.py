@@ -19,7 +19,7 @@ from evac.core.errors import EvacError
 from evac.floorplan.bundled import path as bundled_path
 from evac.server.config import ServerConfig
 from evac.harness.crowd import pose_walks
-from evac.server.auth import bearer_headers
+from evac.core.keys import bearer_headers
 from evac.server.launch import ServerProcess
 from evac.harness.replay import ReplayConfig, replay
 from evac.harness.screenshot import BrowserError, dashboard_screenshot

@@ -19,7 +19,7 @@ import httpx
 import uvicorn
 
 from evac.server.app import create_app
-from evac.server.auth import KEYS_FILE, Keys, read_keys
+from evac.core.keys import KEYS_FILE, Keys, read_keys
 from evac.core.errors import EvacError
 from evac.server.config import ServerConfig
 from evac.server.localization import BackendFactory, Launcher, LocalizationPool, ProcessLauncher

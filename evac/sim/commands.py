@@ -56,6 +56,9 @@ def register(subparsers) -> None:
                         help="closed loop: every simulated person is a WebSocket pose client of the evac server at "
                         "URL and walks to the exit it sends, in real time (own engine, one trial of the crowd of "
                         "--seed); compared with the in-process run of --strategy on the same crowd")
+    parser.add_argument("--keys", type=Path, default=None, metavar="KEYS.json",
+                        help="with --server: the server's keys.json (enrolment key for the simulated people, "
+                        "operator key to read its state)")
     parser.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder")
     add_json_switch(parser, help="print the result as JSON on stdout")
     add_quiet_argument(parser)
@@ -144,18 +147,21 @@ def _closed_loop(graph, network, strategy: str, engine: Engine, args: argparse.N
     """``--server``: one crowd through the server and in-process; DIR/closed_loop.json."""
     from evac.routing.policy import make_policy
     from evac.sim.crowd import CrowdSim
+    from evac.core.keys import read_keys
     from evac.sim.served import run_served, server_policy
 
     if args.sweep is not None or engine is not Engine.OWN or args.trials != 1:
         raise SimulateError("--server runs one trial (--trials 1) of one point in the own engine, without --sweep")
-    served = server_policy(args.server)
+    keys = read_keys(args.keys) if args.keys is not None else None
+    served = server_policy(args.server, keys)
     if resolve(served) is not resolve(strategy):
         raise SimulateError(f"the server at {args.server} serves {served!r}, not {strategy!r}: "
                             f"start it with --policy {strategy} or pass --strategy {served}")
     agents = args.agents if args.agents is not None else agents_for_density(graph.plan, args.density or 0.04)
     starts = trial_starts(graph.plan, agents, args.seed, 1, args.scenario)[0]
     sim = CrowdSim(graph)
-    looped, changes = run_served(sim, starts, make_policy(strategy, graph, network=network), url=args.server)
+    looped, changes = run_served(sim, starts, make_policy(strategy, graph, network=network), url=args.server,
+                                keys=keys)
     alone = sim.run(starts, make_policy(strategy, graph, network=network))
     result = {"floorplan": str(graph.plan.source or graph.plan.name), "strategy": strategy, "agents": agents,
               "seed": args.seed, "served_egress_s": round(looped.egress_s, 2),

@@ -21,6 +21,7 @@ from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from evac.core.errors import EvacError
+from evac.core.keys import Keys, bearer_headers
 from evac.routing.grid import GridGraph
 from evac.routing.policy import Policy
 from evac.sim.crowd import CrowdSim, EgressRecord
@@ -89,12 +90,12 @@ class ServedAdviser:
 
 
 async def _client(url: str, http: httpx.AsyncClient, person: int, adviser: ServedAdviser, done: threading.Event,
-                  errors: list[str]) -> None:
+                  errors: list[str], keys: Keys | None) -> None:
     """One person's WebSocket: register, report the position every REPORT_EVERY_S until out, apply each
     reply's exit (registering just before connecting, so nobody expires while the others register)."""
     ws_url = url.replace("http", "ws", 1) + "/v1/stream"
     try:
-        token = await _register(http, person)
+        token = await _register(http, person, keys)
     except ServedError as err:
         errors.append(str(err))
         return
@@ -117,10 +118,11 @@ async def _client(url: str, http: httpx.AsyncClient, person: int, adviser: Serve
         errors.append(f"connection: {type(err).__name__}: {err}")
 
 
-async def _register(http: httpx.AsyncClient, person: int) -> str:
-    """A token for one person."""
+async def _register(http: httpx.AsyncClient, person: int, keys: Keys | None) -> str:
+    """A token for one person (enrolled with the server's enrolment key when ``keys`` are given)."""
+    headers = bearer_headers(keys.enrolment) if keys is not None else {}
     try:
-        response = await http.post("/v1/clients", json={"name": f"sim {person}"})
+        response = await http.post("/v1/clients", json={"name": f"sim {person}"}, headers=headers)
     except httpx.HTTPError as err:
         raise ServedError(f"cannot reach the server at {http.base_url}: {err}") from None
     if response.status_code != 200:
@@ -128,10 +130,10 @@ async def _register(http: httpx.AsyncClient, person: int) -> str:
     return response.json()["token"]
 
 
-def server_replans(url: str) -> int:
+def server_replans(url: str, keys: Keys | None = None) -> int:
     """How many re-plans the server at ``url`` has made (``evac_replans_total`` of ``GET /metrics``)."""
     try:
-        text = httpx.get(f"{url}/metrics", timeout=10.0).text
+        text = httpx.get(f"{url}/metrics", timeout=10.0, headers=_operator(keys)).text
     except httpx.HTTPError as err:
         raise ServedError(f"cannot read the metrics of the server at {url}: {err}") from None
     for line in text.splitlines():
@@ -140,16 +142,23 @@ def server_replans(url: str) -> int:
     raise ServedError(f"the server at {url} reports no evac_replans_total")
 
 
-def server_policy(url: str) -> str:
-    """The policy the server at ``url`` serves (``GET /v1/state``)."""
+def _operator(keys: Keys | None) -> dict[str, str]:
+    """Headers with the operator key, when known."""
+    return bearer_headers(keys.operator) if keys is not None else {}
+
+
+def server_policy(url: str, keys: Keys | None = None) -> str:
+    """The policy the server at ``url`` serves (``GET /v1/state``, an operator endpoint)."""
     try:
-        return httpx.get(f"{url}/v1/state", timeout=10.0).json()["policy"]
+        return httpx.get(f"{url}/v1/state", timeout=10.0, headers=_operator(keys)).json()["policy"]
     except (httpx.HTTPError, ValueError, KeyError) as err:
         raise ServedError(f"cannot read the policy of the server at {url}: {err}") from None
 
 
-def run_served(sim: CrowdSim, starts: np.ndarray, policy: Policy, *, url: str) -> tuple[EgressRecord, np.ndarray]:
-    """Evacuate the crowd at ``starts`` in real time, every person routed by the server at ``url``.
+def run_served(sim: CrowdSim, starts: np.ndarray, policy: Policy, *, url: str,
+               keys: Keys | None = None) -> tuple[EgressRecord, np.ndarray]:
+    """Evacuate the crowd at ``starts`` in real time, every person routed by the server at ``url``
+    (``keys``: the server's ``keys.json``, to enrol the people and read its state).
 
     Returns:
         The evacuation record and each person's route changes.
@@ -160,7 +169,7 @@ def run_served(sim: CrowdSim, starts: np.ndarray, policy: Policy, *, url: str) -
     adviser = ServedAdviser(policy, len(starts))
     adviser.start(np.asarray(starts, dtype=float))
     done, errors = threading.Event(), []
-    clients = threading.Thread(target=lambda: asyncio.run(_all_clients(url, len(starts), adviser, done, errors)),
+    clients = threading.Thread(target=lambda: asyncio.run(_all_clients(url, len(starts), adviser, done, errors, keys)),
                                daemon=True)
     clients.start()
     deadline = time.monotonic() + 120.0
@@ -169,8 +178,8 @@ def run_served(sim: CrowdSim, starts: np.ndarray, policy: Policy, *, url: str) -
     if errors or not adviser.served_once.all():
         done.set()
         raise ServedError(f"the server did not route every simulated person: {(errors or ['timeout'])[0]}")
-    seen = server_replans(url)
-    while server_replans(url) < seen + 2 and time.monotonic() < deadline + 60.0:
+    seen = server_replans(url, keys)
+    while server_replans(url, keys) < seen + 2 and time.monotonic() < deadline + 60.0:
         time.sleep(0.1)  # a re-plan that saw the whole crowd, as the in-process run plans at t = 0
     time.sleep(2 * REPORT_EVERY_S)  # and a reply carrying it to everyone
     adviser.changes[:] = 0  # the evacuation starts now: changes count from here
@@ -190,8 +199,8 @@ def run_served(sim: CrowdSim, starts: np.ndarray, policy: Policy, *, url: str) -
 
 
 async def _all_clients(url: str, people: int, adviser: ServedAdviser, done: threading.Event,
-                       errors: list[str]) -> None:
+                       errors: list[str], keys: Keys | None) -> None:
     """Every person's client, concurrently (registrations over a few shared HTTP connections)."""
     limits = httpx.Limits(max_connections=REGISTRATION_CONNECTIONS)
     async with httpx.AsyncClient(base_url=url, timeout=30.0, limits=limits) as http:
-        await asyncio.gather(*(_client(url, http, person, adviser, done, errors) for person in range(people)))
+        await asyncio.gather(*(_client(url, http, person, adviser, done, errors, keys) for person in range(people)))
