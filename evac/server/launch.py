@@ -103,8 +103,14 @@ def base_url(config: ServerConfig, host: str, port: int) -> str:
     return f"{'https' if config.certfile is not None else 'http'}://{host}:{port}"
 
 
+GIL_SWITCH_INTERVAL_S = 0.0005
+"""How often the interpreter hands the GIL between threads (Python's default is 5 ms): the tick's and the
+re-plan's threads then hold up the event loop's replies for at most this long at a time."""
+
+
 def serve(service: EvacService, *, host: str = "127.0.0.1", port: int = 8000) -> None:
     """Serve until interrupted."""
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     uvicorn.Server(uvicorn_config(service, host=host, port=port)).run()
 
 
