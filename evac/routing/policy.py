@@ -55,7 +55,7 @@ class PolicyName(str, enum.Enum):
 RECOMMENDED = PolicyName.RESERVE
 """What ``best`` resolves to: the fastest policy in the measurements (docs/results/simulation.md)."""
 REPLAN_EVERY_S = 5.0
-"""Re-planning period of the re-planning policies in simulation, seconds."""
+"""Re-planning period of the re-planning policies, seconds: in simulation, and ``evac serve``'s default."""
 
 
 @dataclass(frozen=True, kw_only=True)

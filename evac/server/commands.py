@@ -11,7 +11,7 @@ from evac.core.errors import EvacError
 from evac.density.kernel import GAMMA
 from evac.localize.localizer import LOCALIZER_CONFS
 from evac.routing.grid import BETA
-from evac.routing.policy import RECOMMENDED, PolicyName, resolve
+from evac.routing.policy import RECOMMENDED, REPLAN_EVERY_S, PolicyName, resolve
 from evac.server.config import BACKENDS, ServerConfig
 from evac.server.registry import TOKEN_TTL_S
 
@@ -45,8 +45,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        f"{RECOMMENDED.value}: capacity reservation over time)")
     serve.add_argument("--tick-hz", type=positive_float, default=5.0,
                        help="density map and ETA recomputations per second")
-    serve.add_argument("--replan-hz", type=positive_float, default=1.0,
-                       help="re-plans of every client's exit per second (and at once on a hazard change)")
+    serve.add_argument("--replan-hz", type=positive_float, default=1.0 / REPLAN_EVERY_S,
+                       help="re-plans of every client's exit per second (and at once on a hazard change); the "
+                       "default is the cadence the simulations measured")
     serve.add_argument("--client-ttl", type=positive_float, default=10.0,
                        help="seconds until a silent client expires")
     add_step_cost_arguments(serve, beta=BETA, gamma=GAMMA)

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 from evac.density.kernel import GAMMA
 from evac.routing.grid import BETA
+from evac.routing.policy import REPLAN_EVERY_S
 from evac.server.registry import TOKEN_TTL_S
 from evac.server.shedding import SheddingConfig
 
@@ -34,6 +35,8 @@ class ServerConfig:
             the worker's mean frame time) is refused with 503 instead of waiting.
         tick_hz: rate (Hz) at which the density map and the routes' ETAs are recomputed.
         replan_hz: rate (Hz) at which the policy re-plans every client's exit (and at once on a hazard change);
+            by default the simulations' cadence (:data:`evac.routing.policy.REPLAN_EVERY_S`), so the server serves
+            exactly what the experiments measured;
             a re-plan of 2,000 people on the bundled school takes tens of milliseconds (``evac bench advice``).
         client_ttl_s: a client that has not reported for this long (s) expires.
         max_image_bytes: larger uploads (bytes) are refused with 413.
@@ -71,7 +74,7 @@ class ServerConfig:
     policy: str = "best"
     frame_budget_s: float = 1.0
     tick_hz: float = 5.0
-    replan_hz: float = 1.0
+    replan_hz: float = 1.0 / REPLAN_EVERY_S
     client_ttl_s: float = 10.0
     max_image_bytes: int = 4 * 1024 * 1024
     beta: float = BETA
