@@ -58,11 +58,11 @@ def candidate_pairs(keyframes: list[Keyframe], bows: list, database: KeyframeDat
     """(m, 2) keyframe index pairs (i < j): sequential neighbours plus BoW-retrieved revisits."""
     pairs = {(i - d, i) for i in range(len(keyframes)) for d in range(1, config.window + 1) if i - d >= 0}
     for j in range(len(keyframes)):
-        ids, _ = database.words_shared(bows[j])
-        earlier = ids[ids < j - config.window]
+        ids, _, scores = database.query(bows[j])
+        earlier = ids < j - config.window
+        earlier, scores = ids[earlier], scores[earlier]
         if len(earlier) == 0:
             continue
-        scores = database.scores(bows[j], earlier)
         best = np.argsort(-scores)[:config.retrieved]
         pairs.update((int(earlier[b]), j) for b in best if scores[b] >= config.min_score)
     return np.array(sorted(pairs), dtype=np.int64).reshape(-1, 2)

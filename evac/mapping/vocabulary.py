@@ -344,12 +344,16 @@ def _kmeanspp_seeds(descriptors: np.ndarray, *, k: int, rng: np.random.Generator
 
 
 class KeyframeDatabase:
-    """Inverted file: for every word, the keyframes containing it and the word's weight there."""
+    """Inverted file: for every word, the keyframes containing it and the word's weight there.
+
+    Queries run on a CSR copy of the inverted file (built on the first query after an :meth:`add`), so a
+    query costs one vectorised pass over its words' postings, not one score per keyframe.
+    """
 
     def __init__(self, num_words: int):
-        self._keyframes: list[list[int]] = [[] for _ in range(num_words)]
-        self._weights: list[list[float]] = [[] for _ in range(num_words)]
+        self._num_words = num_words
         self._bows: dict[int, BowVector] = {}
+        self._csr: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def __len__(self) -> int:
         return len(self._bows)
@@ -359,9 +363,7 @@ class KeyframeDatabase:
         if kf_id in self._bows:
             raise VocabularyError(f"keyframe {kf_id} is already in the database")
         self._bows[kf_id] = bow
-        for word, weight in zip(bow.words.tolist(), bow.weights.tolist()):
-            self._keyframes[word].append(kf_id)
-            self._weights[word].append(weight)
+        self._csr = None
 
     def bow(self, kf_id: int) -> BowVector:
         """The BoW vector stored for a keyframe."""
@@ -373,12 +375,47 @@ class KeyframeDatabase:
         Returns:
             (keyframe ids sorted ascending, shared word counts), both (m,) int64.
         """
-        lists = [self._keyframes[w] for w in bow.words.tolist() if self._keyframes[w]]
-        if not lists:
-            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-        ids, counts = np.unique(np.concatenate(lists), return_counts=True)
-        return ids.astype(np.int64), counts.astype(np.int64)
+        ids, counts, _ = self.query(bow)
+        return ids, counts
 
     def scores(self, bow: BowVector, kf_ids: np.ndarray) -> np.ndarray:
-        """L1 scores of ``bow`` against the given keyframes."""
-        return np.array([Vocabulary.score(bow, self._bows[int(i)]) for i in kf_ids])
+        """L1 scores of ``bow`` against the given keyframes (0 for one sharing no word)."""
+        ids, _, scores = self.query(bow)
+        kf_ids = np.asarray(kf_ids, dtype=np.int64)
+        out = np.zeros(len(kf_ids))
+        if len(ids):
+            at = np.minimum(np.searchsorted(ids, kf_ids), len(ids) - 1)
+            hit = ids[at] == kf_ids
+            out[hit] = scores[at[hit]]
+        return out
+
+    def query(self, bow: BowVector) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Keyframes sharing a word with ``bow``, the words each shares and its L1 score, in one pass (the
+        L1 score of normalised vectors is the sum over shared words of the smaller weight).
+
+        Returns:
+            (keyframe ids sorted ascending (m,) int64, shared word counts (m,) int64, scores (m,) float64).
+        """
+        offsets, keyframes, weights = self._inverted()
+        words = np.asarray(bow.words, dtype=np.int64)
+        starts, lengths = offsets[words], offsets[words + 1] - offsets[words]
+        total = int(lengths.sum())
+        if total == 0:
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0)
+        index = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths) + np.arange(total)
+        ids, inverse, counts = np.unique(keyframes[index], return_inverse=True, return_counts=True)
+        common = np.minimum(np.repeat(np.asarray(bow.weights, dtype=np.float64), lengths), weights[index])
+        return ids, counts.astype(np.int64), np.bincount(inverse, weights=common, minlength=len(ids))
+
+    def _inverted(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(offsets (W + 1,), keyframe ids, weights): the inverted file as CSR, word after word."""
+        if self._csr is None:
+            ids = list(self._bows)
+            bows = [self._bows[i] for i in ids]
+            words = np.concatenate([b.words for b in bows] or [np.zeros(0)]).astype(np.int64)
+            keyframes = np.repeat(np.array(ids, dtype=np.int64), [len(b) for b in bows])
+            weights = np.concatenate([b.weights for b in bows] or [np.zeros(0)]).astype(np.float64)
+            order = np.argsort(words, kind="stable")
+            self._csr = (np.searchsorted(words[order], np.arange(self._num_words + 1)), keyframes[order],
+                         weights[order])
+        return self._csr
