@@ -281,3 +281,17 @@ def test_a_fresh_tracker_tracks_from_the_prior_a_request_carries(hall, localizer
         assert result.success and "motion" in result.timings_ms and "candidates" not in result.timings_ms
         assert_poses_close(result.pose, walk[i], translation_m=0.1, rotation_deg=0.5)
         previous = result.pose
+
+
+def test_points_in_reach_are_the_matched_points_near_enough_to_be_matched(localizer):
+    world = localizer.world
+    bundle = world.bundle
+    usable = np.flatnonzero(world.point_parallax_deg >= world.min_parallax_deg)
+    far_end = bundle.point_distance_range[usable, 1]
+    for centre in ([2.0, 4.0, 1.6], [15.0, 1.0, 1.6], [29.0, 7.0, 0.5], [60.0, 4.0, 1.6]):
+        centre = np.array(centre)
+        distance = np.linalg.norm(bundle.points_xyz[usable] - centre, axis=1)
+        expected = usable[distance <= 1.2 * far_end]
+        found = world.points_in_reach(centre)
+        assert np.array_equal(found, expected)
+        assert 0 < len(found) < len(usable) or centre[0] == 60.0

@@ -13,10 +13,19 @@ from dataclasses import dataclass, field
 
 import faiss
 import numpy as np
+from scipy.spatial import cKDTree
 
 from evac.mapping.bundle import MapBundle
 from evac.mapping.features import DESCRIPTOR_BYTES
 from evac.mapping.vocabulary import BowVector
+
+
+REACH_FACTOR = 1.2
+"""A map point is matched from at most this factor times the far end of its distance range (ORB-SLAM's
+``MapPoint::isInFrustum``)."""
+REACH_BANDS_M = (2.0, 4.0, 8.0, 16.0, 32.0, 64.0)
+"""Upper reaches (m) of the bands :meth:`LocalizationMap.points_in_reach` keeps one k-d tree per (the points
+beyond the last band form one more)."""
 
 
 def concatenated_ranges(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
@@ -61,6 +70,8 @@ class LocalizationMap:
         point_keyframe_offsets: (P + 1,) CSR offsets into ``point_keyframes``.
         point_keyframes: keyframes observing each point, point after point.
         descriptor_index_lists: inverted lists of :meth:`descriptor_index` (k-means cells).
+        reach_bands: per band of reach, (matched map points in it, k-d tree of their positions, the band's
+            largest reach m), for :meth:`points_in_reach`.
     """
 
     bundle: MapBundle
@@ -78,6 +89,7 @@ class LocalizationMap:
     point_keyframe_offsets: np.ndarray = field(init=False, repr=False)
     point_keyframes: np.ndarray = field(init=False, repr=False)
     descriptor_index_lists: int = 128
+    reach_bands: list[tuple[np.ndarray, cKDTree, float]] = field(init=False, repr=False)
     _descriptor_index: faiss.IndexBinaryIVF | None = field(default=None, init=False, repr=False)
     _indexed_points: np.ndarray | None = field(default=None, init=False, repr=False)
 
@@ -100,6 +112,7 @@ class LocalizationMap:
             span = bundle.keyframe_slice(keyframe)
             self.keyframe_points.append(np.unique(bundle.feature_point[span][self.feature_mapped[span]]))
         self.keyframe_point_counts = np.array([len(points) for points in self.keyframe_points], dtype=np.int64)
+        self.reach_bands = self._reach_bands()
 
     @property
     def matching_level(self) -> int:
@@ -151,6 +164,16 @@ class LocalizationMap:
             self._descriptor_index, self._indexed_points = index, points
         return self._descriptor_index, self._indexed_points
 
+    def points_in_reach(self, centre: np.ndarray) -> np.ndarray:
+        """The matched map points (parallax at least ``min_parallax_deg``) a camera at ``centre`` is near
+        enough to match: within :data:`REACH_FACTOR` x their distance range's far end (sorted ids). Costs
+        the points near the camera, not all of the map's."""
+        found = [points[tree.query_ball_point(centre, reach, return_sorted=False)]
+                 for points, tree, reach in self.reach_bands]
+        found = np.concatenate(found) if found else np.zeros(0, dtype=np.int64)
+        reach = REACH_FACTOR * self.bundle.point_distance_range[found, 1]
+        return np.sort(found[np.linalg.norm(self.bundle.points_xyz[found] - centre, axis=1) <= reach])
+
     def best_covisible(self, keyframe: int, *, count: int = 10) -> np.ndarray:
         """The ``count`` keyframes sharing most map points with ``keyframe`` (best first)."""
         return self.neighbours[keyframe][:count]
@@ -188,6 +211,16 @@ class LocalizationMap:
         rays[point, slot] = ray / np.linalg.norm(ray, axis=1, keepdims=True)
         cosines = np.einsum("pik,pjk->pij", rays, rays)
         return np.degrees(np.arccos(np.clip(np.nanmin(cosines.reshape(len(rays), -1), axis=1), -1.0, 1.0)))
+
+    def _reach_bands(self) -> list[tuple[np.ndarray, cKDTree, float]]:
+        usable = np.flatnonzero(self.point_parallax_deg >= self.min_parallax_deg)
+        reach = REACH_FACTOR * self.bundle.point_distance_range[usable, 1]
+        band = np.searchsorted(np.array(REACH_BANDS_M), reach)
+        bands = []
+        for b in np.unique(band):
+            points = usable[band == b]
+            bands.append((points, cKDTree(self.bundle.points_xyz[points]), float(reach[band == b].max())))
+        return bands
 
     def _build_inverted_file(self) -> None:
         bows = [self.bundle.keyframe_bow(k) for k in range(self.bundle.num_keyframes)]

@@ -15,7 +15,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from evac.core.camera import Camera
-from evac.localize.mapview import LocalizationMap, concatenated_ranges
+from evac.localize.mapview import REACH_FACTOR, LocalizationMap, concatenated_ranges
 from evac.core.geometry import project
 from evac.mapping.features import Features, hamming_pairs
 from evac.mapping.vocabulary import BowVector
@@ -250,7 +250,7 @@ def visible_points(world: LocalizationMap, points: np.ndarray, cam_from_world: n
     low, high = world.bundle.point_distance_range[points, 0], world.bundle.point_distance_range[points, 1]
     cosine = np.einsum("ij,ij->i", rays, world.bundle.point_normals[points]) / np.maximum(distance, 1e-9)
     keep = ((depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
-            & (distance >= 0.8 * low) & (distance <= 1.2 * high) & (cosine >= min_viewing_cos))
+            & (distance >= 0.8 * low) & (distance <= REACH_FACTOR * high) & (cosine >= min_viewing_cos))
     ratio = np.maximum(high[keep], 1e-9) / np.maximum(distance[keep], 1e-9)
     octave = np.clip(np.ceil(np.log(np.maximum(ratio, 1.0)) / np.log(world.scale_factor)), 0, world.nlevels - 1)
     return np.flatnonzero(keep), uv[keep], octave.astype(np.int32)
@@ -260,9 +260,10 @@ def viewing_keyframes(world: LocalizationMap, cam_from_world: np.ndarray, camera
                       min_viewing_cos: float = 0.5) -> np.ndarray:
     """The ``count`` keyframes observing most of the map points a camera at this pose would see (in the
     image, distance range and viewing cone; occlusion is not checked), best first."""
-    usable = np.flatnonzero(world.point_parallax_deg >= world.min_parallax_deg)
-    kept, _, _ = visible_points(world, usable, cam_from_world, camera, min_viewing_cos=min_viewing_cos)
-    keyframes, _ = world.observing_keyframes(usable[kept])
+    centre = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
+    near = world.points_in_reach(centre)
+    kept, _, _ = visible_points(world, near, cam_from_world, camera, min_viewing_cos=min_viewing_cos)
+    keyframes, _ = world.observing_keyframes(near[kept])
     return keyframes[:count]
 
 
