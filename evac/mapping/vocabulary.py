@@ -83,10 +83,13 @@ class Vocabulary:
         self._check_shapes()
         self._node_parent = np.full(len(self.children), -1, dtype=np.int32)
         self._node_level = np.zeros(len(self.children), dtype=np.int32)
-        for node in range(len(self.children)):  # children always have larger ids than parents
-            kids = self.children[node][self.children[node] >= 0]
-            self._node_parent[kids] = node
-            self._node_level[kids] = self._node_level[node] + 1
+        parents, slots = np.nonzero(self.children >= 0)
+        self._node_parent[self.children[parents, slots]] = parents
+        frontier, level = np.zeros(1, dtype=np.int64), 0
+        while len(frontier):  # one level of the tree at a time
+            frontier, level = self.children[frontier].ravel(), level + 1
+            frontier = frontier[frontier >= 0]
+            self._node_level[frontier] = level
         self._word_node = np.flatnonzero(self.node_word >= 0)[np.argsort(self.node_word[self.node_word >= 0])]
 
     @property
