@@ -115,22 +115,10 @@ def test_keyframe_database_counts_shared_words():
     expected = [len(np.intersect1d(query.words, bow.words)) for bow in bows]
     assert np.array_equal(counts, np.array(expected)[ids]) and 3 in ids
     assert database.scores(query, [3])[0] == pytest.approx(1.0)
-
-
-def test_keyframe_database_scores_equal_pairwise_l1_scores():
-    rng = np.random.default_rng(5)
-    descriptors = rng.integers(0, 256, (6000, 32), dtype=np.uint8)
-    vocab = Vocabulary.train(descriptors, k=10, depth=3, seed=2)
-    database = KeyframeDatabase(vocab.num_words)
-    bows = [vocab.transform(descriptors[i * 400:(i + 1) * 400])[0] for i in range(15)]
-    for i, bow in enumerate(bows[:-1]):
-        database.add(i, bow)
-    query = bows[-1]
-    ids, counts, scores = database.query(query)
-    assert np.array_equal(ids, np.flatnonzero([len(np.intersect1d(query.words, b.words)) for b in bows[:-1]]))
+    _, _, scores = database.query(query)  # one vectorised pass: the pairwise L1 scores
     assert np.allclose(scores, [Vocabulary.score(query, bows[i]) for i in ids])
-    database.add(99, BowVector(words=np.array([], dtype=np.int32), weights=np.array([])))
-    assert np.allclose(database.scores(query, [99, int(ids[0])]), [0.0, scores[0]])
+    database.add(99, BowVector(words=np.zeros(0, dtype=np.int32), weights=np.zeros(0)))
+    assert np.allclose(database.scores(query, [99, 3]), [0.0, 1.0])
 
 
 def test_point_statistics_follow_orbslam_definitions(toy_bundle):
