@@ -366,8 +366,8 @@ def _placed_poses(raw: np.ndarray, timestamps: np.ndarray, anchor_rows: np.ndarr
             bent onto >= 3 anchors (device or SfM) and SfM poses get their slow height drift removed
             (:func:`align.level_camera_heights`, ``height_window_s``): 2D anchors cannot see it, and a
             device tracker's height drifts too (on the whole-school walk's 5,166 keyframes from drifting
-            device poses the keyframes were 5.0 cm from the truth, median, of which 0.9 cm in plan; their
-            heights levelled afterwards, with the median height set to the truth's, 1.0 cm).
+            device poses the keyframes were 5.0 cm from the truth, median, of which 0.9 cm in plan; levelled,
+            1.2 cm).
         gravity_aligned: the raw poses are z-up already: not levelled by the cameras' up, heights kept.
     With >= 3 anchors ``frame,x,y,z`` one 3D similarity (:func:`align.from_anchors_3d`) places the poses,
     up direction and height included.
