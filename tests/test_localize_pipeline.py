@@ -281,3 +281,71 @@ def test_a_fresh_tracker_tracks_from_the_prior_a_request_carries(hall, localizer
         assert result.success and "motion" in result.timings_ms and "candidates" not in result.timings_ms
         assert_poses_close(result.pose, walk[i], translation_m=0.1, rotation_deg=0.5)
         previous = result.pose
+
+
+def half_view(features: Features, *, left: bool) -> Features:
+    """The features of one half of the image (left: x < 320)."""
+    keep = (features.xy[:, 0] < CAMERA.width / 2) == left
+    return Features(xy=features.xy[keep], octave=features.octave[keep], angle=features.angle[keep],
+                    response=features.response[keep], size=features.size[keep], descriptors=features.descriptors[keep])
+
+
+def joined(first: Features, second: Features) -> Features:
+    """One frame holding both feature sets."""
+    return Features(**{name: np.concatenate([getattr(first, name), getattr(second, name)])
+                       for name in ("xy", "octave", "angle", "response", "size", "descriptors")})
+
+
+def test_view_projection_matches_points_no_local_keyframe_observes(hall, localizer):
+    """Projecting every map point in view finds the frame's points that the candidate's keyframes never saw,
+    and they are the true ones."""
+    bundle, points, descriptors, angles = hall
+    truth = camera_pose(*QUERY_POSES[2])
+    features, true_point = observe(truth, points, descriptors, angles, np.random.default_rng(12))
+    frame, world = query(localizer, features), localizer.world
+    nearest = int(np.argmin(np.linalg.norm(bundle.keyframe_poses[:, :3, 3] - truth[:3, 3], axis=1)))
+    config = localizer.config
+    _, local = localizer_module.extend_by_projection(frame, world, np.linalg.inv(truth), localizer_module.Matches.empty(),
+                                                     np.array([nearest]), projection=config.projection, pnp=config.pnp)
+    _, everything = localizer_module.extend_by_projection(frame, world, np.linalg.inv(truth), local, None,
+                                                          projection=config.view_projection, pnp=config.pnp)
+    beyond = ~np.isin(everything.points, world.keyframe_points[nearest])
+    assert beyond.sum() >= 30
+    map_point_of = np.full(len(points), -1)
+    map_point_of[cKDTree(points).query(bundle.points_xyz)[1]] = np.arange(bundle.num_points)
+    seen_as = np.where(true_point >= 0, map_point_of[np.maximum(true_point, 0)], -1)
+    assert np.mean(seen_as[everything.features[beyond]] == everything.points[beyond]) > 0.9
+
+
+def test_a_frame_like_two_places_is_refused(hall, localizer):
+    """A frame showing two places equally (half the view each) has two well-supported poses: the rival test refuses
+    it, where taking the pose with more inliers would place it at one of them."""
+    _, points, descriptors, angles = hall
+    rng = np.random.default_rng(13)
+    place_a, place_b = camera_pose(6.0, 4.0, 90.0), camera_pose(21.0, 4.0, -90.0)
+    features = joined(half_view(observe(place_a, points, descriptors, angles, rng, clutter=0)[0], left=True),
+                      half_view(observe(place_b, points, descriptors, angles, rng)[0], left=False))
+    either = Localizer(localizer.map_dir, config=replace(localizer.config, rival_ratio=None, decisive_inliers=10_000),
+                       bundle=localizer.world.bundle)
+    placed = either.relocalize(query(either, features), timer=StageTimer())
+    assert placed.success
+    assert min(np.linalg.norm(placed.pose[:3, 3] - place[:3, 3]) for place in (place_a, place_b)) < 0.1
+    strict = Localizer(localizer.map_dir, config=replace(localizer.config, decisive_inliers=10_000),
+                       bundle=localizer.world.bundle)
+    refused = strict.relocalize(query(strict, features), timer=StageTimer())
+    assert not refused.success and refused.stage == localizer_module.Stage.GATES
+
+
+def test_rival_needs_a_different_pose_with_nearly_as_many_inliers(localizer):
+    def hypothesis(x: float, yaw: float, inliers: int) -> localizer_module.PoseHypothesis:
+        matches = localizer_module.Matches(np.arange(inliers), np.arange(inliers))
+        return localizer_module.PoseHypothesis(cam_from_world=np.linalg.inv(camera_pose(x, 4.0, yaw)), matches=matches,
+                                               keyframe=0)
+
+    best = hypothesis(10.0, 0.0, 100)
+    assert localizer.has_rival(best, [best, hypothesis(11.0, 0.0, 85)])  # 1 m away, 85 % of the inliers
+    assert localizer.has_rival(best, [hypothesis(10.0, 8.0, 80)])  # turned 8 deg
+    assert not localizer.has_rival(best, [hypothesis(11.0, 0.0, 70)])  # too few inliers
+    assert not localizer.has_rival(best, [hypothesis(10.2, 2.0, 99)])  # the same pose, nearly
+    lenient = Localizer(localizer.map_dir, config=replace(localizer.config, rival_ratio=None), bundle=localizer.world.bundle)
+    assert not lenient.has_rival(best, [hypothesis(11.0, 0.0, 100)])

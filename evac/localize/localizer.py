@@ -24,8 +24,8 @@ from evac.localize.errors import LocalizeError
 from evac.localize.mapview import LocalizationMap
 from evac.localize.matching import (BowMatchConfig, Matches, ProjectionConfig, QueryFrame, match_by_bow,
                                match_by_projection, viewing_keyframes)
-from evac.localize.pose import (CHI2_2DOF_95, PnPConfig, chi2_inliers, estimate_pose, pose_uncertainty, refine_pose,
-                           spatial_support)
+from evac.localize.pose import (CHI2_2DOF_95, PnPConfig, chi2_inliers, estimate_pose, pose_difference,
+                                pose_uncertainty, refine_pose, spatial_support)
 from evac.localize.timing import StageTimer
 from evac.mapping.bundle import MapBundle, load_bundle
 from evac.mapping.selfcheck import require_passed
@@ -86,6 +86,19 @@ class LocalizerConfig:
         covisible: covisible keyframes whose points are projected.
         nearby: keyframes seeing most of the map points in view of the first pose, whose points are
             projected too (covisibility misses the keyframes of an area seen from elsewhere).
+        view_projection: then every map point in view of the pose is projected (None: not): a wall the
+            mapping walk passed along is seen from the side by every keyframe, so a query facing it finds its
+            points in no nearby keyframe's viewing cone. On the two tuning floors' clean walks (the frames'
+            candidates verified with the true pose as the measure), within 0.25 m / 2 deg went 0.217 -> 0.580
+            (hall-0) and 0.662 -> 0.705 (office-2); a Hamming cap of 100 gained 0.734 on office-2 but placed 3
+            of its frames and 5 of the hall's 1-7 m off, 50 gained only 0.348 / 0.669.
+        rival_ratio: a pose is refused when another candidate's pose, further than ``rival_distance_m`` or
+            ``rival_turn_deg`` from it, has at least this fraction of its inliers (None: never): look-alike
+            places and the two-fold pose of a far, flat wall give two well-supported poses, and the one with
+            more inliers was the wrong one on 1 of the hall's clean frames (3.0 m off, 103 inliers against the
+            right pose's 96); with 0.8 none of the four tuning walks placed a frame that far off.
+        rival_distance_m: how far (m) another pose must be to count as a rival.
+        rival_turn_deg: or how much (deg) it must be turned.
     """
 
     orb: OrbConfig | None = None
@@ -113,6 +126,11 @@ class LocalizerConfig:
     max_candidates: int = 8
     covisible: int = 10
     nearby: int = 5
+    view_projection: ProjectionConfig | None = field(
+        default_factory=lambda: ProjectionConfig(window_px=6.0, min_viewing_cos=0.0, max_distance=80))
+    rival_ratio: float | None = 0.8
+    rival_distance_m: float = 0.5
+    rival_turn_deg: float = 5.0
 
 
 LOCALIZER_CONFS: dict[str, LocalizerConfig] = {
@@ -225,10 +243,12 @@ def taken_mask(frame: QueryFrame, matches: Matches) -> np.ndarray:
 
 
 def extend_by_projection(frame: QueryFrame, world: LocalizationMap, cam_from_world: np.ndarray, matches: Matches,
-                         keyframes: np.ndarray, *, projection: ProjectionConfig, pnp: PnPConfig
+                         keyframes: np.ndarray | None, *, projection: ProjectionConfig, pnp: PnPConfig
                          ) -> tuple[np.ndarray, Matches]:
-    """Add matches by projecting the keyframes' unmatched map points, then refine again."""
-    candidates = np.setdiff1d(world.local_points(keyframes), matches.points, assume_unique=True)
+    """Add matches by projecting the keyframes' unmatched map points (None: every matchable map point), then
+    refine again."""
+    points = world.matchable_points if keyframes is None else world.local_points(keyframes)
+    candidates = np.setdiff1d(points, matches.points, assume_unique=True)
     extra = match_by_projection(frame, world, candidates, cam_from_world, taken=taken_mask(frame, matches),
                                 config=projection)
     if len(extra) == 0:
@@ -380,6 +400,7 @@ class Localizer:
         """
         config = self.config
         best: PoseHypothesis | None = None
+        strong: list[PoseHypothesis] = []
         reached = Stage.MATCHING if len(candidates) else Stage.RETRIEVAL
         for keyframe in candidates.tolist():
             hypothesis, stage = self.verify_candidate(frame, keyframe, timer=timer)
@@ -387,13 +408,30 @@ class Localizer:
             if hypothesis is None or len(hypothesis.matches) < config.min_inliers:
                 continue
             hypothesis = self.assess(frame, hypothesis, timer=timer)
+            strong.append(hypothesis)
             reached = max(reached, Stage.GATES)
             better = best is None or len(hypothesis.matches) > len(best.matches)
             if better and self.acceptable(hypothesis, frame, voted=voted):
                 best = hypothesis
             if best is not None and len(best.matches) >= config.decisive_inliers:
                 break
+        if best is not None and self.has_rival(best, strong):
+            best = None
         return best, Stage.LOCALIZED if best is not None else reached
+
+    def has_rival(self, best: PoseHypothesis, others: list[PoseHypothesis]) -> bool:
+        """Whether another hypothesis, a different pose (``rival_distance_m``, ``rival_turn_deg``), has at least
+        ``rival_ratio`` of the best's inliers."""
+        config = self.config
+        if config.rival_ratio is None:
+            return False
+        for other in others:
+            if other is best or len(other.matches) < config.rival_ratio * len(best.matches):
+                continue
+            step, turn = pose_difference(other.cam_from_world, best.cam_from_world)
+            if step > config.rival_distance_m or turn > config.rival_turn_deg:
+                return True
+        return False
 
     def verify_candidate(self, frame: QueryFrame, keyframe: int, *, timer: StageTimer
                          ) -> tuple[PoseHypothesis | None, Stage]:
@@ -422,6 +460,10 @@ class Localizer:
         with timer.stage("projection"):
             pose, matches = extend_by_projection(frame, world, pose, matches, local, projection=config.projection,
                                                  pnp=pnp)
+        if config.view_projection is not None:
+            with timer.stage("view_projection"):
+                pose, matches = extend_by_projection(frame, world, pose, matches, None,
+                                                     projection=config.view_projection, pnp=pnp)
         return PoseHypothesis(cam_from_world=pose, matches=matches, keyframe=keyframe), Stage.INLIERS
 
     def localize_near(self, frame: QueryFrame, cam_from_world: np.ndarray, *, timer: StageTimer,

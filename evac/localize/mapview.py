@@ -60,6 +60,7 @@ class LocalizationMap:
         keyframe_point_counts: (K,) how many map points each keyframe observes.
         point_keyframe_offsets: (P + 1,) CSR offsets into ``point_keyframes``.
         point_keyframes: keyframes observing each point, point after point.
+        matchable_points: the points matched at all (parallax at least ``min_parallax_deg``), ascending.
         descriptor_index_lists: inverted lists of :meth:`descriptor_index` (k-means cells).
     """
 
@@ -77,6 +78,7 @@ class LocalizationMap:
     keyframe_point_counts: np.ndarray = field(init=False, repr=False)
     point_keyframe_offsets: np.ndarray = field(init=False, repr=False)
     point_keyframes: np.ndarray = field(init=False, repr=False)
+    matchable_points: np.ndarray = field(init=False, repr=False)
     descriptor_index_lists: int = 128
     _descriptor_index: faiss.IndexBinaryIVF | None = field(default=None, init=False, repr=False)
     _indexed_points: np.ndarray | None = field(default=None, init=False, repr=False)
@@ -95,6 +97,7 @@ class LocalizationMap:
         self.point_parallax_deg = self._parallax()
         usable = self.point_parallax_deg >= self.min_parallax_deg
         self.feature_mapped = (bundle.feature_point >= 0) & usable[np.maximum(bundle.feature_point, 0)]
+        self.matchable_points = np.flatnonzero(usable)
         self.keyframe_points = []
         for keyframe in range(bundle.num_keyframes):
             span = bundle.keyframe_slice(keyframe)
@@ -142,7 +145,7 @@ class LocalizationMap:
             (index, point id of each indexed row).
         """
         if self._descriptor_index is None:
-            points = np.flatnonzero(self.point_parallax_deg >= self.min_parallax_deg)
+            points = self.matchable_points
             descriptors = np.ascontiguousarray(self.bundle.point_descriptors[points], dtype=np.uint8)
             lists = max(1, min(self.descriptor_index_lists, len(points) // 39))  # faiss wants 39 points per list
             index = faiss.IndexBinaryIVF(faiss.IndexBinaryFlat(8 * DESCRIPTOR_BYTES), 8 * DESCRIPTOR_BYTES, lists)

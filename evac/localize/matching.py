@@ -260,7 +260,7 @@ def viewing_keyframes(world: LocalizationMap, cam_from_world: np.ndarray, camera
                       min_viewing_cos: float = 0.5) -> np.ndarray:
     """The ``count`` keyframes observing most of the map points a camera at this pose would see (in the
     image, distance range and viewing cone; occlusion is not checked), best first."""
-    usable = np.flatnonzero(world.point_parallax_deg >= world.min_parallax_deg)
+    usable = world.matchable_points
     kept, _, _ = visible_points(world, usable, cam_from_world, camera, min_viewing_cos=min_viewing_cos)
     keyframes, _ = world.observing_keyframes(usable[kept])
     return keyframes[:count]

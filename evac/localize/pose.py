@@ -220,3 +220,10 @@ def spatial_support(points2d: np.ndarray, camera: Camera, *, grid: tuple[int, in
     row = np.clip((points2d[:, 1] * grid[1] / camera.height).astype(int), 0, grid[1] - 1)
     counts = np.bincount(row * grid[0] + column, minlength=grid[0] * grid[1])
     return int(np.minimum(counts, cap).sum())
+
+
+def pose_difference(cam_from_world: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
+    """(camera-centre distance in metres, rotation angle in degrees) between two world-to-camera poses."""
+    relative = cam_from_world @ np.linalg.inv(reference)
+    turn = np.degrees(np.arccos(np.clip((np.trace(relative[:3, :3]) - 1) / 2, -1.0, 1.0)))
+    return float(np.linalg.norm(relative[:3, :3].T @ relative[:3, 3])), float(turn)

@@ -18,7 +18,7 @@ from evac.core.camera import Camera
 from evac.localize.localizer import (LocalizationResult, Localizer, PoseHypothesis, extend_by_projection,
                                 refine_with_matches)
 from evac.localize.matching import Matches, ProjectionConfig, QueryFrame, match_by_projection, viewing_keyframes
-from evac.localize.pose import CHI2_2DOF_95, PnPConfig, spatial_support
+from evac.localize.pose import CHI2_2DOF_95, PnPConfig, pose_difference, spatial_support
 from evac.localize.timing import StageTimer
 from evac.mapping.features import Features
 
@@ -167,7 +167,7 @@ class Tracker:
             else:
                 result, dense = self.track_blurred(image, frame, timer=timer)
         tracked = result is not None
-        if tracked and (self.large_motion(result) or (dt_s is not None and dt_s > self.config.verify_gap_s)):
+        if tracked and (self.largepose_difference(result) or (dt_s is not None and dt_s > self.config.verify_gap_s)):
             result, frame, tracked = self.verified(result, frame, dense, timer=timer, image=image)
         elif tracked:
             frame = dense or frame
@@ -241,9 +241,9 @@ class Tracker:
                                                                  keyframe=int(seeds[0])), timer=timer)
         return self.localizer.result(hypothesis, timer=timer)
 
-    def large_motion(self, result: LocalizationResult) -> bool:
+    def largepose_difference(self, result: LocalizationResult) -> bool:
         """Whether a tracked pose moved more than ``verify_step_m`` / ``verify_turn_deg`` since the last frame."""
-        step, turn = _motion(np.linalg.inv(result.pose), self.cam_from_world)
+        step, turn = pose_difference(np.linalg.inv(result.pose), self.cam_from_world)
         return step > self.config.verify_step_m or turn > self.config.verify_turn_deg
 
     def verified(self, result: LocalizationResult, frame: QueryFrame, dense: QueryFrame | None, *,
@@ -281,7 +281,7 @@ class Tracker:
 
     def plausible_step(self, predicted: np.ndarray, cam_from_world: np.ndarray) -> bool:
         """Whether a tracked pose stays within a frame's plausible motion of the prediction."""
-        step, turn = _motion(cam_from_world, predicted)
+        step, turn = pose_difference(cam_from_world, predicted)
         return bool(step <= self.config.max_step_m and turn <= self.config.max_turn_deg)
 
     def update(self, result: LocalizationResult, frame: QueryFrame, *, tracked: bool) -> None:
@@ -294,10 +294,3 @@ class Tracker:
         self.velocity = cam_from_world @ np.linalg.inv(self.cam_from_world) if tracked else None
         self.state, self.cam_from_world, self.tracked = TrackingState.OK, cam_from_world, result.matches
         self.tracked_descriptors = frame.features.descriptors[result.matches.features]
-
-
-def _motion(cam_from_world: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
-    """(camera-centre distance m, rotation deg) between two world-to-camera poses."""
-    relative = cam_from_world @ np.linalg.inv(reference)
-    turn = np.degrees(np.arccos(np.clip((np.trace(relative[:3, :3]) - 1) / 2, -1.0, 1.0)))
-    return float(np.linalg.norm(relative[:3, :3].T @ relative[:3, 3])), float(turn)
