@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from evac.core.camera import Camera
 import evac.localize.localizer as localizer_module
-from evac.localize.candidates import VoteConfig, descriptor_vote_candidates
+from evac.localize.candidates import VoteConfig, descriptor_matches, descriptor_vote_candidates
 from evac.localize.localizer import Localizer
 from evac.localize.matching import QueryFrame, match_by_bow
 from evac.localize.timing import StageTimer
@@ -243,10 +243,10 @@ def test_descriptor_vote_ranks_the_keyframe_that_saw_the_view_first(hall, locali
     seen = map_point_of[true_point[true_point >= 0]]
     seen = seen[seen >= 0]
     nearest, _ = localizer.world.observing_keyframes(seen)  # the keyframes sharing most of the view
-    voted = descriptor_vote_candidates(features.descriptors, localizer.world, exclude=np.zeros(0, dtype=np.int64))
+    direct = descriptor_matches(features.descriptors, localizer.world)
+    voted = descriptor_vote_candidates(direct, localizer.world, exclude=np.zeros(0, dtype=np.int64))
     assert 0 < len(voted) <= VoteConfig().candidates and int(voted[0]) in nearest[:3].tolist()
-    assert int(voted[0]) not in descriptor_vote_candidates(features.descriptors, localizer.world,
-                                                           exclude=voted[:1]).tolist()
+    assert int(voted[0]) not in descriptor_vote_candidates(direct, localizer.world, exclude=voted[:1]).tolist()
 
 
 def test_descriptor_vote_relocalizes_when_the_bow_candidates_miss(hall, localizer, monkeypatch):
@@ -260,6 +260,27 @@ def test_descriptor_vote_relocalizes_when_the_bow_candidates_miss(hall, localize
     without = Localizer(localizer.map_dir, config=replace(localizer.config, vote=None), bundle=localizer.world.bundle)
     assert not without.relocalize(query(without, features), timer=StageTimer()).success
 
+
+
+def test_direct_matches_relocalize_without_any_candidate_keyframe(hall, localizer, monkeypatch):
+    """With no BoW and no voted keyframe, the vote's 2D-3D matches over the whole map place the frame on their own."""
+    bundle, points, descriptors, angles = hall
+    truth = camera_pose(*QUERY_POSES[1])
+    features, true_point = observe(truth, points, descriptors, angles, np.random.default_rng(6))
+    direct = descriptor_matches(features.descriptors, localizer.world)
+    assert len(np.unique(direct.points)) == len(direct) == len(np.unique(direct.features))
+    right = np.linalg.norm(bundle.points_xyz[direct.points] - points[np.maximum(true_point[direct.features], 0)],
+                           axis=1) < 1e-6
+    assert np.mean(right & (true_point[direct.features] >= 0)) > 0.8
+    nothing = lambda *args, **kwargs: np.zeros(0, np.int64)  # noqa: E731
+    monkeypatch.setattr(localizer_module, "relocalization_candidates", nothing)
+    monkeypatch.setattr(localizer_module, "descriptor_vote_candidates", nothing)
+    result = localizer.relocalize(query(localizer, features), timer=StageTimer())
+    assert result.success and len(result.candidates) == 0
+    assert_poses_close(result.pose, truth, translation_m=0.05, rotation_deg=0.3)
+    without = Localizer(localizer.map_dir, config=replace(localizer.config, vote=replace(VoteConfig(), direct=False)),
+                        bundle=localizer.world.bundle)
+    assert not without.relocalize(query(without, features), timer=StageTimer()).success
 
 @pytest.mark.parametrize("with_motion", [True, False])
 def test_a_fresh_tracker_tracks_from_the_prior_a_request_carries(hall, localizer, with_motion):

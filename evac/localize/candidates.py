@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from evac.localize.mapview import BowQuery, LocalizationMap
+from evac.localize.matching import Matches, unique_by_lowest
 from evac.mapping.vocabulary import BowVector
 
 
@@ -81,6 +82,8 @@ class VoteConfig:
         ratio: nearest / second-nearest distance cap (an ambiguous descriptor votes for nothing).
         probes: inverted lists of the descriptor index searched per query descriptor.
         min_points: as :attr:`CandidateConfig.min_points`.
+        direct: the matches themselves are verified first, as a candidate of their own (PnP on them, then the
+            projections), before the keyframes they vote for.
     """
 
     candidates: int = 2
@@ -88,31 +91,51 @@ class VoteConfig:
     ratio: float = 0.8
     probes: int = 4
     min_points: int = 50
+    direct: bool = True
 
 
-def descriptor_vote_candidates(descriptors: np.ndarray, world: LocalizationMap, *, exclude: np.ndarray,
-                               config: VoteConfig = VoteConfig()) -> np.ndarray:
-    """Keyframes observing most of the map points nearest to the query's descriptors.
+def descriptor_matches(descriptors: np.ndarray, world: LocalizationMap, *, config: VoteConfig = VoteConfig()) -> Matches:
+    """Each query descriptor's nearest map point over the whole map, when close enough and unambiguous.
 
-    One approximate Hamming search of every query descriptor over all matched map points; each
-    distinct, close enough and unambiguous nearest point votes for every keyframe observing it. Finds
-    the right keyframe where quantisation breaks the BoW vote (blur and noise move descriptors across
-    word boundaries, so the keyframe that saw the view shares few words with it).
+    One approximate Hamming search of every query descriptor over all matched map points (faiss); a map point
+    claimed by several query features keeps the closest. These are the vote's ballots, and 2D-3D matches for PnP
+    on their own (direct matching, without retrieval).
 
     Arguments:
         descriptors: (n, 32) uint8 query descriptors.
+
+    Returns:
+        One correspondence per query feature and per map point at most.
+    """
+    if len(descriptors) == 0 or world.keyframe_point_counts.max(initial=0) == 0:
+        return Matches.empty()
+    index, indexed_points = world.descriptor_index()
+    index.nprobe = config.probes
+    distances, rows = index.search(np.ascontiguousarray(descriptors, dtype=np.uint8), 2)
+    nearest, second = distances[:, 0], np.where(rows[:, 1] >= 0, distances[:, 1], np.iinfo(np.int32).max)
+    voting = np.flatnonzero((rows[:, 0] >= 0) & (nearest <= config.max_distance) & (nearest < config.ratio * second))
+    points = indexed_points[rows[voting, 0]]
+    keep = unique_by_lowest(points, nearest[voting])
+    return Matches(features=voting[keep].astype(np.int64), points=points[keep].astype(np.int64))
+
+
+def descriptor_vote_candidates(matches: Matches, world: LocalizationMap, *, exclude: np.ndarray,
+                               config: VoteConfig = VoteConfig()) -> np.ndarray:
+    """Keyframes observing most of the map points nearest to the query's descriptors.
+
+    Each of the :func:`descriptor_matches` votes for every keyframe observing its point. Finds the right keyframe
+    where quantisation breaks the BoW vote (blur and noise move descriptors across word boundaries, so the
+    keyframe that saw the view shares few words with it).
+
+    Arguments:
+        matches: the query's :func:`descriptor_matches`.
         exclude: keyframes already tried.
 
     Returns:
         (c,) keyframe ids by decreasing votes, at most ``config.candidates``.
     """
-    if len(descriptors) == 0 or world.keyframe_point_counts.max(initial=0) == 0:
+    if len(matches) == 0:
         return np.zeros(0, dtype=np.int64)
-    index, indexed_points = world.descriptor_index()
-    index.nprobe = config.probes
-    distances, rows = index.search(np.ascontiguousarray(descriptors, dtype=np.uint8), 2)
-    nearest, second = distances[:, 0], np.where(rows[:, 1] >= 0, distances[:, 1], np.iinfo(np.int32).max)
-    voting = (rows[:, 0] >= 0) & (nearest <= config.max_distance) & (nearest < config.ratio * second)
-    keyframes, _ = world.observing_keyframes(np.unique(indexed_points[rows[voting, 0]]))
+    keyframes, _ = world.observing_keyframes(matches.points)
     keep = (world.keyframe_point_counts[keyframes] >= config.min_points) & ~np.isin(keyframes, exclude)
     return keyframes[keep][:config.candidates]

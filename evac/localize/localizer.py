@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from evac.core.camera import Camera
-from evac.localize.candidates import CandidateConfig, VoteConfig, descriptor_vote_candidates, relocalization_candidates
+from evac.localize.candidates import (CandidateConfig, VoteConfig, descriptor_matches, descriptor_vote_candidates,
+                                     relocalization_candidates)
 from evac.localize.errors import LocalizeError
 from evac.localize.mapview import LocalizationMap
 from evac.localize.matching import (BowMatchConfig, Matches, ProjectionConfig, QueryFrame, match_by_bow,
@@ -379,9 +380,10 @@ class Localizer:
         tried = np.asarray(candidates, dtype=np.int64)
         if best is None and vote and config.vote is not None:
             with timer.stage("vote"):
-                voted = descriptor_vote_candidates(frame.features.descriptors, self.world, exclude=candidates,
-                                                   config=config.vote)
-            best, voted_stage = self.best_hypothesis(frame, voted, timer=timer, voted=True)
+                direct = descriptor_matches(frame.features.descriptors, self.world, config=config.vote)
+                voted = descriptor_vote_candidates(direct, self.world, exclude=candidates, config=config.vote)
+            best, voted_stage = self.best_hypothesis(frame, voted, timer=timer, voted=True,
+                                                     direct=direct if config.vote.direct else None)
             stage, tried = max(stage, voted_stage), np.r_[tried, np.asarray(voted, dtype=np.int64)]
         if best is not None:
             result = self.result(best, timer=timer)
@@ -391,19 +393,26 @@ class Localizer:
                                   timings_ms=dict(timer.stages), stage=stage, candidates=tried)
 
     def best_hypothesis(self, frame: QueryFrame, candidates: np.ndarray, *, timer: StageTimer,
-                        voted: bool = False) -> tuple[PoseHypothesis | None, Stage]:
+                        voted: bool = False, direct: Matches | None = None) -> tuple[PoseHypothesis | None, Stage]:
         """The acceptable pose with most inliers over the candidates, tried in order until a decisive one,
         and the furthest :class:`Stage` any candidate reached.
 
         Arguments:
             voted: the candidates came from the descriptor vote (``vote_min_spread`` applies).
+            direct: 2D-3D matches over the whole map, verified first as a candidate of their own (its keyframe: the
+                first candidate's).
         """
         config = self.config
         best: PoseHypothesis | None = None
         strong: list[PoseHypothesis] = []
-        reached = Stage.MATCHING if len(candidates) else Stage.RETRIEVAL
-        for keyframe in candidates.tolist():
-            hypothesis, stage = self.verify_candidate(frame, keyframe, timer=timer)
+        reached = Stage.MATCHING if len(candidates) or direct is not None else Stage.RETRIEVAL
+        sources = ([] if direct is None else [None]) + candidates.tolist()
+        for keyframe in sources:
+            if keyframe is None:
+                hypothesis, stage = self.verify_matches(frame, direct, int(candidates[0]) if len(candidates) else -1,
+                                                        timer=timer)
+            else:
+                hypothesis, stage = self.verify_candidate(frame, keyframe, timer=timer)
             reached = max(reached, stage)
             if hypothesis is None or len(hypothesis.matches) < config.min_inliers:
                 continue
@@ -438,10 +447,18 @@ class Localizer:
         """BoW matching (candidate + covisible group), PnP RANSAC + refinement, projection of the covisible
         keyframes' points, refinement; with the stage that stopped it (``INLIERS`` when it got through:
         the caller counts the inliers)."""
-        config, world, pnp = self.config, self.world, self.pnp_config(frame)
-        group = np.r_[keyframe, world.best_covisible(keyframe, count=config.bow_covisible)]
+        world = self.world
+        group = np.r_[keyframe, world.best_covisible(keyframe, count=self.config.bow_covisible)]
         with timer.stage("bow_matching"):
-            matches = match_by_bow(frame, world, group, config=config.bow_matching)
+            matches = match_by_bow(frame, world, group, config=self.config.bow_matching)
+        return self.verify_matches(frame, matches, keyframe, timer=timer)
+
+    def verify_matches(self, frame: QueryFrame, matches: Matches, keyframe: int, *, timer: StageTimer
+                       ) -> tuple[PoseHypothesis | None, Stage]:
+        """PnP RANSAC + refinement on 2D-3D matches, projection of the points of ``keyframe`` (-1: none), its
+        covisible keyframes and those viewing the pose, then of every point in view; refinement after each; with
+        the stage that stopped it (``INLIERS`` when it got through: the caller counts the inliers)."""
+        config, world, pnp = self.config, self.world, self.pnp_config(frame)
         if len(matches) < config.min_bow_matches:
             return None, Stage.MATCHING
         with timer.stage("pnp"):
@@ -455,8 +472,8 @@ class Localizer:
                                               frame.features.octave[matches.features], frame.camera, config=pnp))
         if len(matches) < config.min_pnp_inliers:
             return None, Stage.PNP
-        local = np.unique(np.r_[keyframe, world.best_covisible(keyframe, count=config.covisible),
-                                viewing_keyframes(world, pose, frame.camera, count=config.nearby)])
+        anchor = [] if keyframe < 0 else np.r_[keyframe, world.best_covisible(keyframe, count=config.covisible)]
+        local = np.unique(np.r_[anchor, viewing_keyframes(world, pose, frame.camera, count=config.nearby)]).astype(np.int64)
         with timer.stage("projection"):
             pose, matches = extend_by_projection(frame, world, pose, matches, local, projection=config.projection,
                                                  pnp=pnp)
