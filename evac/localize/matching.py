@@ -243,17 +243,19 @@ def visible_points(world: LocalizationMap, points: np.ndarray, cam_from_world: n
     Returns:
         (positions in ``points`` of the kept ones, their (m, 2) pixels, their predicted octaves).
     """
-    uv, depth = project(camera, cam_from_world, world.bundle.points_xyz[points])
+    xyz = world.bundle.points_xyz[points]
+    uv, depth = project(camera, cam_from_world, xyz)
+    inside = np.flatnonzero((depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0)
+                            & (uv[:, 1] < camera.height))  # the image first: the tests below on those only
     centre = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
-    rays = world.bundle.points_xyz[points] - centre
+    rays = xyz[inside] - centre
     distance = np.linalg.norm(rays, axis=1)
-    low, high = world.bundle.point_distance_range[points, 0], world.bundle.point_distance_range[points, 1]
-    cosine = np.einsum("ij,ij->i", rays, world.bundle.point_normals[points]) / np.maximum(distance, 1e-9)
-    keep = ((depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
-            & (distance >= 0.8 * low) & (distance <= 1.2 * high) & (cosine >= min_viewing_cos))
+    low, high = world.bundle.point_distance_range[points[inside]].T
+    cosine = np.einsum("ij,ij->i", rays, world.bundle.point_normals[points[inside]]) / np.maximum(distance, 1e-9)
+    keep = (distance >= 0.8 * low) & (distance <= 1.2 * high) & (cosine >= min_viewing_cos)
     ratio = np.maximum(high[keep], 1e-9) / np.maximum(distance[keep], 1e-9)
     octave = np.clip(np.ceil(np.log(np.maximum(ratio, 1.0)) / np.log(world.scale_factor)), 0, world.nlevels - 1)
-    return np.flatnonzero(keep), uv[keep], octave.astype(np.int32)
+    return inside[keep], uv[inside[keep]], octave.astype(np.int32)
 
 
 def viewing_keyframes(world: LocalizationMap, cam_from_world: np.ndarray, camera: Camera, *, count: int,
