@@ -46,9 +46,6 @@ class TrackerConfig:
             may share no points with the keyframes seen so far).
         fallback: projection of those keyframes' points around the prediction when too few of the last
             frame's points match.
-        view_below: a frame with fewer inliers than this after the local map is extended by every map point in
-            view (the localizer's ``view_projection``): a wall the mapping walk passed along is in no local
-            keyframe's viewing cone.
         min_inliers: inliers needed to keep tracking.
         min_inliers_after_fix: inliers needed on the frame right after a (re)localization.
         min_tight_inliers_dense: a dense (blurred) frame tracked with fewer inliers under the tight
@@ -81,7 +78,6 @@ class TrackerConfig:
     local_keyframes: int = 5
     covisible: int = 5
     nearby: int = 5
-    view_below: int = 50
     min_inliers: int = 30
     min_inliers_after_fix: int = 50
     min_tight_inliers_dense: int = 60
@@ -238,10 +234,6 @@ class Tracker:
         with timer.stage("local_map"):
             pose, matches = extend_by_projection(frame, world, pose, matches, local, projection=config.local_map,
                                                  pnp=pnp)
-        view = self.localizer.config.view_projection
-        if view is not None and len(matches) < config.view_below:
-            with timer.stage("view_projection"):
-                pose, matches = extend_by_projection(frame, world, pose, matches, None, projection=view, pnp=pnp)
         needed = config.min_inliers if known_motion else config.min_inliers_after_fix
         if len(matches) < needed or not self.plausible_step(predicted, pose):
             return None  # tracked poses are gated by the motion model, not by the relocalizer's uncertainty cap
