@@ -83,7 +83,9 @@ class VoteConfig:
         probes: inverted lists of the descriptor index searched per query descriptor.
         min_points: as :attr:`CandidateConfig.min_points`.
         direct: the matches themselves are verified first, as a candidate of their own (PnP on them, then the
-            projections), before the keyframes they vote for.
+            projections), before the keyframes they vote for: on the tuning floors' walks relocalization went
+            0.565 -> 0.638 (hall-0 clean), 0.705 -> 0.712 (office-2 clean), 0.369 -> 0.393 (hall-0 effects), no
+            false positive added.
     """
 
     candidates: int = 2

@@ -89,15 +89,15 @@ class LocalizerConfig:
             projected too (covisibility misses the keyframes of an area seen from elsewhere).
         view_projection: then every map point in view of the pose is projected (None: not): a wall the
             mapping walk passed along is seen from the side by every keyframe, so a query facing it finds its
-            points in no nearby keyframe's viewing cone. On the two tuning floors' clean walks (the frames'
-            candidates verified with the true pose as the measure), within 0.25 m / 2 deg went 0.217 -> 0.580
-            (hall-0) and 0.662 -> 0.705 (office-2); a Hamming cap of 100 gained 0.734 on office-2 but placed 3
-            of its frames and 5 of the hall's 1-7 m off, 50 gained only 0.348 / 0.669.
+            points in no nearby keyframe's viewing cone. On the tuning floors' clean walks (with the rival test)
+            relocalization within 0.25 m / 2 deg went 0.217 -> 0.565 (hall-0) and 0.662 -> 0.705 (office-2), with
+            no false positive; a Hamming cap of 100 gave 0.58 / 0.734 but placed 5 / 3 frames 1-7 m off (without
+            the rival test), 50 only 0.348 / 0.669.
         rival_ratio: a pose is refused when another candidate's pose, further than ``rival_distance_m`` or
             ``rival_turn_deg`` from it, has at least this fraction of its inliers (None: never): look-alike
-            places and the two-fold pose of a far, flat wall give two well-supported poses, and the one with
-            more inliers was the wrong one on 1 of the hall's clean frames (3.0 m off, 103 inliers against the
-            right pose's 96); with 0.8 none of the four tuning walks placed a frame that far off.
+            places and the two-fold pose of a far, flat wall give two well-supported poses (on office-2 a pose
+            3.0 m off with 103 inliers against the right one's 96). On the hall's clean walk it refused the one
+            frame placed 1-7 m off, and one right frame.
         rival_distance_m: how far (m) another pose must be to count as a rival.
         rival_turn_deg: or how much (deg) it must be turned.
     """
