@@ -346,13 +346,12 @@ def test_a_frame_like_two_places_is_refused(hall, localizer):
     place_a, place_b = camera_pose(6.0, 4.0, 90.0), camera_pose(21.0, 4.0, -90.0)
     features = joined(half_view(observe(place_a, points, descriptors, angles, rng, clutter=0)[0], left=True),
                       half_view(observe(place_b, points, descriptors, angles, rng)[0], left=False))
-    either = Localizer(localizer.map_dir, config=replace(localizer.config, rival_ratio=None, decisive_inliers=10_000),
-                       bundle=localizer.world.bundle)
+    lenient = replace(localizer.config, max_position_std_m=0.05, decisive_inliers=10_000)  # half a view each: 4 cm
+    either = Localizer(localizer.map_dir, config=replace(lenient, rival_ratio=None), bundle=localizer.world.bundle)
     placed = either.relocalize(query(either, features), timer=StageTimer())
     assert placed.success
     assert min(np.linalg.norm(placed.pose[:3, 3] - place[:3, 3]) for place in (place_a, place_b)) < 0.1
-    strict = Localizer(localizer.map_dir, config=replace(localizer.config, decisive_inliers=10_000),
-                       bundle=localizer.world.bundle)
+    strict = Localizer(localizer.map_dir, config=lenient, bundle=localizer.world.bundle)
     refused = strict.relocalize(query(strict, features), timer=StageTimer())
     assert not refused.success and refused.stage == localizer_module.Stage.GATES
 
@@ -364,9 +363,10 @@ def test_rival_needs_a_different_pose_with_nearly_as_many_inliers(localizer):
                                                keyframe=0)
 
     best = hypothesis(10.0, 0.0, 100)
-    assert localizer.has_rival(best, [best, hypothesis(11.0, 0.0, 85)])  # 1 m away, 85 % of the inliers
-    assert localizer.has_rival(best, [hypothesis(10.0, 8.0, 80)])  # turned 8 deg
-    assert not localizer.has_rival(best, [hypothesis(11.0, 0.0, 70)])  # too few inliers
+    ratio = localizer.config.rival_ratio
+    assert localizer.has_rival(best, [best, hypothesis(11.0, 0.0, int(100 * ratio) + 5)])  # 1 m away, nearly as many
+    assert localizer.has_rival(best, [hypothesis(10.0, 8.0, int(100 * ratio) + 1)])  # turned 8 deg
+    assert not localizer.has_rival(best, [hypothesis(11.0, 0.0, int(100 * ratio) - 5)])  # too few inliers
     assert not localizer.has_rival(best, [hypothesis(10.2, 2.0, 99)])  # the same pose, nearly
     lenient = Localizer(localizer.map_dir, config=replace(localizer.config, rival_ratio=None), bundle=localizer.world.bundle)
     assert not lenient.has_rival(best, [hypothesis(11.0, 0.0, 100)])

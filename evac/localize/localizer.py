@@ -73,7 +73,11 @@ class LocalizerConfig:
             the corridor agreed on a pose 1.2 m off with 58 inliers; the right keyframe gave 73).
         max_position_std_m: largest first-order camera-centre uncertainty accepted (a pose resting on a
             small, nearly planar patch can fit 50+ inliers and still be a metre off; see
-            :func:`localize.pose.pose_uncertainty`).
+            :func:`localize.pose.pose_uncertainty`). 0.05 before the view projection; that adds a third to half
+            more inliers, which shrinks the uncertainty of the same geometry (as 1 / sqrt(inliers)): at 0.05 the
+            small floor's seed 2 walk placed 3 frames 1.2-1.6 m off at its south-west door (0.045-0.049 m and,
+            after the dense retry, 0.022-0.030 m), at 0.03 one (with the rival test at 0.6 none); on the hall's
+            clean walk 0.03 cost 2 right frames of 43, on office-2's none.
         min_spread: least spatial support of the inliers (:func:`localize.pose.spatial_support`, at most
             5 per cell of an 8 x 6 grid): a pose resting on one sign or poster can pass the inlier count
             and the uncertainty cap 1.5 m off.
@@ -93,11 +97,13 @@ class LocalizerConfig:
             relocalization within 0.25 m / 2 deg went 0.217 -> 0.565 (hall-0) and 0.662 -> 0.705 (office-2), with
             no false positive; a Hamming cap of 100 gave 0.58 / 0.734 but placed 5 / 3 frames 1-7 m off (without
             the rival test), 50 only 0.348 / 0.669.
-        rival_ratio: a pose is refused when another candidate's pose, further than ``rival_distance_m`` or
-            ``rival_turn_deg`` from it, has at least this fraction of its inliers (None: never): look-alike
-            places and the two-fold pose of a far, flat wall give two well-supported poses (on office-2 a pose
-            3.0 m off with 103 inliers against the right one's 96). On the hall's clean walk it refused the one
-            frame placed 1-7 m off, and one right frame.
+        rival_ratio: a pose is refused when another pose of the image (any candidate's, in any attempt), further
+            than ``rival_distance_m`` or ``rival_turn_deg`` from it, has at least this fraction of its inliers
+            (None: never): look-alike places and the two-fold pose of a far, flat wall give two well-supported
+            poses (on office-2 a pose 3.0 m off with 103 inliers against the right one's 96). Replayed over the
+            candidates' poses of the tuning walks (with ``max_position_std_m`` 0.03): at 0.8 the small floor's
+            seed 2 walk kept 2 poses 1-1.6 m off at its south-west door (e.g. 155 inliers, the right pose's 96 in
+            the first attempt), at 0.6 none; it costs 1 right frame there and 4 on the hall's clean walk.
         rival_distance_m: how far (m) another pose must be to count as a rival.
         rival_turn_deg: or how much (deg) it must be turned.
     """
@@ -120,7 +126,7 @@ class LocalizerConfig:
     min_pnp_inliers: int = 10
     min_inliers: int = 50
     decisive_inliers: int = 100
-    max_position_std_m: float = 0.05
+    max_position_std_m: float = 0.03
     min_spread: int = 30
     dense_min_spread: int = 40
     vote_min_spread: int = 45
@@ -129,7 +135,7 @@ class LocalizerConfig:
     nearby: int = 5
     view_projection: ProjectionConfig | None = field(
         default_factory=lambda: ProjectionConfig(window_px=6.0, min_viewing_cos=0.0, max_distance=80))
-    rival_ratio: float | None = 0.8
+    rival_ratio: float | None = 0.6
     rival_distance_m: float = 0.5
     rival_turn_deg: float = 5.0
 
@@ -354,35 +360,42 @@ class Localizer:
         Returns:
             The result and the frame it came from (the retry's when there was one).
         """
-        result = self.relocalize(frame, timer=timer, vote=frame.dense or self.dense_orb is None)
+        rivals: list[PoseHypothesis] = []
+        result = self.relocalize(frame, timer=timer, vote=frame.dense or self.dense_orb is None, rivals=rivals)
         if result.success:
             return result, frame
         retry = dense or self.denser_frame(image, frame, timer=timer)
         if retry is None:
             return result, frame
-        second = self.relocalize(retry, timer=timer)
+        second = self.relocalize(retry, timer=timer, rivals=rivals)
         if not second.success:
             second.stage = max(second.stage, result.stage)
             second.candidates = np.unique(np.r_[result.candidates, second.candidates])
         return second, retry
 
-    def relocalize(self, frame: QueryFrame, *, timer: StageTimer, vote: bool = True) -> LocalizationResult:
+    def relocalize(self, frame: QueryFrame, *, timer: StageTimer, vote: bool = True,
+                   rivals: list[PoseHypothesis] | None = None) -> LocalizationResult:
         """Place a query frame from scratch (no pose guess), or report failure.
 
         BoW candidates first; when none verifies and ``vote``, those of the descriptor vote (``config.vote``).
+
+        Arguments:
+            rivals: the image's poses with ``min_inliers`` found so far (an earlier attempt's); this attempt's are
+                added, and a pose is refused when one of them is its rival (:meth:`has_rival`).
         """
+        rivals = [] if rivals is None else rivals
         config = self.config
         with timer.stage("bow"):
             bow = frame.bow
         with timer.stage("candidates"):
             candidates = relocalization_candidates(bow, self.world, config=config.candidates)[:config.max_candidates]
-        best, stage = self.best_hypothesis(frame, candidates, timer=timer)
+        best, stage = self.best_hypothesis(frame, candidates, timer=timer, rivals=rivals)
         tried = np.asarray(candidates, dtype=np.int64)
         if best is None and vote and config.vote is not None:
             with timer.stage("vote"):
                 direct = descriptor_matches(frame.features.descriptors, self.world, config=config.vote)
                 voted = descriptor_vote_candidates(direct, self.world, exclude=candidates, config=config.vote)
-            best, voted_stage = self.best_hypothesis(frame, voted, timer=timer, voted=True,
+            best, voted_stage = self.best_hypothesis(frame, voted, timer=timer, voted=True, rivals=rivals,
                                                      direct=direct if config.vote.direct else None)
             stage, tried = max(stage, voted_stage), np.r_[tried, np.asarray(voted, dtype=np.int64)]
         if best is not None:
@@ -393,7 +406,8 @@ class Localizer:
                                   timings_ms=dict(timer.stages), stage=stage, candidates=tried)
 
     def best_hypothesis(self, frame: QueryFrame, candidates: np.ndarray, *, timer: StageTimer,
-                        voted: bool = False, direct: Matches | None = None) -> tuple[PoseHypothesis | None, Stage]:
+                        voted: bool = False, direct: Matches | None = None,
+                        rivals: list[PoseHypothesis] | None = None) -> tuple[PoseHypothesis | None, Stage]:
         """The acceptable pose with most inliers over the candidates, tried in order until a decisive one,
         and the furthest :class:`Stage` any candidate reached.
 
@@ -401,10 +415,11 @@ class Localizer:
             voted: the candidates came from the descriptor vote (``vote_min_spread`` applies).
             direct: 2D-3D matches over the whole map, verified first as a candidate of their own (its keyframe: the
                 first candidate's).
+            rivals: poses with ``min_inliers`` found before (this search's are added): none may be a rival.
         """
         config = self.config
         best: PoseHypothesis | None = None
-        strong: list[PoseHypothesis] = []
+        strong = [] if rivals is None else rivals
         reached = Stage.MATCHING if len(candidates) or direct is not None else Stage.RETRIEVAL
         sources = ([] if direct is None else [None]) + candidates.tolist()
         for keyframe in sources:
