@@ -73,11 +73,12 @@ class LocalizerConfig:
             the corridor agreed on a pose 1.2 m off with 58 inliers; the right keyframe gave 73).
         max_position_std_m: largest first-order camera-centre uncertainty accepted (a pose resting on a
             small, nearly planar patch can fit 50+ inliers and still be a metre off; see
-            :func:`localize.pose.pose_uncertainty`). 0.05 before the view projection; that adds a third to half
-            more inliers, which shrinks the uncertainty of the same geometry (as 1 / sqrt(inliers)): at 0.05 the
-            small floor's seed 2 walk placed 3 frames 1.2-1.6 m off at its south-west door (0.045-0.049 m and,
-            after the dense retry, 0.022-0.030 m), at 0.03 one (with the rival test at 0.6 none); on the hall's
-            clean walk 0.03 cost 2 right frames of 43, on office-2's none.
+            :func:`localize.pose.pose_uncertainty`).
+        view_max_position_std_m: the same for a pose extended by the view projection: its third to half more
+            inliers shrink the uncertainty of the same geometry (as 1 / sqrt(inliers)). At 0.05 the small
+            floor's seed 2 walk placed 3 frames 1.2-1.6 m off at its south-west door (0.045-0.049 m, after the
+            dense retry 0.022-0.030 m); replayed over the candidates' poses, 0.03 left one (with the rival test at
+            0.6 none) and cost 2 right frames of 43 on the hall's clean walk, none on office-2's.
         min_spread: least spatial support of the inliers (:func:`localize.pose.spatial_support`, at most
             5 per cell of an 8 x 6 grid): a pose resting on one sign or poster can pass the inlier count
             and the uncertainty cap 1.5 m off.
@@ -91,12 +92,14 @@ class LocalizerConfig:
         covisible: covisible keyframes whose points are projected.
         nearby: keyframes seeing most of the map points in view of the first pose, whose points are
             projected too (covisibility misses the keyframes of an area seen from elsewhere).
-        view_projection: then every map point in view of the pose is projected (None: not): a wall the
-            mapping walk passed along is seen from the side by every keyframe, so a query facing it finds its
-            points in no nearby keyframe's viewing cone. On the tuning floors' clean walks (with the rival test)
-            relocalization within 0.25 m / 2 deg went 0.217 -> 0.565 (hall-0) and 0.662 -> 0.705 (office-2), with
-            no false positive; a Hamming cap of 100 gave 0.58 / 0.734 but placed 5 / 3 frames 1-7 m off (without
-            the rival test), 50 only 0.348 / 0.669.
+        view_projection: a hypothesis with too few inliers, or one a gate refuses, is extended by every map
+            point in view of its pose (None: never): a wall the mapping walk passed along is seen from the side by
+            every keyframe, so a query facing it finds its points in no nearby keyframe's viewing cone. Only then:
+            applied to every hypothesis it left the small floor's seed 4 walk 3-5 deg off where it stood still
+            (relocalize 0.953 -> 0.896). On the tuning floors' clean walks (applied to every hypothesis, with the
+            rival test) relocalization went 0.217 -> 0.565 (hall-0) and 0.662 -> 0.705 (office-2), no false
+            positive; a Hamming cap of 100 gave 0.58 / 0.734 but placed 5 / 3 frames 1-7 m off (without the rival
+            test), 50 only 0.348 / 0.669.
         rival_ratio: a pose is refused when another pose of the image (any candidate's, in any attempt), further
             than ``rival_distance_m`` or ``rival_turn_deg`` from it, has at least this fraction of its inliers
             (None: never): look-alike places and the two-fold pose of a far, flat wall give two well-supported
@@ -126,7 +129,8 @@ class LocalizerConfig:
     min_pnp_inliers: int = 10
     min_inliers: int = 50
     decisive_inliers: int = 100
-    max_position_std_m: float = 0.03
+    max_position_std_m: float = 0.05
+    view_max_position_std_m: float = 0.03
     min_spread: int = 30
     dense_min_spread: int = 40
     vote_min_spread: int = 45
@@ -224,13 +228,14 @@ class LocalizationResult:
 @dataclass
 class PoseHypothesis:
     """A refined world-to-camera pose with its inlier correspondences (and, once assessed, its
-    uncertainty and spatial support)."""
+    uncertainty and spatial support); ``viewed``: extended by every map point in view."""
 
     cam_from_world: np.ndarray
     matches: Matches
     keyframe: int
     position_std_m: float = float("inf")
     spread: int = 0
+    viewed: bool = False
 
 
 def refine_with_matches(frame: QueryFrame, world: LocalizationMap, cam_from_world: np.ndarray, matches: Matches, *,
@@ -429,9 +434,9 @@ class Localizer:
             else:
                 hypothesis, stage = self.verify_candidate(frame, keyframe, timer=timer)
             reached = max(reached, stage)
-            if hypothesis is None or len(hypothesis.matches) < config.min_inliers:
+            hypothesis = None if hypothesis is None else self.checked(frame, hypothesis, voted=voted, timer=timer)
+            if hypothesis is None:
                 continue
-            hypothesis = self.assess(frame, hypothesis, timer=timer)
             strong.append(hypothesis)
             reached = max(reached, Stage.GATES)
             better = best is None or len(hypothesis.matches) > len(best.matches)
@@ -442,6 +447,27 @@ class Localizer:
         if best is not None and self.has_rival(best, strong):
             best = None
         return best, Stage.LOCALIZED if best is not None else reached
+
+    def checked(self, frame: QueryFrame, hypothesis: PoseHypothesis, *, voted: bool, timer: StageTimer
+                ) -> PoseHypothesis | None:
+        """The hypothesis assessed (:meth:`assess`); one with too few inliers or refused by a gate is first extended
+        by every map point in view (``view_projection``; then ``view_max_position_std_m`` applies). None when it
+        has fewer than ``min_inliers`` either way."""
+        config = self.config
+        local = None
+        if len(hypothesis.matches) >= config.min_inliers:
+            local = self.assess(frame, hypothesis, timer=timer)
+            if config.view_projection is None or self.acceptable(local, frame, voted=voted):
+                return local
+        if config.view_projection is None:
+            return None
+        with timer.stage("view_projection"):
+            pose, matches = extend_by_projection(frame, self.world, hypothesis.cam_from_world, hypothesis.matches,
+                                                 None, projection=config.view_projection, pnp=self.pnp_config(frame))
+        if len(matches) < config.min_inliers:
+            return local
+        return self.assess(frame, PoseHypothesis(cam_from_world=pose, matches=matches, keyframe=hypothesis.keyframe,
+                                                 viewed=True), timer=timer)
 
     def has_rival(self, best: PoseHypothesis, others: list[PoseHypothesis]) -> bool:
         """Whether another hypothesis, a different pose (``rival_distance_m``, ``rival_turn_deg``), has at least
@@ -471,8 +497,8 @@ class Localizer:
     def verify_matches(self, frame: QueryFrame, matches: Matches, keyframe: int, *, timer: StageTimer
                        ) -> tuple[PoseHypothesis | None, Stage]:
         """PnP RANSAC + refinement on 2D-3D matches, projection of the points of ``keyframe`` (-1: none), its
-        covisible keyframes and those viewing the pose, then of every point in view; refinement after each; with
-        the stage that stopped it (``INLIERS`` when it got through: the caller counts the inliers)."""
+        covisible keyframes and those viewing the pose, refinement; with the stage that stopped it (``INLIERS`` when
+        it got through: the caller counts the inliers)."""
         config, world, pnp = self.config, self.world, self.pnp_config(frame)
         if len(matches) < config.min_bow_matches:
             return None, Stage.MATCHING
@@ -492,10 +518,6 @@ class Localizer:
         with timer.stage("projection"):
             pose, matches = extend_by_projection(frame, world, pose, matches, local, projection=config.projection,
                                                  pnp=pnp)
-        if config.view_projection is not None:
-            with timer.stage("view_projection"):
-                pose, matches = extend_by_projection(frame, world, pose, matches, None,
-                                                     projection=config.view_projection, pnp=pnp)
         return PoseHypothesis(cam_from_world=pose, matches=matches, keyframe=keyframe), Stage.INLIERS
 
     def localize_near(self, frame: QueryFrame, cam_from_world: np.ndarray, *, timer: StageTimer,
@@ -542,7 +564,8 @@ class Localizer:
             min_spread = max(min_spread, self.config.vote_min_spread)
         return (len(hypothesis.matches) >= self.config.min_inliers
                 and hypothesis.spread >= min_spread
-                and hypothesis.position_std_m <= self.config.max_position_std_m)
+                and hypothesis.position_std_m <= (self.config.view_max_position_std_m if hypothesis.viewed
+                                                  else self.config.max_position_std_m))
 
     def result(self, hypothesis: PoseHypothesis, *, timer: StageTimer) -> LocalizationResult:
         """A successful result from a verified hypothesis."""
