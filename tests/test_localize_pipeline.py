@@ -326,8 +326,9 @@ def test_view_projection_matches_points_no_local_keyframe_observes(hall, localiz
     frame, world = query(localizer, features), localizer.world
     nearest = int(np.argmin(np.linalg.norm(bundle.keyframe_poses[:, :3, 3] - truth[:3, 3], axis=1)))
     config = localizer.config
-    _, local = localizer_module.extend_by_projection(frame, world, np.linalg.inv(truth), localizer_module.Matches.empty(),
-                                                     np.array([nearest]), projection=config.projection, pnp=config.pnp)
+    _, local = localizer_module.extend_by_projection(frame, world, np.linalg.inv(truth),
+                                                     localizer_module.Matches.empty(), np.array([nearest]),
+                                                     projection=config.projection, pnp=config.pnp)
     _, everything = localizer_module.extend_by_projection(frame, world, np.linalg.inv(truth), local, None,
                                                           projection=config.view_projection, pnp=config.pnp)
     beyond = ~np.isin(everything.points, world.keyframe_points[nearest])
@@ -368,5 +369,6 @@ def test_rival_needs_a_different_pose_with_nearly_as_many_inliers(localizer):
     assert localizer.has_rival(best, [hypothesis(10.0, 8.0, int(100 * ratio) + 1)])  # turned 8 deg
     assert not localizer.has_rival(best, [hypothesis(11.0, 0.0, int(100 * ratio) - 5)])  # too few inliers
     assert not localizer.has_rival(best, [hypothesis(10.2, 2.0, 99)])  # the same pose, nearly
-    lenient = Localizer(localizer.map_dir, config=replace(localizer.config, rival_ratio=None), bundle=localizer.world.bundle)
+    lenient = Localizer(localizer.map_dir, config=replace(localizer.config, rival_ratio=None),
+                        bundle=localizer.world.bundle)
     assert not lenient.has_rival(best, [hypothesis(11.0, 0.0, 100)])

@@ -96,7 +96,8 @@ class VoteConfig:
     direct: bool = True
 
 
-def descriptor_matches(descriptors: np.ndarray, world: LocalizationMap, *, config: VoteConfig = VoteConfig()) -> Matches:
+def descriptor_matches(descriptors: np.ndarray, world: LocalizationMap, *,
+                       config: VoteConfig = VoteConfig()) -> Matches:
     """Each query descriptor's nearest map point over the whole map, when close enough and unambiguous.
 
     One approximate Hamming search of every query descriptor over all matched map points (faiss); a map point

@@ -94,17 +94,17 @@ class LocalizerConfig:
             projected too (covisibility misses the keyframes of an area seen from elsewhere).
         view_projection: a hypothesis with too few inliers, or one a gate refuses, is extended by every map
             point in view of its pose (None: never): a wall the mapping walk passed along is seen from the side by
-            every keyframe, so a query facing it finds its points in no nearby keyframe's viewing cone. Only then:
-            applied to every hypothesis it left the small floor's seed 4 walk 3-5 deg off where it stood still
-            (relocalize 0.953 -> 0.896). On the tuning floors' clean walks (applied to every hypothesis, with the
-            rival test) relocalization went 0.217 -> 0.565 (hall-0) and 0.662 -> 0.705 (office-2), no false
-            positive; a Hamming cap of 100 gave 0.58 / 0.734 but placed 5 / 3 frames 1-7 m off (without the rival
-            test), 50 only 0.348 / 0.669.
+            every keyframe, so a query facing it finds its points in no nearby keyframe's viewing cone. Only then,
+            so a frame placed without it is placed as before. On the tuning floors' clean walks relocalization
+            went 0.217 -> 0.565 (hall-0) and 0.662 -> 0.705 (office-2), no false positive, when it was applied to
+            every hypothesis (with the rival test at 0.8); a Hamming cap of 100 gave 0.58 / 0.734 but placed 5 / 3
+            frames 1-7 m off (without the rival test), 50 only 0.348 / 0.669. As configured (with the direct
+            matches): 0.551 / 0.705.
         rival_ratio: a pose is refused when another pose of the image (any candidate's, in any attempt), further
             than ``rival_distance_m`` or ``rival_turn_deg`` from it, has at least this fraction of its inliers
             (None: never): look-alike places and the two-fold pose of a far, flat wall give two well-supported
             poses (on office-2 a pose 3.0 m off with 103 inliers against the right one's 96). Replayed over the
-            candidates' poses of the tuning walks (with ``max_position_std_m`` 0.03): at 0.8 the small floor's
+            candidates' poses of the tuning walks (with ``view_max_position_std_m`` 0.03): at 0.8 the small floor's
             seed 2 walk kept 2 poses 1-1.6 m off at its south-west door (e.g. 155 inliers, the right pose's 96 in
             the first attempt), at 0.6 none; it costs 1 right frame there and 4 on the hall's clean walk.
         rival_distance_m: how far (m) another pose must be to count as a rival.
@@ -514,7 +514,8 @@ class Localizer:
         if len(matches) < config.min_pnp_inliers:
             return None, Stage.PNP
         anchor = [] if keyframe < 0 else np.r_[keyframe, world.best_covisible(keyframe, count=config.covisible)]
-        local = np.unique(np.r_[anchor, viewing_keyframes(world, pose, frame.camera, count=config.nearby)]).astype(np.int64)
+        nearby = viewing_keyframes(world, pose, frame.camera, count=config.nearby)
+        local = np.unique(np.r_[anchor, nearby]).astype(np.int64)
         with timer.stage("projection"):
             pose, matches = extend_by_projection(frame, world, pose, matches, local, projection=config.projection,
                                                  pnp=pnp)
