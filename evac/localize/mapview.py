@@ -69,6 +69,7 @@ class LocalizationMap:
         keyframe_point_counts: (K,) how many map points each keyframe observes.
         point_keyframe_offsets: (P + 1,) CSR offsets into ``point_keyframes``.
         point_keyframes: keyframes observing each point, point after point.
+        matchable_points: the points matched at all (parallax at least ``min_parallax_deg``), ascending.
         descriptor_index_lists: inverted lists of :meth:`descriptor_index` (k-means cells).
         reach_bands: per band of reach, (matched map points in it, k-d tree of their positions, the band's
             largest reach m), for :meth:`points_in_reach`.
@@ -88,6 +89,7 @@ class LocalizationMap:
     keyframe_point_counts: np.ndarray = field(init=False, repr=False)
     point_keyframe_offsets: np.ndarray = field(init=False, repr=False)
     point_keyframes: np.ndarray = field(init=False, repr=False)
+    matchable_points: np.ndarray = field(init=False, repr=False)
     descriptor_index_lists: int = 128
     reach_bands: list[tuple[np.ndarray, cKDTree, float]] = field(init=False, repr=False)
     _descriptor_index: faiss.IndexBinaryIVF | None = field(default=None, init=False, repr=False)
@@ -107,6 +109,7 @@ class LocalizationMap:
         self.point_parallax_deg = self._parallax()
         usable = self.point_parallax_deg >= self.min_parallax_deg
         self.feature_mapped = (bundle.feature_point >= 0) & usable[np.maximum(bundle.feature_point, 0)]
+        self.matchable_points = np.flatnonzero(usable)
         self.keyframe_points = []
         for keyframe in range(bundle.num_keyframes):
             span = bundle.keyframe_slice(keyframe)
@@ -155,7 +158,7 @@ class LocalizationMap:
             (index, point id of each indexed row).
         """
         if self._descriptor_index is None:
-            points = np.flatnonzero(self.point_parallax_deg >= self.min_parallax_deg)
+            points = self.matchable_points
             descriptors = np.ascontiguousarray(self.bundle.point_descriptors[points], dtype=np.uint8)
             lists = max(1, min(self.descriptor_index_lists, len(points) // 39))  # faiss wants 39 points per list
             index = faiss.IndexBinaryIVF(faiss.IndexBinaryFlat(8 * DESCRIPTOR_BYTES), 8 * DESCRIPTOR_BYTES, lists)
@@ -213,7 +216,7 @@ class LocalizationMap:
         return np.degrees(np.arccos(np.clip(np.nanmin(cosines.reshape(len(rays), -1), axis=1), -1.0, 1.0)))
 
     def _reach_bands(self) -> list[tuple[np.ndarray, cKDTree, float]]:
-        usable = np.flatnonzero(self.point_parallax_deg >= self.min_parallax_deg)
+        usable = self.matchable_points
         reach = REACH_FACTOR * self.bundle.point_distance_range[usable, 1]
         band = np.searchsorted(np.array(REACH_BANDS_M), reach)
         bands = []
