@@ -12,7 +12,7 @@ from evac.core.camera import Camera
 from evac.mapping.bundle import MapBundleError, load_bundle, read_manifest, save_bundle
 from evac.mapping.features import FeatureError, MatchConfig, OrbConfig, extract, hamming, hamming_pairs, match
 from evac.mapping.points import representative_descriptors
-from evac.mapping.vocabulary import KeyframeDatabase, Vocabulary
+from evac.mapping.vocabulary import BowVector, KeyframeDatabase, Vocabulary
 
 
 def _texture(shape=(480, 640), seed=0) -> np.ndarray:
@@ -115,6 +115,10 @@ def test_keyframe_database_counts_shared_words():
     expected = [len(np.intersect1d(query.words, bow.words)) for bow in bows]
     assert np.array_equal(counts, np.array(expected)[ids]) and 3 in ids
     assert database.scores(query, [3])[0] == pytest.approx(1.0)
+    _, _, scores = database.query(query)  # one vectorised pass: the pairwise L1 scores
+    assert np.allclose(scores, [Vocabulary.score(query, bows[i]) for i in ids])
+    database.add(99, BowVector(words=np.zeros(0, dtype=np.int32), weights=np.zeros(0)))
+    assert np.allclose(database.scores(query, [99, 3]), [0.0, 1.0])
 
 
 def test_point_statistics_follow_orbslam_definitions(toy_bundle):

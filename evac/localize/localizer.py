@@ -19,13 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from evac.core.camera import Camera
-from evac.localize.candidates import CandidateConfig, VoteConfig, descriptor_vote_candidates, relocalization_candidates
+from evac.localize.candidates import (CandidateConfig, VoteConfig, descriptor_matches, descriptor_vote_candidates,
+                                     relocalization_candidates)
 from evac.localize.errors import LocalizeError
 from evac.localize.mapview import LocalizationMap
 from evac.localize.matching import (BowMatchConfig, Matches, ProjectionConfig, QueryFrame, match_by_bow,
                                match_by_projection, viewing_keyframes)
-from evac.localize.pose import (CHI2_2DOF_95, PnPConfig, chi2_inliers, estimate_pose, pose_uncertainty, refine_pose,
-                           spatial_support)
+from evac.localize.pose import (CHI2_2DOF_95, PnPConfig, chi2_inliers, estimate_pose, pose_difference,
+                                pose_uncertainty, refine_pose, spatial_support)
 from evac.localize.timing import StageTimer
 from evac.mapping.bundle import MapBundle, load_bundle
 from evac.mapping.selfcheck import require_passed
@@ -73,6 +74,11 @@ class LocalizerConfig:
         max_position_std_m: largest first-order camera-centre uncertainty accepted (a pose resting on a
             small, nearly planar patch can fit 50+ inliers and still be a metre off; see
             :func:`localize.pose.pose_uncertainty`).
+        view_max_position_std_m: the same for a pose extended by the view projection: its third to half more
+            inliers shrink the uncertainty of the same geometry (as 1 / sqrt(inliers)). At 0.05 the small
+            floor's seed 2 walk placed 3 frames 1.2-1.6 m off at its south-west door (0.045-0.049 m, after the
+            dense retry 0.022-0.030 m); replayed over the candidates' poses, 0.03 left one (with the rival test at
+            0.6 none) and cost 2 right frames of 43 on the hall's clean walk, none on office-2's.
         min_spread: least spatial support of the inliers (:func:`localize.pose.spatial_support`, at most
             5 per cell of an 8 x 6 grid): a pose resting on one sign or poster can pass the inlier count
             and the uncertainty cap 1.5 m off.
@@ -86,6 +92,23 @@ class LocalizerConfig:
         covisible: covisible keyframes whose points are projected.
         nearby: keyframes seeing most of the map points in view of the first pose, whose points are
             projected too (covisibility misses the keyframes of an area seen from elsewhere).
+        view_projection: a hypothesis with too few inliers, or one a gate refuses, is extended by every map
+            point in view of its pose (None: never): a wall the mapping walk passed along is seen from the side by
+            every keyframe, so a query facing it finds its points in no nearby keyframe's viewing cone. Only then,
+            so a frame placed without it is placed as before. On the tuning floors' clean walks relocalization
+            went 0.217 -> 0.565 (hall-0) and 0.662 -> 0.705 (office-2), no false positive, when it was applied to
+            every hypothesis (with the rival test at 0.8); a Hamming cap of 100 gave 0.58 / 0.734 but placed 5 / 3
+            frames 1-7 m off (without the rival test), 50 only 0.348 / 0.669. As configured (with the direct
+            matches): 0.551 / 0.705.
+        rival_ratio: a pose is refused when another pose of the image (any candidate's, in any attempt), further
+            than ``rival_distance_m`` or ``rival_turn_deg`` from it, has at least this fraction of its inliers
+            (None: never): look-alike places and the two-fold pose of a far, flat wall give two well-supported
+            poses (on office-2 a pose 3.0 m off with 103 inliers against the right one's 96). Replayed over the
+            candidates' poses of the tuning walks (with ``view_max_position_std_m`` 0.03): at 0.8 the small floor's
+            seed 2 walk kept 2 poses 1-1.6 m off at its south-west door (e.g. 155 inliers, the right pose's 96 in
+            the first attempt), at 0.6 none; it costs 1 right frame there and 4 on the hall's clean walk.
+        rival_distance_m: how far (m) another pose must be to count as a rival.
+        rival_turn_deg: or how much (deg) it must be turned.
     """
 
     orb: OrbConfig | None = None
@@ -107,12 +130,18 @@ class LocalizerConfig:
     min_inliers: int = 50
     decisive_inliers: int = 100
     max_position_std_m: float = 0.05
+    view_max_position_std_m: float = 0.03
     min_spread: int = 30
     dense_min_spread: int = 40
     vote_min_spread: int = 45
     max_candidates: int = 8
     covisible: int = 10
     nearby: int = 5
+    view_projection: ProjectionConfig | None = field(
+        default_factory=lambda: ProjectionConfig(window_px=6.0, min_viewing_cos=0.0, max_distance=80))
+    rival_ratio: float | None = 0.6
+    rival_distance_m: float = 0.5
+    rival_turn_deg: float = 5.0
 
 
 LOCALIZER_CONFS: dict[str, LocalizerConfig] = {
@@ -199,13 +228,14 @@ class LocalizationResult:
 @dataclass
 class PoseHypothesis:
     """A refined world-to-camera pose with its inlier correspondences (and, once assessed, its
-    uncertainty and spatial support)."""
+    uncertainty and spatial support); ``viewed``: extended by every map point in view."""
 
     cam_from_world: np.ndarray
     matches: Matches
     keyframe: int
     position_std_m: float = float("inf")
     spread: int = 0
+    viewed: bool = False
 
 
 def refine_with_matches(frame: QueryFrame, world: LocalizationMap, cam_from_world: np.ndarray, matches: Matches, *,
@@ -225,10 +255,13 @@ def taken_mask(frame: QueryFrame, matches: Matches) -> np.ndarray:
 
 
 def extend_by_projection(frame: QueryFrame, world: LocalizationMap, cam_from_world: np.ndarray, matches: Matches,
-                         keyframes: np.ndarray, *, projection: ProjectionConfig, pnp: PnPConfig
+                         keyframes: np.ndarray | None, *, projection: ProjectionConfig, pnp: PnPConfig
                          ) -> tuple[np.ndarray, Matches]:
-    """Add matches by projecting the keyframes' unmatched map points, then refine again."""
-    candidates = np.setdiff1d(world.local_points(keyframes), matches.points, assume_unique=True)
+    """Add matches by projecting the keyframes' unmatched map points (None: every matchable map point within
+    reach of the pose), then refine again."""
+    centre = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
+    points = world.points_in_reach(centre) if keyframes is None else world.local_points(keyframes)
+    candidates = np.setdiff1d(points, matches.points, assume_unique=True)
     extra = match_by_projection(frame, world, candidates, cam_from_world, taken=taken_mask(frame, matches),
                                 config=projection)
     if len(extra) == 0:
@@ -333,35 +366,43 @@ class Localizer:
         Returns:
             The result and the frame it came from (the retry's when there was one).
         """
-        result = self.relocalize(frame, timer=timer, vote=frame.dense or self.dense_orb is None)
+        rivals: list[PoseHypothesis] = []
+        result = self.relocalize(frame, timer=timer, vote=frame.dense or self.dense_orb is None, rivals=rivals)
         if result.success:
             return result, frame
         retry = dense or self.denser_frame(image, frame, timer=timer)
         if retry is None:
             return result, frame
-        second = self.relocalize(retry, timer=timer)
+        second = self.relocalize(retry, timer=timer, rivals=rivals)
         if not second.success:
             second.stage = max(second.stage, result.stage)
             second.candidates = np.unique(np.r_[result.candidates, second.candidates])
         return second, retry
 
-    def relocalize(self, frame: QueryFrame, *, timer: StageTimer, vote: bool = True) -> LocalizationResult:
+    def relocalize(self, frame: QueryFrame, *, timer: StageTimer, vote: bool = True,
+                   rivals: list[PoseHypothesis] | None = None) -> LocalizationResult:
         """Place a query frame from scratch (no pose guess), or report failure.
 
         BoW candidates first; when none verifies and ``vote``, those of the descriptor vote (``config.vote``).
+
+        Arguments:
+            rivals: the image's poses with ``min_inliers`` found so far (an earlier attempt's); this attempt's are
+                added, and a pose is refused when one of them is its rival (:meth:`has_rival`).
         """
+        rivals = [] if rivals is None else rivals
         config = self.config
         with timer.stage("bow"):
             bow = frame.bow
         with timer.stage("candidates"):
             candidates = relocalization_candidates(bow, self.world, config=config.candidates)[:config.max_candidates]
-        best, stage = self.best_hypothesis(frame, candidates, timer=timer)
+        best, stage = self.best_hypothesis(frame, candidates, timer=timer, rivals=rivals)
         tried = np.asarray(candidates, dtype=np.int64)
         if best is None and vote and config.vote is not None:
             with timer.stage("vote"):
-                voted = descriptor_vote_candidates(frame.features.descriptors, self.world, exclude=candidates,
-                                                   config=config.vote)
-            best, voted_stage = self.best_hypothesis(frame, voted, timer=timer, voted=True)
+                direct = descriptor_matches(frame.features.descriptors, self.world, config=config.vote)
+                voted = descriptor_vote_candidates(direct, self.world, exclude=candidates, config=config.vote)
+            best, voted_stage = self.best_hypothesis(frame, voted, timer=timer, voted=True, rivals=rivals,
+                                                     direct=direct if config.vote.direct else None)
             stage, tried = max(stage, voted_stage), np.r_[tried, np.asarray(voted, dtype=np.int64)]
         if best is not None:
             result = self.result(best, timer=timer)
@@ -371,39 +412,95 @@ class Localizer:
                                   timings_ms=dict(timer.stages), stage=stage, candidates=tried)
 
     def best_hypothesis(self, frame: QueryFrame, candidates: np.ndarray, *, timer: StageTimer,
-                        voted: bool = False) -> tuple[PoseHypothesis | None, Stage]:
+                        voted: bool = False, direct: Matches | None = None,
+                        rivals: list[PoseHypothesis] | None = None) -> tuple[PoseHypothesis | None, Stage]:
         """The acceptable pose with most inliers over the candidates, tried in order until a decisive one,
         and the furthest :class:`Stage` any candidate reached.
 
         Arguments:
             voted: the candidates came from the descriptor vote (``vote_min_spread`` applies).
+            direct: 2D-3D matches over the whole map, verified first as a candidate of their own (its keyframe: the
+                first candidate's).
+            rivals: poses with ``min_inliers`` found before (this search's are added): none may be a rival.
         """
         config = self.config
         best: PoseHypothesis | None = None
-        reached = Stage.MATCHING if len(candidates) else Stage.RETRIEVAL
-        for keyframe in candidates.tolist():
-            hypothesis, stage = self.verify_candidate(frame, keyframe, timer=timer)
+        strong = [] if rivals is None else rivals
+        reached = Stage.MATCHING if len(candidates) or direct is not None else Stage.RETRIEVAL
+        sources = ([] if direct is None else [None]) + candidates.tolist()
+        for keyframe in sources:
+            if keyframe is None:
+                hypothesis, stage = self.verify_matches(frame, direct, int(candidates[0]) if len(candidates) else -1,
+                                                        timer=timer)
+            else:
+                hypothesis, stage = self.verify_candidate(frame, keyframe, timer=timer)
             reached = max(reached, stage)
-            if hypothesis is None or len(hypothesis.matches) < config.min_inliers:
+            hypothesis = None if hypothesis is None else self.checked(frame, hypothesis, voted=voted, timer=timer)
+            if hypothesis is None:
                 continue
-            hypothesis = self.assess(frame, hypothesis, timer=timer)
+            strong.append(hypothesis)
             reached = max(reached, Stage.GATES)
             better = best is None or len(hypothesis.matches) > len(best.matches)
             if better and self.acceptable(hypothesis, frame, voted=voted):
                 best = hypothesis
             if best is not None and len(best.matches) >= config.decisive_inliers:
                 break
+        if best is not None and self.has_rival(best, strong):
+            best = None
         return best, Stage.LOCALIZED if best is not None else reached
+
+    def checked(self, frame: QueryFrame, hypothesis: PoseHypothesis, *, voted: bool, timer: StageTimer
+                ) -> PoseHypothesis | None:
+        """The hypothesis assessed (:meth:`assess`); one with too few inliers or refused by a gate is first extended
+        by every map point in view (``view_projection``; then ``view_max_position_std_m`` applies). None when it
+        has fewer than ``min_inliers`` either way."""
+        config = self.config
+        local = None
+        if len(hypothesis.matches) >= config.min_inliers:
+            local = self.assess(frame, hypothesis, timer=timer)
+            if config.view_projection is None or self.acceptable(local, frame, voted=voted):
+                return local
+        if config.view_projection is None:
+            return None
+        with timer.stage("view_projection"):
+            pose, matches = extend_by_projection(frame, self.world, hypothesis.cam_from_world, hypothesis.matches,
+                                                 None, projection=config.view_projection, pnp=self.pnp_config(frame))
+        if len(matches) < config.min_inliers:
+            return local
+        return self.assess(frame, PoseHypothesis(cam_from_world=pose, matches=matches, keyframe=hypothesis.keyframe,
+                                                 viewed=True), timer=timer)
+
+    def has_rival(self, best: PoseHypothesis, others: list[PoseHypothesis]) -> bool:
+        """Whether another hypothesis, a different pose (``rival_distance_m``, ``rival_turn_deg``), has at least
+        ``rival_ratio`` of the best's inliers."""
+        config = self.config
+        if config.rival_ratio is None:
+            return False
+        for other in others:
+            if other is best or len(other.matches) < config.rival_ratio * len(best.matches):
+                continue
+            step, turn = pose_difference(other.cam_from_world, best.cam_from_world)
+            if step > config.rival_distance_m or turn > config.rival_turn_deg:
+                return True
+        return False
 
     def verify_candidate(self, frame: QueryFrame, keyframe: int, *, timer: StageTimer
                          ) -> tuple[PoseHypothesis | None, Stage]:
         """BoW matching (candidate + covisible group), PnP RANSAC + refinement, projection of the covisible
         keyframes' points, refinement; with the stage that stopped it (``INLIERS`` when it got through:
         the caller counts the inliers)."""
-        config, world, pnp = self.config, self.world, self.pnp_config(frame)
-        group = np.r_[keyframe, world.best_covisible(keyframe, count=config.bow_covisible)]
+        world = self.world
+        group = np.r_[keyframe, world.best_covisible(keyframe, count=self.config.bow_covisible)]
         with timer.stage("bow_matching"):
-            matches = match_by_bow(frame, world, group, config=config.bow_matching)
+            matches = match_by_bow(frame, world, group, config=self.config.bow_matching)
+        return self.verify_matches(frame, matches, keyframe, timer=timer)
+
+    def verify_matches(self, frame: QueryFrame, matches: Matches, keyframe: int, *, timer: StageTimer
+                       ) -> tuple[PoseHypothesis | None, Stage]:
+        """PnP RANSAC + refinement on 2D-3D matches, projection of the points of ``keyframe`` (-1: none), its
+        covisible keyframes and those viewing the pose, refinement; with the stage that stopped it (``INLIERS`` when
+        it got through: the caller counts the inliers)."""
+        config, world, pnp = self.config, self.world, self.pnp_config(frame)
         if len(matches) < config.min_bow_matches:
             return None, Stage.MATCHING
         with timer.stage("pnp"):
@@ -417,8 +514,9 @@ class Localizer:
                                               frame.features.octave[matches.features], frame.camera, config=pnp))
         if len(matches) < config.min_pnp_inliers:
             return None, Stage.PNP
-        local = np.unique(np.r_[keyframe, world.best_covisible(keyframe, count=config.covisible),
-                                viewing_keyframes(world, pose, frame.camera, count=config.nearby)])
+        anchor = [] if keyframe < 0 else np.r_[keyframe, world.best_covisible(keyframe, count=config.covisible)]
+        nearby = viewing_keyframes(world, pose, frame.camera, count=config.nearby)
+        local = np.unique(np.r_[anchor, nearby]).astype(np.int64)
         with timer.stage("projection"):
             pose, matches = extend_by_projection(frame, world, pose, matches, local, projection=config.projection,
                                                  pnp=pnp)
@@ -468,7 +566,8 @@ class Localizer:
             min_spread = max(min_spread, self.config.vote_min_spread)
         return (len(hypothesis.matches) >= self.config.min_inliers
                 and hypothesis.spread >= min_spread
-                and hypothesis.position_std_m <= self.config.max_position_std_m)
+                and hypothesis.position_std_m <= (self.config.view_max_position_std_m if hypothesis.viewed
+                                                  else self.config.max_position_std_m))
 
     def result(self, hypothesis: PoseHypothesis, *, timer: StageTimer) -> LocalizationResult:
         """A successful result from a verified hypothesis."""
