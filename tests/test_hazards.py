@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import httpx
 import numpy as np
 import pytest
@@ -100,6 +102,7 @@ def test_the_server_takes_lists_and_lifts_hazards(small_yaml):
             route = http.post("/v1/poses", headers=headers, json=pose).json()["route"]
             if route["exit"] == "E":
                 break
+            time.sleep(0.1)  # within the per-client request rate
         assert route["exit"] == "E"
         state = http.get("/v1/state", headers=OPERATOR).json()
         assert state["route_changes"]["total"] == 1 and state["clients"][0]["route_changes"] == 1

@@ -337,6 +337,35 @@ def test_silent_clients_expire_and_leave_the_density_map(small_yaml):
         assert np.array(http.get("/v1/density").json()["grid"]).max() == 0
 
 
+def test_a_client_standing_in_an_open_exit_is_counted_out_once_and_leaves_the_plan(small_yaml):
+    service = build_service(ServerConfig(floorplan=small_yaml, tick_hz=10, keys_file=keys_path()))
+    plan = load(small_yaml)
+    exit_xy, inside_xy = plan.exits[0].centre, [3.0, 7.0]
+
+    def pose_at(http, headers, xy):
+        body = {"timestamp": 0, "position": [*map(float, xy), 1.6], "orientation": [0.5, -0.5, 0.5, -0.5]}
+        assert http.post("/v1/poses", headers=headers, json=body).status_code == 200
+
+    with BackgroundServer(service) as url, httpx.Client(base_url=url, headers=OPERATOR) as http:
+        device = register(http)
+        pose_at(http, device, inside_xy)
+        assert list(service.positions()) and service.departures.sum() == 0
+        for _ in range(2):  # standing there: one departure
+            pose_at(http, device, exit_xy)
+        state = http.get("/v1/state").json()
+        assert [e["departures"] for e in state["exits"]] == [1] + [0] * (len(plan.exits) - 1)
+        assert state["clients"][0]["out"] and state["exits"][0]["assigned"] == 0
+        assert service.positions() == {} and "evac_departures_total 1.0" in http.get("/metrics").text
+        time.sleep(0.3)
+        assert np.array(http.get("/v1/density").json()["grid"]).max() == 0
+        pose_at(http, device, inside_xy)  # walked back in
+        assert list(service.positions()) and not http.get("/v1/state").json()["clients"][0]["out"]
+        assert http.post("/v1/hazards", json={"exit": plan.exits[0].name}).status_code == 201
+        time.sleep(0.3)  # the re-plan the hazard starts
+        pose_at(http, device, exit_xy)  # a closed exit lets nobody out
+        assert list(service.positions()) and service.departures.sum() == 1
+
+
 def test_the_browser_client_and_its_qr_code_are_served(http):
     page = http.get("/client")
     assert page.status_code == 200 and "/static/client.js" in page.text and "/static/msgpack.js" in page.text

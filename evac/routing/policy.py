@@ -16,7 +16,8 @@ needs to move them (their exit closed, or the plan needs the change).
   network (CCRP, Lu, George & Shekhar 2005, :mod:`evac.routing.network`): people are routed one group
   at a time, each group reserving the door and corridor capacity it will use when it
   gets there, so later groups see the queues earlier advice creates. Re-planned
-  from live positions; people keep their exit unless the new plan needs the change,
+  from live positions with the exit capacities the crowd has realised so far
+  (:mod:`evac.routing.discharge`); people keep their exit unless the new plan needs the change,
   and nobody is sent on a walk longer than the plan's predicted egress time.
 - ``reserve-paths``: the same plan handed out as paths, not only exits (:mod:`evac.routing.paths`): each
   person gets CCRP's door/corridor sequence, served as waypoints, so a crowded room leaves by every
@@ -27,16 +28,18 @@ needs to move them (their exit closed, or the plan needs the change).
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from evac.core.errors import EvacError
 from evac.density.kernel import GAMMA
 from evac.routing.field import ExitFields, walking_fields
+from evac.routing.discharge import DischargeMeter
+from evac.routing.gait import MAX_WALK_SPEED_MPS
 from evac.routing.grid import BETA, GridGraph
 from evac.routing.hazards import Closure
-from evac.routing.network import FloorNetwork, build_network, closed_parts
+from evac.routing.network import STEP_S, FloorNetwork, build_network, closed_parts
 from evac.routing.paths import Gates, Path, ccrp_routes
 from evac.routing.resolution import PeopleGrid, people_grid
 
@@ -222,12 +225,16 @@ class Reserve(Policy):
         network: the floor's network model (built from the graph's floorplan if None).
         replan_every_s: re-planning period from live positions.
         by_path: hand out CCRP's paths as waypoints (``reserve-paths``), not only its exits.
+
+    Attributes:
+        meter: the exits' measured discharge, which replaces the model's exit capacities once measured.
     """
 
     def __init__(self, graph: GridGraph, *, network: FloorNetwork | None = None,
                  replan_every_s: float | None = REPLAN_EVERY_S, by_path: bool = False) -> None:
         super().__init__(graph)
         self.network = network or build_network(graph.plan)
+        self.meter = DischargeMeter(exits=len(graph.plan.exits), speed_mps=MAX_WALK_SPEED_MPS)
         self.gates = Gates(self.network)
         self.replan_every_s, self.by_path = replan_every_s, by_path
         self.name = (PolicyName.RESERVE_PATHS if by_path else PolicyName.RESERVE).value
@@ -239,8 +246,12 @@ class Reserve(Policy):
         if state.closure is not None:
             closed = closed_parts(self.network, state.closure.closed_exits, self._node_xy, state.closure.blocked)
         nodes = self.graph.node_at(state.xy)
-        routes = ccrp_routes(self.network, self.gates, state.xy, fields.cost[:, nodes], current=state.current,
-                             paths=state.paths, closed=closed, by_path=self.by_path)
+        walk = fields.cost[:, nodes]
+        self.meter.observe(state.time_s, state.current)
+        net = replace(self.network, exit_capacity=self.meter.capacities(self.network.exit_capacity / STEP_S) * STEP_S)
+        routes = ccrp_routes(net, self.gates, state.xy, walk, current=state.current, paths=state.paths,
+                             closed=closed, by_path=self.by_path)
+        self.meter.record(state.time_s, routes.exits, walk[routes.exits, np.arange(len(nodes))])
         if not self.by_path:
             return Advice(exits=routes.exits, fields=fields)
         return Advice(exits=routes.exits, fields=fields, paths=routes.paths, gates=routes.gates)

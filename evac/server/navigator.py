@@ -8,7 +8,9 @@ reply is the route of the client's own exit, read off that exit's :class:`server
 (first corners memoized per field version and shared by all clients heading there, ETAs one table),
 so a request costs table look-ups; a client given gates by route-level advice (``reserve-paths``) is
 routed through their borders first (:class:`evac.routing.paths.GateFields`), then on by the table. The tick (:meth:`Navigator.tick`) refreshes the density map and
-the tables' ETAs. Density, fields and policy run on the floorplan's people-sized grid
+the tables' ETAs. A client whose position lies in an open exit has left the building by it
+(:meth:`Navigator.exits_reached`, the simulators' rule): it leaves the density map and the plan, so the policy
+sees departures when they happen, not when the client falls silent. Density, fields and policy run on the floorplan's people-sized grid
 (:mod:`routing.resolution`); positions, snapping and the routes' lines of sight on the fine grid.
 """
 
@@ -101,6 +103,8 @@ class Navigator:
         self.replan_seconds = 0.0
         self.started = time.monotonic()
         self.computed_at = time.monotonic()
+        self.exit_of_cell = plan.exit_mask()
+        self.closed_exits = np.zeros(len(plan.exits), dtype=bool)
         self.snap_cells = snap_m / plan.resolution
         self._snap_distance, nearest = ndimage.distance_transform_edt(~plan.free, return_indices=True)
         self._snapped_node = np.where(self._snap_distance <= self.snap_cells,
@@ -116,6 +120,15 @@ class Navigator:
         self.assigned.pop(client_id, None)
         self.paths.pop(client_id, None)
         self.gates.pop(client_id, None)
+
+    def exits_reached(self, xy: np.ndarray) -> np.ndarray:
+        """(N,) the open exit each of (N, 2) world positions stands in (that person is out), -1 inside."""
+        rows, cols = self.plan.world_to_cell(np.asarray(xy, dtype=float).reshape(-1, 2))
+        inside = self.plan.in_bounds(rows, cols)
+        reached = np.full(len(rows), -1)
+        reached[inside] = self.exit_of_cell[rows[inside], cols[inside]]
+        reached[(reached >= 0) & self.closed_exits[np.maximum(reached, 0)]] = -1
+        return reached
 
     async def tick(self) -> None:
         """Recompute the density grid and the route tables' ETAs in a thread, then swap them in."""
@@ -160,8 +173,9 @@ class Navigator:
         ids = [i for i, k in zip(ids, keep) if k]
         current = np.array([self.assigned.get(i, -1) for i in ids], dtype=int)
         paths = [self.paths.get(i, ()) for i in ids] if self.gate_fields is not None else None
-        result = await asyncio.to_thread(self._replan, ids, nodes[keep], current, self.hazards.closure(),
-                                         self.tables, paths)
+        closure = self.hazards.closure()
+        self.closed_exits = closure.closed_exits
+        result = await asyncio.to_thread(self._replan, ids, nodes[keep], current, closure, self.tables, paths)
         self.fields, self.tables = result.fields, result.tables
         for k, (client_id, exit_index) in enumerate(zip(result.ids, result.exits.tolist())):
             if client_id in self.assigned or client_id in positions:

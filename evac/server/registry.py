@@ -46,6 +46,7 @@ class Client:
         localized_at: monotonic time of the last frame that localized.
         route: the latest route sent to it (None before the first).
         route_changes: times the assigned exit changed.
+        left_by: the exit its latest position stands in (it is out of the building), -1 while inside.
         alignment: device-frame to floorplan transform, fed by localized frames with device poses.
         aligned_at: monotonic time the alignment was last fed.
         fitted_at: monotonic time of its latest fit (None before the first).
@@ -64,6 +65,7 @@ class Client:
     localized_at: float | None = None
     route: RoutePlan | None = None
     route_changes: int = 0
+    left_by: int = -1
     alignment: DeviceFrameAlignment = field(default_factory=DeviceFrameAlignment)
     aligned_at: float = float("-inf")
     fitted_at: float | None = None

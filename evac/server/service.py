@@ -64,6 +64,7 @@ class EvacService:
         self.shedder = LoadShedder(config=self.config.shedding, retry_after_s=self.config.retry_after_s)
         self._tasks: list[asyncio.Task] = []
         self._replan_now = asyncio.Event()
+        self.departures = np.zeros(len(self.plan.exits), dtype=int)
         self.metrics.live(self.live_values)
 
     async def start(self) -> None:
@@ -112,8 +113,8 @@ class EvacService:
             await asyncio.sleep(max(0.0, period - (time.monotonic() - started)))
 
     def positions(self) -> dict:
-        """Every client's last floor position (id -> world xy)."""
-        return {c.id: c.pose.xy for c in self.registry.clients.values() if c.pose is not None}
+        """The last floor position of every client still inside (id -> world xy)."""
+        return {c.id: c.pose.xy for c in self.registry.clients.values() if c.pose is not None and c.left_by < 0}
 
     async def _replan_forever(self) -> None:
         """Every 1/replan_hz, or at once when the hazards change: re-plan every client's exit."""
@@ -192,9 +193,17 @@ class EvacService:
                                 pairs=int(fit.inliers.sum()), age_s=time.monotonic() - client.fitted_at)
 
     def accept_pose(self, client: Client, pose: Pose, *, frame_ts: float, source: PoseSource) -> None:
-        """Record a client's floorplan pose and feed the density map."""
+        """Record a client's floorplan pose and feed the density map; a pose in an open exit counts the client
+        out (a departure by that exit) and takes it off the density map and the plan."""
         client.update_pose(pose, frame_ts=frame_ts, source=source)
-        self.navigator.report(client.id, pose.xy)
+        left_by = int(self.navigator.exits_reached(pose.xy)[0])
+        if left_by >= 0 > client.left_by:
+            self.departures[left_by] += 1
+        client.left_by = left_by
+        if left_by >= 0:
+            self.navigator.remove(client.id)
+        else:
+            self.navigator.report(client.id, pose.xy)
 
     def handle_pose(self, client: Client, report: PoseReport) -> dict:
         """A pose tracked on the device; device-frame poses go through the client's alignment."""
@@ -268,6 +277,7 @@ class EvacService:
                      "last_seen_s": round(now - client.last_seen, 2),
                      "localized_s": None if client.localized_at is None else round(now - client.localized_at, 2),
                      "route_changes": client.route_changes, "frame_ts": client.frame_ts,
+                     "out": client.left_by >= 0,
                      "position": None, "heading_deg": None,
                      "exit": None, "waypoints": None}
             if client.pose is not None:
@@ -276,10 +286,10 @@ class EvacService:
             if client.route is not None:
                 entry["exit"] = client.route.exit_name
                 entry["waypoints"] = client.route.waypoints
-                assigned[client.route.exit_index] += 1
+                assigned[client.route.exit_index] += int(client.left_by < 0)
             clients.append(entry)
-        exits = [{"name": region.name, "centre": np.round(region.centre, 2).tolist(), "assigned": int(n)}
-                 for region, n in zip(self.plan.exits, assigned)]
+        exits = [{"name": region.name, "centre": np.round(region.centre, 2).tolist(), "assigned": int(n),
+                  "departures": int(out)} for region, n, out in zip(self.plan.exits, assigned, self.departures)]
         return {"clients": clients, "exits": exits, "policy": self.navigator.policy.name,
                 "route_changes": self.route_changes(), "hazards": self.hazards_json()["hazards"],
                 "replan_s": round(self.navigator.replan_seconds, 4),
@@ -305,6 +315,8 @@ class EvacService:
             LiveValue(name="replans", help="Re-plans of every client's exit by the advice policy",
                       value=self.navigator.replans, counter=True),
             LiveValue(name="replan_seconds", help="Time the last re-plan took", value=self.navigator.replan_seconds),
+            LiveValue(name="departures", help="Clients counted out of the building (a pose in an open exit); "
+                      "per exit in /v1/state", value=int(self.departures.sum()), counter=True),
             LiveValue(name="hazards", help="Hazards in force", value=len(self.navigator.hazards.hazards)),
             LiveValue(name="route_changes_total", help="Route changes (exit reassignments) of the connected clients",
                       value=changes["total"]),

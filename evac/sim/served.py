@@ -73,17 +73,24 @@ class ServedAdviser(GateFollower):
 
     def update(self, time_s: float, people: np.ndarray, xy: np.ndarray) -> None:
         """Record where the people still inside are (the clients report it) and drop the gates they came through."""
-        self.active[:] = False
-        self.active[people] = True
         self.xy[people] = xy
         self._pass_gates(people, xy)
+
+    def observe(self, time_s: float, xy: np.ndarray, active: np.ndarray) -> None:
+        """After every tick: where the people who just left stand (in their exit; their clients report it once more,
+        so the server counts them out then)."""
+        out = self.active & ~active
+        self.xy[out] = xy[out]
+        self.active[out] = False
 
     def closed_exits(self, time_s: float) -> np.ndarray:
         """No exit is physically closed in the closed loop (hazards are the server's)."""
         return np.zeros(len(self.names), dtype=bool)
 
     def served(self, person: int, exit_name: str, gates: Path = ()) -> None:
-        """A reply's route for ``person``: its exit and the gates still ahead."""
+        """A reply's route for ``person``: its exit and the gates still ahead (none once they are out)."""
+        if not self.active[person]:
+            return
         exit_index = self.names.index(exit_name)
         if self.exits[person] != exit_index:
             self.changes[person] += int(self.served_once[person])
@@ -97,7 +104,7 @@ class ServedAdviser(GateFollower):
 async def _client(url: str, http: httpx.AsyncClient, person: int, adviser: ServedAdviser, done: threading.Event,
                   errors: list[str], keys: Keys | None) -> None:
     """One person's client: register and open the stream (just before streaming, so nobody expires while the
-    others register), report the position every REPORT_EVERY_S until out, apply each reply's route."""
+    others register), report the position every REPORT_EVERY_S and once more when out, apply each reply's route."""
     config = ClientConfig(server=url, name=f"sim {person}", enrolment_key=None if keys is None else keys.enrolment)
     client = AsyncClient(config, http=http)
     try:
@@ -105,6 +112,8 @@ async def _client(url: str, http: httpx.AsyncClient, person: int, adviser: Serve
             while not done.is_set() and adviser.active[person]:
                 await _report(stream, person, adviser, errors)
                 await asyncio.sleep(REPORT_EVERY_S)
+            if not done.is_set():
+                await _report(stream, person, adviser, errors)  # standing in the exit: the server counts them out
     except ClientError as err:
         errors.append(str(err))
 
@@ -184,7 +193,7 @@ def run_served(sim: CrowdSim, starts: np.ndarray, policy: Policy, *, url: str,
         time.sleep(max(0.0, began + t - time.monotonic()))
 
     try:
-        record = sim.evacuate(starts, adviser, pace=pace)
+        record = sim.evacuate(starts, adviser, observer=adviser.observe, pace=pace)
     finally:
         done.set()
         clients.join(timeout=10.0)
