@@ -42,7 +42,7 @@ def test_dashboard_draws_every_streaming_client_with_its_route():
     assert state["clientsDrawn"] == CLIENTS and state["canvasMarkers"] == CLIENTS
     assert state["routesDrawn"] == CLIENTS
     assert state["exitsDrawn"] == 5 and state["hazardsDrawn"] == 1 and state["lastError"] is None
-    assigned = [int(line.split()[-1]) for line in state["exitTable"].splitlines()[1:]]
-    assert sum(assigned) == CLIENTS
+    assigned, out = zip(*[map(int, line.split()[-2:]) for line in state["exitTable"].splitlines()[1:]])
+    assert sum(assigned) == CLIENTS and sum(out) == 0  # the walks never enter an exit
     assert shot.stat().st_size > 20_000
     assert reports and reports[0]["errors_total"] == 0

@@ -210,8 +210,8 @@ function renderTables() {
     row(["localized", (100 * state.localized_fraction).toFixed(1) + " %"]),
     row(["density version", state.density_version]),
     row(["field age", state.field_age_s.toFixed(2) + " s"]));
-  document.getElementById("exits").replaceChildren(row(["", "exit", "assigned"], true),
-    ...state.exits.map(e => row([swatch(exitColour(e.name)), `${e.name}`, e.assigned])));
+  document.getElementById("exits").replaceChildren(row(["", "exit", "assigned", "out"], true),
+    ...state.exits.map(e => row([swatch(exitColour(e.name)), `${e.name}`, e.assigned, e.departures])));
   document.getElementById("hazards").replaceChildren(row(["id", "closed", ""], true),
     ...state.hazards.map(h => row([h.id, h.exit ? `exit ${h.exit}` : `area (${h.polygon.length} corners)`,
                                    button("reopen", () => removeHazard(h.id))])));
