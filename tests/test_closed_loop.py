@@ -26,5 +26,5 @@ def test_a_small_crowd_walks_the_served_routes_and_gets_out(small_yaml, tmp_path
     assert result["not_evacuated"] == 0 and result["agents"] == 20
     assert result["route_changes"]["median"] == 0 and result["route_changes"]["p95"] <= 2
     assert abs(result["difference_pct"]) <= 25  # a few people: real-time pacing and round trips dominate
-    assert np.isfinite(result["served_egress_s"])
+    assert np.isfinite(result["served_egress_s"]) and 0 <= result["behind_real_time_s"] < 5
 

@@ -160,14 +160,14 @@ def _closed_loop(graph, network, strategy: str, engine: Engine, args: argparse.N
     agents = args.agents if args.agents is not None else agents_for_density(graph.plan, args.density or 0.04)
     starts = trial_starts(graph.plan, agents, args.seed, 1, args.scenario)[0]
     sim = CrowdSim(graph)
-    looped, changes = run_served(sim, starts, make_policy(strategy, graph, network=network), url=args.server,
-                                keys=keys)
+    looped, changes, behind_s = run_served(sim, starts, make_policy(strategy, graph, network=network),
+                                           url=args.server, keys=keys)
     alone = sim.run(starts, make_policy(strategy, graph, network=network))
     result = {"floorplan": str(graph.plan.source or graph.plan.name), "strategy": strategy, "agents": agents,
               "seed": args.seed, "served_egress_s": round(looped.egress_s, 2),
               "in_process_egress_s": round(alone.egress_s, 2),
               "difference_pct": round(100 * (looped.egress_s - alone.egress_s) / alone.egress_s, 2),
-              "not_evacuated": int(np.isinf(looped.exit_time_s).sum()),
+              "not_evacuated": int(np.isinf(looped.exit_time_s).sum()), "behind_real_time_s": round(behind_s, 3),
               "route_changes": {"median": float(np.median(changes)), "p95": float(np.percentile(changes, 95)),
                                 "max": int(changes.max()), "total": int(changes.sum())}}
     args.out.mkdir(parents=True, exist_ok=True)
@@ -175,7 +175,8 @@ def _closed_loop(graph, network, strategy: str, engine: Engine, args: argparse.N
     print_result(result, as_json=args.json,
                  text=f"served {result['served_egress_s']} s, in-process {result['in_process_egress_s']} s "
                  f"({result['difference_pct']:+} %), route changes per person median {result['route_changes']['median']}"
-                 f" p95 {result['route_changes']['p95']}; {args.out / 'closed_loop.json'}")
+                 f" p95 {result['route_changes']['p95']}, at most {behind_s:.2f} s behind real time;"
+                 f" {args.out / 'closed_loop.json'}")
     return 0
 
 

@@ -160,12 +160,13 @@ def server_policy(url: str, keys: Keys | None = None) -> str:
 
 
 def run_served(sim: CrowdSim, starts: np.ndarray, policy: Policy, *, url: str,
-               keys: Keys | None = None) -> tuple[EgressRecord, np.ndarray]:
+               keys: Keys | None = None) -> tuple[EgressRecord, np.ndarray, float]:
     """Evacuate the crowd at ``starts`` in real time, every person routed by the server at ``url``
     (``keys``: the server's ``keys.json``, to enrol the people and read its state).
 
     Returns:
-        The evacuation record and each person's route changes.
+        The evacuation record, each person's route changes, and the most the simulation fell behind
+        real time (s; the clients report positions that much late).
     Raises:
         ServedError: the server cannot be reached, refuses the clients, or a client's stream fails.
     """
@@ -189,8 +190,12 @@ def run_served(sim: CrowdSim, starts: np.ndarray, policy: Policy, *, url: str,
     adviser.changes[:] = 0  # the evacuation starts now: changes count from here
     began = time.monotonic()
 
+    behind = [0.0]
+
     def pace(t: float) -> None:
-        time.sleep(max(0.0, began + t - time.monotonic()))
+        ahead = began + t - time.monotonic()
+        behind[0] = max(behind[0], -ahead)
+        time.sleep(max(0.0, ahead))
 
     try:
         record = sim.evacuate(starts, adviser, observer=adviser.observe, pace=pace)
@@ -199,7 +204,7 @@ def run_served(sim: CrowdSim, starts: np.ndarray, policy: Policy, *, url: str,
         clients.join(timeout=10.0)
     if errors:
         raise ServedError(f"a simulated client failed: {errors[0]}")
-    return record, adviser.changes.copy()
+    return record, adviser.changes.copy(), behind[0]
 
 
 async def _all_clients(url: str, people: int, adviser: ServedAdviser, done: threading.Event,
