@@ -261,7 +261,6 @@ def test_descriptor_vote_relocalizes_when_the_bow_candidates_miss(hall, localize
     assert not without.relocalize(query(without, features), timer=StageTimer()).success
 
 
-
 def test_direct_matches_relocalize_without_any_candidate_keyframe(hall, localizer, monkeypatch):
     """With no BoW and no voted keyframe, the vote's 2D-3D matches over the whole map place the frame on their own."""
     bundle, points, descriptors, angles = hall
@@ -281,6 +280,7 @@ def test_direct_matches_relocalize_without_any_candidate_keyframe(hall, localize
     without = Localizer(localizer.map_dir, config=replace(localizer.config, vote=replace(VoteConfig(), direct=False)),
                         bundle=localizer.world.bundle)
     assert not without.relocalize(query(without, features), timer=StageTimer()).success
+
 
 @pytest.mark.parametrize("with_motion", [True, False])
 def test_a_fresh_tracker_tracks_from_the_prior_a_request_carries(hall, localizer, with_motion):
