@@ -64,6 +64,25 @@ def shortest_way_first(policy: Reserve) -> None:
     policy.plan = first_measure
 
 
+def one_way_per_region(policy: Reserve) -> None:
+    """Send everyone of a region to the exit the plan gives most of them (no split streams at a door)."""
+    plan = policy.plan
+
+    def unsplit(state: LiveState) -> Advice:
+        advice = plan(state)
+        region = policy.network.region_of(state.xy)
+        exits = advice.exits.copy()
+        for r in np.unique(region[region >= 0]):
+            members = np.flatnonzero(region == r)
+            exits[members] = np.bincount(exits[members]).argmax()
+        moved = exits != advice.exits
+        paths = [() if moved[i] else p for i, p in enumerate(advice.paths)] if advice.paths is not None else None
+        gates = [() if moved[i] else g for i, g in enumerate(advice.gates)] if advice.gates is not None else None
+        return Advice(exits=exits, fields=advice.fields, paths=paths, gates=gates)
+
+    policy.plan = unsplit
+
+
 def scaled(links: float = 1.0, exits: float = 1.0) -> Callable[[Reserve], None]:
     """Plan with the links' and the exits' capacities multiplied."""
     def apply(policy: Reserve) -> None:
@@ -92,6 +111,7 @@ VARIANTS: dict[str, Callable[[Reserve], None]] = {
     "best": lambda policy: None,
     "shortest-first": shortest_way_first,
     "openings": openings,
+    "one-way": one_way_per_region,
     "doors-0.6": scaled(links=0.6),
     "exits-1.5": scaled(exits=1.5 / SPECIFIC_FLOW),
     "flow-1.5": scaled(links=1.5 / SPECIFIC_FLOW, exits=1.5 / SPECIFIC_FLOW),
