@@ -6,7 +6,7 @@ baseline's mean) over the crowds of seeds
 ``SEED .. SEED + TRIALS - 1``.
 
     python scripts/policy_variants.py ../shared/floorplans/paper_school/map.yaml assembly 0.15 \\
-        --trials 6 --variants best,shortest-first,openings,flow-1.5     # repository root
+        --trials 6 --variants best,shortest-first,borders,flow-1.5     # repository root
 """
 
 from __future__ import annotations
@@ -18,32 +18,16 @@ from typing import Callable
 import numpy as np
 
 from evac import floorplan
+from evac.routing import paths as route_paths
 from evac.routing.gait import SPECIFIC_FLOW
 from evac.routing.grid import build_graph
-from evac.routing.network import STEP_S, FloorNetwork, build_network
+from evac.routing.network import STEP_S, build_network
 from evac.routing.policy import Advice, LiveState, Reserve, keep_open, make_policy
+from evac.sim import jps
 from evac.sim.crowd import CrowdSim
 from evac.sim.experiment import trial_starts
 from evac.sim.scenario import load_scenario
 from evac.sim.spawn import agents_for_density
-
-
-def opening_widths_m(net: FloorNetwork) -> np.ndarray:
-    """(L,) each link's width as the cell count of the narrower side of its border (the border's cell
-    adjacencies count a staircase border across a 2-cell door as 3)."""
-    labels, half = net.labels, len(net.src) // 2
-    widths = np.empty(half)
-    for link in range(half):
-        a, b = net.src[link], net.dst[link]
-        near, far = set(), set()
-        for dr, dc in ((0, 1), (1, 0)):
-            first, second = labels[:labels.shape[0] - dr, :labels.shape[1] - dc], labels[dr:, dc:]
-            for r, c in np.argwhere((first == a) & (second == b)):
-                near.add((r, c)); far.add((r + dr, c + dc))
-            for r, c in np.argwhere((first == b) & (second == a)):
-                far.add((r, c)); near.add((r + dr, c + dc))
-        widths[link] = min(len(near), len(far)) * net.plan.resolution
-    return np.concatenate([widths, widths])
 
 
 def shortest_way_first(policy: Reserve) -> None:
@@ -83,6 +67,23 @@ def one_way_per_region(policy: Reserve) -> None:
     policy.plan = unsplit
 
 
+def unguarded(policy: Reserve) -> None:
+    """Send people past busy doors as the plan says (``best`` before :data:`evac.routing.paths.BUSY_DOOR_S`)."""
+    route_paths.BUSY_DOOR_S = np.inf
+
+
+def exits_only(policy: Reserve) -> None:
+    """Hand out CCRP's exit split only, everyone walking the shortest way to their exit (``reserve``)."""
+    policy.by_path = False
+
+
+def waypoint_reach(least_m: float, most_m: float) -> Callable[[Reserve], None]:
+    """JuPedSim counts a gate's waypoint reached within ``least_m``-``most_m`` (half the gate's width)."""
+    def apply(policy: Reserve) -> None:
+        jps.WAYPOINT_REACH_M = (least_m, most_m)
+    return apply
+
+
 def scaled(links: float = 1.0, exits: float = 1.0) -> Callable[[Reserve], None]:
     """Plan with the links' and the exits' capacities multiplied."""
     def apply(policy: Reserve) -> None:
@@ -91,10 +92,10 @@ def scaled(links: float = 1.0, exits: float = 1.0) -> Callable[[Reserve], None]:
     return apply
 
 
-def openings(policy: Reserve) -> None:
-    """Plan with :func:`opening_widths_m` as the links' widths."""
-    width = opening_widths_m(policy.network)
-    policy.network = replace(policy.network, width_m=width, capacity=SPECIFIC_FLOW * width * STEP_S)
+def borders(policy: Reserve) -> None:
+    """Plan with the links' border lengths as their widths (``best`` before it counted openings)."""
+    net = policy.network
+    policy.network = replace(net, width_m=net.border_m, capacity=SPECIFIC_FLOW * net.border_m * STEP_S)
 
 
 def no_meter(policy: Reserve) -> None:
@@ -110,15 +111,20 @@ def plan_once(policy: Reserve) -> None:
 VARIANTS: dict[str, Callable[[Reserve], None]] = {
     "best": lambda policy: None,
     "shortest-first": shortest_way_first,
-    "openings": openings,
+    "borders": borders,
     "one-way": one_way_per_region,
     "doors-0.6": scaled(links=0.6),
     "exits-1.5": scaled(exits=1.5 / SPECIFIC_FLOW),
     "flow-1.5": scaled(links=1.5 / SPECIFIC_FLOW, exits=1.5 / SPECIFIC_FLOW),
     "no-meter": no_meter,
     "plan-once": plan_once,
+    "exits-only": exits_only,
+    "reach-1-3": waypoint_reach(1.0, 3.0),
+    "unguarded": unguarded,
 }
-"""What each variant changes in a ``best`` policy."""
+"""What each variant changes in a ``best`` policy (or in the module settings it runs with)."""
+SETTINGS = {(route_paths, "BUSY_DOOR_S"): route_paths.BUSY_DOOR_S, (jps, "WAYPOINT_REACH_M"): jps.WAYPOINT_REACH_M}
+"""The module settings variants change, and their values, restored before every run."""
 
 
 def main() -> None:
@@ -138,14 +144,15 @@ def main() -> None:
     for starts in trial_starts(plan, agents_for_density(plan, args.density), args.seed, args.trials, scenario):
         book = scenario.hazard_book(graph, starts)
         for name in names:
+            for (module, setting), value in SETTINGS.items():
+                setattr(module, setting, value)
             policy = make_policy(baseline if name == baseline else "best", graph, network=net)
             for part in name.split("+") if name != baseline else ():
                 VARIANTS[part](policy)
             if args.engine == "own":
                 record = sim.run(starts, policy, hazards=book)
             else:
-                from evac.sim.jps import run_jupedsim
-                record = run_jupedsim(plan, starts, policy, crowd=sim.config, hazards=book)
+                record = jps.run_jupedsim(plan, starts, policy, crowd=sim.config, hazards=book)
             egress[name].append(min(record.egress_s, sim.config.max_time_s))
     base = np.array(egress[baseline])
     for name in names:

@@ -147,3 +147,40 @@ def test_the_closed_loop_walks_the_gates_the_server_served(room):
     in_hall = np.array([net.region_of(xy) == hall for xy in track]).any(axis=0)
     assert in_hall.tolist() == [True, False]  # the gated person by the east door into the hall, the other not
     assert adviser.gates == [(), ()] and record.switches == 0
+
+
+def corridor_room_plan() -> Floorplan:
+    """A corridor (y 0-3) from exit W (x = 0) to exit E (x = 20) and north of it a 12 m x 10 m room
+    (x 2-14, y 3.5-13.5) whose one 2 m door (x 7-9) opens on the corridor."""
+    res = 0.5
+    rows, cols = int(14 / res), int(20 / res)
+    blank = Floorplan(free=np.ones((rows, cols), dtype=bool), resolution=res, exits=[], name="corridor-room")
+    rc = np.indices((rows, cols)).reshape(2, -1)
+    x, y = blank.cell_to_world(rc[0], rc[1]).T.reshape(2, rows, cols)
+    corridor = (y > 0.4) & (y < 3.0)
+    room = (x > 2.0) & (x < 14.0) & (y > 3.5) & (y < 13.5)
+    door = (x > 7.0) & (x < 9.0) & (y >= 2.9) & (y <= 3.6)
+    exits = [Region("W", np.array([[0, 0.5], [res, 0.5], [res, 3.0], [0, 3.0]])),
+             Region("E", np.array([[20 - res, 0.5], [20, 0.5], [20, 3.0], [20 - res, 3.0]]))]
+    return Floorplan(free=corridor | room | door, resolution=res, exits=exits, name="corridor-room")
+
+
+@pytest.mark.parametrize("in_room", [200, 10])
+def test_nobody_is_sent_past_a_busy_door_off_their_way(in_room):
+    from evac.routing.paths import _clear_of_busy_doors
+
+    plan = corridor_room_plan()
+    graph, net = build_graph(plan), build_network(plan)
+    rng = np.random.default_rng(0)
+    room = np.column_stack([rng.uniform(3, 13, in_room), rng.uniform(4.5, 13, in_room)])
+    passer = np.array([[16.0, 1.5]])  # nearest exit E; the way to W passes the room's door
+    xy = np.vstack([room, passer])
+    exit_cost = make_policy("nearest", graph).distance(None).cost[:, graph.node_at(xy)]
+    region = net.region_of(xy)
+    assert exit_cost[:, -1].argmin() == 1 and (exit_cost[:, :in_room].argmin(axis=0) == 0).all()
+    sent = np.zeros(len(xy), dtype=int)  # everyone to W: the passer off their way, past the door
+    sent[:in_room // 2] = 1  # half the room to E: their own door, not someone else's
+    cleared = _clear_of_busy_doors(net, Gates(net), region, sent, [()] * len(xy), exit_cost)
+    busy = in_room / (2.0 * 1.3) > 30  # a 2 m door at the plan's specific flow
+    assert cleared[-1] == (1 if busy else 0)
+    assert (cleared[:in_room] == sent[:in_room]).all()

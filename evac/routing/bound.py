@@ -142,19 +142,19 @@ def exit_flow_bound_s(arrival: np.ndarray, widths_m: np.ndarray, *,
 def cut_bound_s(net: FloorNetwork, xy: np.ndarray, *, specific_flow: float = MAX_SPECIFIC_FLOW,
                 closed: Closed | None = None) -> float:
     """The capacity bound of the floor's doors and corridors: the least T for which, with walking taking
-    no time at all, every opening passing ``specific_flow * width * T`` people carries the crowd at ``xy``
+    no time at all, every opening passing ``specific_flow * border length * T`` people carries the crowd at ``xy``
     out (T >= people behind any cut / the cut's capacity), by binary search on static max flows."""
     supply = np.round(net.supply(xy) * SCALE).astype(np.int64)
     sink, source = net.regions, net.regions + 1
-    per_second = specific_flow / SPECIFIC_FLOW  # the network's capacities are at SPECIFIC_FLOW per step
+    per_second = specific_flow / SPECIFIC_FLOW  # the exits' capacities are at SPECIFIC_FLOW per step
     open_link = np.ones(len(net.src), dtype=bool) if closed is None else ~closed.regions[net.dst]
     open_exit = np.ones(len(net.exit_region), dtype=bool) if closed is None else ~closed.exits
 
     def carries(seconds: float) -> bool:
         rows = np.concatenate([np.full(net.regions, source), net.src[open_link], net.exit_region[open_exit]])
         cols = np.concatenate([np.arange(net.regions), net.dst[open_link], np.full(open_exit.sum(), sink)])
-        link = np.ceil(np.concatenate([net.capacity[open_link], net.exit_capacity[open_exit]]) / STEP_S
-                       * per_second * seconds * SCALE)
+        per_s = np.concatenate([specific_flow * net.border_m[open_link], net.exit_capacity[open_exit] / STEP_S * per_second])
+        link = np.ceil(per_s * seconds * SCALE)
         caps = np.concatenate([supply, link]).astype(np.int64)
         graph = sparse.coo_matrix((caps, (rows, cols)), shape=(net.regions + 2, net.regions + 2)).tocsr()
         graph.sum_duplicates()

@@ -2,8 +2,8 @@
 
 Nodes come from a watershed of the walkable area's clearance (distance to the
 nearest wall), so region borders fall on the necks: doors and corridor
-narrowings. The width of a border gives its capacity, ``specific_flow`` persons
-per metre per second; walking between region centres takes ``distance / speed``.
+narrowings. The width of a border's opening gives its capacity, ``specific_flow``
+persons per metre per second; walking between region centres takes ``distance / speed``.
 
 On this network :func:`ccrp` routes everyone by capacity reservation over time (CCRP), the core
 of the ``reserve`` policies (:mod:`evac.routing.paths` hands its paths out to people). Hazards close
@@ -44,7 +44,9 @@ class FloorNetwork:
         capacity: (L,) persons per step through each link.
         steps: (L,) steps to walk from one region centre to the other.
         gate_xy: (L, 2) world midpoint of each link's border (where a route through it is served a waypoint).
-        width_m: (L,) border length of each link.
+        width_m: (L,) opening width of each link: the cells on the narrower side of its border.
+        border_m: (L,) border length of each link: its cell adjacencies (>= ``width_m``; a staircase
+            border counts more than its opening, so capacities from it never understate a link).
         exit_region: (E,) region holding each exit.
         exit_capacity: (E,) persons per step through each exit.
         exit_steps: (E,) steps from the region centre out through the exit.
@@ -60,6 +62,7 @@ class FloorNetwork:
     steps: np.ndarray
     gate_xy: np.ndarray
     width_m: np.ndarray
+    border_m: np.ndarray
     exit_region: np.ndarray
     exit_capacity: np.ndarray
     exit_steps: np.ndarray
@@ -94,33 +97,42 @@ def _segment(plan: Floorplan) -> np.ndarray:
     return np.where(plan.free, dense.reshape(labels.shape) - 1, -1)
 
 
-def _borders(plan: Floorplan, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pairs of neighbouring regions, border length (m) and border midpoint (world) of each."""
-    pairs, points = [], []
-    for a, b, ra, ca, rb, cb in (
-        (labels[:, :-1], labels[:, 1:], *np.mgrid[0:labels.shape[0], 0:labels.shape[1] - 1], None, None),
-        (labels[:-1, :], labels[1:, :], *np.mgrid[0:labels.shape[0] - 1, 0:labels.shape[1]], None, None),
+def _borders(plan: Floorplan, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Pairs of neighbouring regions and, for each: opening width (m), border length (m), border midpoint
+    (world).
+
+    The border length counts the cell adjacencies across the border, so a staircase border across a
+    2-cell door counts 3; the opening width counts the cells on the border's narrower side (2 there).
+    """
+    pairs, points, sides = [], [], []
+    cell = np.arange(labels.size).reshape(labels.shape)
+    for a, b, ca, cb, (rows, cols) in (
+        (labels[:, :-1], labels[:, 1:], cell[:, :-1], cell[:, 1:], np.mgrid[0:labels.shape[0], 0:labels.shape[1] - 1]),
+        (labels[:-1, :], labels[1:, :], cell[:-1, :], cell[1:, :], np.mgrid[0:labels.shape[0] - 1, 0:labels.shape[1]]),
     ):
         cross = (a >= 0) & (b >= 0) & (a != b)
-        lo, hi = np.minimum(a, b)[cross], np.maximum(a, b)[cross]
-        pairs.append(np.stack([lo, hi], axis=1))
-        points.append(plan.cell_to_world(ra[cross], ca[cross]))
-    pairs, points = np.concatenate(pairs), np.concatenate(points)
+        low_first = (a < b)[cross]
+        pairs.append(np.stack([np.minimum(a, b)[cross], np.maximum(a, b)[cross]], axis=1))
+        points.append(plan.cell_to_world(rows[cross], cols[cross]))
+        first, second = ca[cross], cb[cross]
+        sides.append(np.stack([np.where(low_first, first, second), np.where(low_first, second, first)], axis=1))
+    pairs, points, sides = np.concatenate(pairs), np.concatenate(points), np.concatenate(sides)
     unique, inverse, counts = np.unique(pairs, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.reshape(-1)
     mid = np.stack([np.bincount(inverse, points[:, k]) / counts for k in range(2)], axis=1)
-    return unique, counts * plan.resolution, mid
+    side_cells = [np.bincount(np.unique(np.stack([inverse, sides[:, k]], axis=1), axis=0)[:, 0], minlength=len(unique))
+                  for k in range(2)]
+    return unique, np.minimum(*side_cells) * plan.resolution, counts * plan.resolution, mid
 
 
-def build_network(plan: Floorplan, *, specific_flow: float = SPECIFIC_FLOW, speed: float = MAX_WALK_SPEED_MPS,
-                  max_flow_ps: float = np.inf) -> FloorNetwork:
+def build_network(plan: Floorplan, *, specific_flow: float = SPECIFIC_FLOW,
+                  speed: float = MAX_WALK_SPEED_MPS) -> FloorNetwork:
     """The region network of a floorplan.
 
     Arguments:
         plan: the floorplan.
         specific_flow: persons per metre per second through an opening.
         speed: free walking speed, m/s.
-        max_flow_ps: most persons per second through any opening, however wide.
     """
     labels = _segment(plan)
     regions = int(labels.max()) + 1
@@ -129,10 +141,10 @@ def build_network(plan: Floorplan, *, specific_flow: float = SPECIFIC_FLOW, spee
     which = labels[rc[:, 0], rc[:, 1]]
     count = np.bincount(which, minlength=regions)
     centres = np.stack([np.bincount(which, xy[:, k], minlength=regions) / count for k in range(2)], axis=1)
-    pairs, width, mid = _borders(plan, labels)
+    pairs, width, border, mid = _borders(plan, labels)
     walk = (np.linalg.norm(centres[pairs[:, 0]] - mid, axis=1) + np.linalg.norm(centres[pairs[:, 1]] - mid, axis=1))
     steps = np.maximum(np.round(walk / speed / STEP_S), 1).astype(int)
-    capacity = np.minimum(specific_flow * width, max_flow_ps) * STEP_S
+    capacity = specific_flow * width * STEP_S
     exit_region, exit_capacity, exit_steps = [], [], []
     for index, region in enumerate(plan.exits):
         cells = np.argwhere(plan.exit_mask() == index)
@@ -145,13 +157,14 @@ def build_network(plan: Floorplan, *, specific_flow: float = SPECIFIC_FLOW, spee
             holder = labels[free_rc[nearest, 0], free_rc[nearest, 1]]
         xmin, ymin, xmax, ymax = region.bounds
         exit_region.append(holder)
-        exit_capacity.append(min(specific_flow * max(xmax - xmin, ymax - ymin), max_flow_ps) * STEP_S)
+        exit_capacity.append(specific_flow * max(xmax - xmin, ymax - ymin) * STEP_S)
         exit_steps.append(int(round(np.linalg.norm(centres[holder] - region.centre) / speed / STEP_S)))
     return FloorNetwork(
         plan=plan, labels=labels, centres=centres, area_m2=count * plan.resolution**2,
         src=np.concatenate([pairs[:, 0], pairs[:, 1]]), dst=np.concatenate([pairs[:, 1], pairs[:, 0]]),
         capacity=np.concatenate([capacity, capacity]), steps=np.concatenate([steps, steps]),
         gate_xy=np.concatenate([mid, mid]), width_m=np.concatenate([width, width]),
+        border_m=np.concatenate([border, border]),
         exit_region=np.array(exit_region), exit_capacity=np.array(exit_capacity), exit_steps=np.array(exit_steps),
     )
 

@@ -19,10 +19,14 @@ from scipy.sparse.csgraph import dijkstra
 from evac.routing.field import aim_targets, distance_to
 from evac.routing.gait import MAX_WALK_SPEED_MPS
 from evac.routing.grid import GridGraph
-from evac.routing.network import Closed, FloorNetwork, Flow, ccrp, free_flow_s
+from evac.routing.network import STEP_S, Closed, FloorNetwork, Flow, ccrp, free_flow_s
 
 Path = tuple[int, ...]
 """Network links from a person's region to their exit's region, in order."""
+BUSY_DOOR_S = 30.0
+"""A region whose people need longer than this to leave it through its links and exits, at the
+model's capacities, has busy doors: nobody is sent past them off their shortest way (chosen on the
+paper's map, assembly at 0.15 people/m^2)."""
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,7 @@ class Gates:
     net: FloorNetwork
     _pred: np.ndarray = field(init=False, repr=False)
     _cache: dict[tuple[int, int, Path], Path] = field(default_factory=dict, repr=False)
+    _ways: dict[tuple[int, int], frozenset[int]] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         net, sinks = self.net, self.net.regions + np.arange(len(self.net.exit_region))
@@ -69,6 +74,17 @@ class Gates:
         if key not in self._cache:
             self._cache[key] = self._decimate(source, exit_index, path)
         return self._cache[key]
+
+    def shortest_way(self, source: int, exit_index: int) -> frozenset[int]:
+        """The regions that the shortest way from region ``source`` out through exit ``exit_index`` enters."""
+        key = (source, exit_index)
+        if key not in self._ways:
+            node, regions = self._pred[source, self.net.regions + exit_index], set()
+            while node >= 0 and node != source:
+                regions.add(int(node))
+                node = self._pred[source, node]
+            self._ways[key] = frozenset(regions)
+        return self._ways[key]
 
     def _decimate(self, source: int, exit_index: int, path: Path) -> Path:
         net = self.net
@@ -162,7 +178,8 @@ def ccrp_routes(net: FloorNetwork, gates: Gates, xy: np.ndarray, exit_cost: np.n
     in the proportions of CCRP's groups. Within a region, people already on a planned path (heading
     to a planned exit) with room in its quota keep it; the rest take the paths whose first door is
     nearest to them (the exits cheapest for them). Nobody is sent on a walk longer than the plan's
-    predicted egress time (:func:`_within_predicted_egress`).
+    predicted egress time (:func:`_within_predicted_egress`), nor past a busy door off their
+    shortest way (:func:`_clear_of_busy_doors`).
 
     Arguments:
         net: the floor network; gates: its waypoint rule.
@@ -201,9 +218,38 @@ def ccrp_routes(net: FloorNetwork, gates: Gates, xy: np.ndarray, exit_cost: np.n
     planned = exits.copy()
     if flows:
         exits = _within_predicted_egress(net, flows, exit_cost, exits)
+        exits = _clear_of_busy_doors(net, gates, region, exits, chosen, exit_cost)
     chosen = [p if exits[i] == planned[i] else () for i, p in enumerate(chosen)]
     served = [gates.of(int(region[i]), int(exits[i]), p) if p else () for i, p in enumerate(chosen)]
     return Routes(exits=exits, paths=chosen, gates=served)
+
+
+def _clear_of_busy_doors(net: FloorNetwork, gates: Gates, region: np.ndarray, exits: np.ndarray,
+                         chosen: list[Path], exit_cost: np.ndarray) -> np.ndarray:
+    """``exits``, except that whoever would pass in front of another region's busy doors (into a region
+    that a busy region's links lead to, :data:`BUSY_DOOR_S`) where their shortest way does not pass
+    goes to their nearest exit.
+
+    There a room's stream meets the corridor's, and each slows the other: an interaction the network
+    model, whose links pass people independently, does not represent. A busy room's own people may
+    still be sent out by any of its doors.
+    """
+    supply = np.bincount(region[region >= 0], minlength=net.regions)
+    out_ps = (np.bincount(net.src, net.capacity, minlength=net.regions)
+              + np.bincount(net.exit_region, net.exit_capacity, minlength=net.regions)) / STEP_S
+    busy = np.flatnonzero(supply > BUSY_DOOR_S * out_ps)
+    if not len(busy):
+        return exits
+    fronts = {int(b): set(net.dst[net.src == b].tolist()) for b in busy}
+    nearest = exit_cost.argmin(axis=0)
+    cleared = exits.copy()
+    for person in np.flatnonzero((exits != nearest) & (region >= 0)):
+        source, planned = int(region[person]), int(exits[person])
+        ahead = {int(net.dst[k]) for k in chosen[person]} if chosen[person] else gates.shortest_way(source, planned)
+        ahead -= gates.shortest_way(source, int(nearest[person]))
+        if any(ahead & front for room, front in fronts.items() if room != source):
+            cleared[person] = nearest[person]
+    return cleared
 
 
 def _path_cost(net: FloorNetwork, key: tuple[int, Path], xy: np.ndarray, exit_cost: np.ndarray) -> np.ndarray:
