@@ -103,6 +103,13 @@ def no_meter(policy: Reserve) -> None:
     policy.meter.capacities = lambda model_ps: np.asarray(model_ps, dtype=float)
 
 
+def replan_every(seconds: float) -> Callable[[Reserve], None]:
+    """Re-plan every ``seconds`` instead of :data:`evac.routing.policy.REPLAN_EVERY_S`."""
+    def apply(policy: Reserve) -> None:
+        policy.replan_every_s = seconds
+    return apply
+
+
 def plan_once(policy: Reserve) -> None:
     """Plan at t = 0 only."""
     policy.replan_every_s = None
@@ -118,6 +125,8 @@ VARIANTS: dict[str, Callable[[Reserve], None]] = {
     "flow-1.5": scaled(links=1.5 / SPECIFIC_FLOW, exits=1.5 / SPECIFIC_FLOW),
     "no-meter": no_meter,
     "plan-once": plan_once,
+    "replan-5": replan_every(5.0),
+    "replan-10": replan_every(10.0),
     "exits-only": exits_only,
     "reach-1-3": waypoint_reach(1.0, 3.0),
     "unguarded": unguarded,

@@ -62,8 +62,12 @@ class PolicyName(str, enum.Enum):
 
 RECOMMENDED = PolicyName.RESERVE_PATHS
 """What ``best`` resolves to: the fastest policy in the measurements (docs/results/simulation.md)."""
-REPLAN_EVERY_S = 5.0
-"""Re-planning period of the re-planning policies, seconds: in simulation, and ``evac serve``'s default."""
+REPLAN_EVERY_S = 20.0
+"""Re-planning period of the re-planning policies, seconds: in simulation, and ``evac serve``'s default (a
+hazard re-plans at once). Chosen for ``best`` on crowds of seeds 100-103, against 5 s and 10 s: the school's
+assembly at 0.15 in JuPedSim +3.2 % / -2.9 % / -6.0 % against nearest (5 / 10 / 20 s), the school's blocked
+exit at 0.06 in the project's simulator -9.0 / -13.5 / -16.5 %, its uniform crowd at 0.15 -16.1 / -17.7 /
+-17.9 %; the paper's map's blocked exit at 0.15 -9.0 / -9.3 / -7.9 % (docs/results/simulation.md)."""
 
 
 @dataclass(frozen=True, kw_only=True)
