@@ -54,6 +54,9 @@ def test_unknown_command_is_a_usage_error(capsys):
     ["map", "info"],  # no map
     ["simulate", "--floorplan", "f.yaml", "--out", "o", "--agents", "3", "--density", "0.1"],
     ["serve", "--floorplan", "f.yaml", "--tick-hz", "0"],
+    ["simulate", "--floorplan", "f.yaml", "--out", "o", "--seed", "-1"],  # seeds are 0..2^32-1
+    ["floorplan", "generate", "--kind", "office", "--seed", "-1", "--out", "o"],
+    ["synth", "--floorplan", "f.yaml", "--out", "o", "--scene-seed", "4294967296"],
     ["bench", "routing", "--floorplan", "f.yaml", "--json", "x.yaml"],  # --json is a switch
 ])
 def test_usage_errors_are_one_line_and_exit_code_2(argv, capsys):

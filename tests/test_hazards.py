@@ -116,3 +116,22 @@ def test_the_server_takes_lists_and_lifts_hazards(small_yaml):
         assert http.delete(f"/v1/hazards/{hazard_id}", headers=OPERATOR).status_code == 200
         assert http.delete(f"/v1/hazards/{hazard_id}", headers=OPERATOR).status_code == 404
         assert http.get("/v1/hazards", headers=OPERATOR).json()["hazards"] == []
+
+
+def test_a_client_arriving_between_replans_is_placed_by_the_policy_within_seconds(small_yaml):
+    service = build_service(ServerConfig(floorplan=small_yaml, replan_hz=0.01, keys_file=keys_path()))
+    with BackgroundServer(service) as url, httpx.Client(base_url=url) as http:
+        headers = register(http)
+        deadline = time.monotonic() + 5.0
+        while service.navigator.replans < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)  # the plan at start and the loop's first; the next is 100 s away
+        replans = service.navigator.replans
+        pose = {"timestamp": 0, "position": [3.0, 7.0, 1.6], "orientation": [0.5, -0.5, 0.5, -0.5]}
+        assert http.post("/v1/poses", headers=headers, json=pose).status_code == 200
+        deadline = time.monotonic() + 5.0
+        while not service.navigator.planned and time.monotonic() < deadline:
+            time.sleep(0.1)
+        state = http.get("/v1/state", headers=OPERATOR).json()
+        assert len(service.navigator.planned) == 1 and state["newcomer_plans"] == 1
+        assert state["replans"] == replans  # placed without a re-plan
+        assert "evac_newcomer_plans_total 1" in http.get("/metrics").text

@@ -91,10 +91,33 @@ def test_clients_keep_their_assigned_exit_until_the_policy_moves_them(small_plan
     first = navigator.route(start, "me")
     other = next(k for k in range(len(small_plan.exits)) if k != first.exit_index)
     navigator.assigned["me"] = other  # as a re-plan would
+    navigator.planned.add("me")
     assert navigator.route(start, "me").exit_index == other
     assert navigator.route(start).exit_index == first.exit_index  # no client: the cheapest exit
     asyncio.run(navigator.replan({"me": start}))  # nearest keeps an exit that stays open
     assert navigator.route(start, "me").exit_index == other
+
+
+def test_newcomers_are_placed_by_the_policy_and_nobody_else_moves(small_plan):
+    navigator = Navigator(small_plan, policy="best")
+    rng = np.random.default_rng(5)
+    nodes = np.flatnonzero(np.isfinite(navigator.fields.cost).all(axis=0))
+    crowd = {f"p{i}": xy for i, xy in enumerate(navigator.graph.node_xy(rng.choice(nodes, 40)))}
+    asyncio.run(navigator.replan(crowd))
+    assert navigator.planned == set(crowd)
+    other = next(k for k in range(len(small_plan.exits)) if k != navigator.assigned["p0"])
+    navigator.assigned["p0"] = other  # no plan gave this: only the next re-plan may change it
+    start = np.array([4.0, 7.0])
+    navigator.route(start, "new")  # its first route, before any plan saw it: the nearest exit
+    assert "new" not in navigator.planned
+    meter = navigator.policy.meter._last
+    assert asyncio.run(navigator.place_newcomers({**crowd, "new": start})) == 1
+    assert navigator.planned == {*crowd, "new"} and navigator.assigned["p0"] == other
+    assert navigator.policy.meter._last is meter  # the exit meter measures re-plans only
+    assert asyncio.run(navigator.place_newcomers({**crowd, "new": start, "far": np.array([-50.0, -50.0])})) == 0
+    assert (navigator.replans, navigator.newcomer_plans) == (1, 1)
+    asyncio.run(navigator.replan({**crowd, "new": start}))
+    assert navigator.policy.meter._last is not meter
 
 
 def test_a_closed_exit_moves_its_clients_at_the_next_replan(small_plan):

@@ -12,11 +12,12 @@ from scipy import ndimage
 from evac import floorplan
 from evac.core.camera import Camera, read_camera
 from evac.cli import main
-from evac.core.trajectory import pose_errors, read_tum
+from evac.core.trajectory import Trajectory, pose_errors, read_tum
 from evac.floorplan.bundled import path as bundled_path
 from evac.synth import Renderer, WalkKind, build_building, cached_walk, make_walk, read_depth, render_walk
 from evac.synth.bench import gray, orb_matches, verified_count
 from evac.synth.device import device_trajectory
+from evac.synth.effects import VIDEO_EXPOSURE_MS, Effects, blur_poses
 from evac.synth.motion import camera_poses
 from evac.synth.route import RoutePlanner
 from evac.synth.building import corridor_rooms
@@ -144,6 +145,7 @@ def test_cli_writes_consistent_footage(tmp_path, capsys):
     (["synth", "--floorplan", "/nonexistent/map.yaml", "--out", "OUT"], "floorplan file not found"),
     (["synth", "--floorplan", "SMALL", "--out", "OUT", "--fps", "0"], "fps must lie"),
     (["synth", "--floorplan", "SMALL", "--out", "OUT", "--hfov", "400"], "hfov must lie"),
+    (["synth", "--floorplan", "SMALL", "--out", "OUT", "--blur", "--exposure-ms", "0"], "exposure must lie"),
     (["synth", "--floorplan", "SMALL", "--out", "OUT", "--distortion", "0.1,x"], "--distortion expects four numbers"),
     (["synth", "--floorplan", "SMALL", "--out", "/proc/version/clip"], "cannot create the output folder"),
 ])
@@ -187,6 +189,19 @@ def test_camera_effects_change_images_not_ground_truth(tmp_path):
         b = cv2.imread(str(rough / "frames" / name)).astype(float)
         assert np.abs(a - b).mean() > 2
         assert (rough / "frames" / name).stat().st_size < (clean / "frames" / name).stat().st_size
+
+
+def test_blur_spans_the_camera_exposure_whatever_rate_frames_are_kept_at():
+    def walk(fps: float) -> Trajectory:  # 1 m/s along x
+        t = np.arange(0, 2, 1 / fps)
+        poses = np.tile(np.eye(4), (len(t), 1, 1))
+        poses[:, 0, 3] = t
+        return Trajectory(timestamps=t, poses=poses)
+
+    for exposure_ms in (VIDEO_EXPOSURE_MS, 100.0):
+        spans = [np.ptp(blur_poses(walk(fps), int(fps), focal=500.0, effects=Effects(blur=True, exposure_ms=exposure_ms))
+                        [:, 0, 3]) for fps in (5.0, 30.0)]
+        np.testing.assert_allclose(spans, exposure_ms / 1000, atol=1e-9)
 
 
 @pytest.fixture(scope="module")

@@ -349,6 +349,17 @@ def positive_int(text: str) -> int:
     return values[0]
 
 
+def random_seed(text: str) -> int:
+    """argparse type: a random seed, an integer in 0..2^32-1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not 0 <= value < 2**32:
+        raise argparse.ArgumentTypeError(f"must be an integer in 0..2^32-1, got {text}")
+    return value
+
+
 def add_step_cost_arguments(parser: argparse.ArgumentParser, *, beta: float, gamma: float) -> None:
     """``--beta`` and ``--gamma`` of the congestion-aware step cost (defaults passed in:
     :data:`evac.routing.grid.BETA`, :data:`evac.density.kernel.GAMMA`)."""

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from evac.core.arguments import (add_floorplan_argument, add_json_switch, add_plot_argument, positive_float,
-                                 print_result, subcommand_group)
+                                 print_result, random_seed, subcommand_group)
 from evac.core.errors import EvacError
 from evac.floorplan import check
 from evac.floorplan.importer import (ImportConfig, Outside, UnknownAs, import_dxf, import_model,
@@ -185,7 +185,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     generate.add_argument("--kind", required=True, choices=[k.value for k in FloorKind],
                           help="office (one spine, small rooms), school (two corridors, classrooms, a gym), hall "
                           "(one large hall, side rooms), mixed")
-    generate.add_argument("--seed", type=int, default=0, help="random seed of the layout")
+    generate.add_argument("--seed", type=random_seed, default=0, help="random seed of the layout")
     generate.add_argument("--out", required=True, type=Path, metavar="DIR",
                           help="folder to write map.yaml and map.png into")
     add_json_switch(generate, help="print the floor's summary as JSON on stdout")

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from evac.core.arguments import (add_json_switch, add_quiet_argument, add_report_argument, positive_float, print_result,
-                                 subcommand_group, write_json)
+                                 random_seed, subcommand_group, write_json)
 from evac.floorplan.bundled import names as bundled_names
 
 
@@ -19,7 +19,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     floors = ", ".join(bundled_names())
     parser.add_argument("--floor", default="school", metavar="NAME", help=f"bundled floorplan ({floors})")
     parser.add_argument("--people", type=int, default=300, help="crowd size of the routing picture")
-    parser.add_argument("--seed", type=int, default=0, help="random seed of the crowd")
+    parser.add_argument("--seed", type=random_seed, default=0, help="random seed of the crowd")
     parser.add_argument("--out", type=Path, default=Path("out/demo"), metavar="DIR", help="output folder")
     parser.add_argument("--routing-only", action="store_true",
                         help="only the routing picture, without the live server part (sample map, server, "

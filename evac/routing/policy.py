@@ -82,6 +82,9 @@ class LiveState:
         velocity: (N, 2) velocities in m/s, or None when not known.
         paths: per person, the network links still ahead on their current path (route-level policies),
             or None.
+        measured: False for a plan that only places people who arrived since the last re-plan (the
+            server's newcomers): a re-planning policy's exit meter neither measures the interval nor
+            remembers the plan, whose advice the others do not take.
     """
 
     xy: np.ndarray
@@ -90,6 +93,7 @@ class LiveState:
     closure: Closure | None = None
     time_s: float = 0.0
     velocity: np.ndarray | None = None
+    measured: bool = True
 
 
 @dataclass(frozen=True)
@@ -251,11 +255,13 @@ class Reserve(Policy):
             closed = closed_parts(self.network, state.closure.closed_exits, self._node_xy, state.closure.blocked)
         nodes = self.graph.node_at(state.xy)
         walk = fields.cost[:, nodes]
-        self.meter.observe(state.time_s, state.current)
+        if state.measured:
+            self.meter.observe(state.time_s, state.current)
         net = replace(self.network, exit_capacity=self.meter.capacities(self.network.exit_capacity / STEP_S) * STEP_S)
         routes = ccrp_routes(net, self.gates, state.xy, walk, current=state.current, paths=state.paths,
                              closed=closed, by_path=self.by_path)
-        self.meter.record(state.time_s, routes.exits, walk[routes.exits, np.arange(len(nodes))])
+        if state.measured:
+            self.meter.record(state.time_s, routes.exits, walk[routes.exits, np.arange(len(nodes))])
         if not self.by_path:
             return Advice(exits=routes.exits, fields=fields)
         return Advice(exits=routes.exits, fields=fields, paths=routes.paths, gates=routes.gates)

@@ -92,6 +92,7 @@ class Navigator:
         self.fields = self.policy.distance(None)
         self.tables = self._tables(self.fields, np.zeros(self.graph.nodes), previous=None)
         self.assigned: dict[str, int] = {}
+        self.planned: set[str] = set()
         self.paths: dict[str, Path] = {}
         self.gates: dict[str, Path] = {}
         by_path = isinstance(self.policy, Reserve) and self.policy.by_path
@@ -99,6 +100,7 @@ class Navigator:
         self.density_version = 0
         self.ticks = 0
         self.replans = 0
+        self.newcomer_plans = 0
         self.field_seconds = 0.0
         self.replan_seconds = 0.0
         self.started = time.monotonic()
@@ -118,6 +120,7 @@ class Navigator:
         """A client left: it no longer adds to the density and has no exit."""
         self.density.remove(client_id)
         self.assigned.pop(client_id, None)
+        self.planned.discard(client_id)
         self.paths.pop(client_id, None)
         self.gates.pop(client_id, None)
 
@@ -167,27 +170,53 @@ class Navigator:
     async def replan(self, positions: dict[str, np.ndarray]) -> Replan:
         """Re-plan the clients at ``positions`` (id -> world xy) with the hazards in force, in a thread,
         and swap the new assignment in (clients that left meanwhile are dropped)."""
+        result = await self._plan(positions, measured=True)
+        self.fields, self.tables = result.fields, result.tables
+        self._take(result, positions, result.ids)
+        self.replans += 1
+        return result
+
+    async def place_newcomers(self, positions: dict[str, np.ndarray]) -> int:
+        """Plan the clients at ``positions`` as :meth:`replan` does, but give the plan's advice only to those
+        no plan has placed yet (until then :meth:`route` sends them to the cheapest exit); everyone else
+        keeps their route until the next re-plan. Returns how many were placed."""
+        fresh = [client_id for client_id in positions if client_id not in self.planned]
+        if not fresh or (self._nodes_or_none(np.array([positions[i] for i in fresh]).reshape(-1, 2)) < 0).all():
+            return 0
+        result = await self._plan(positions, measured=False)
+        newcomers = [client_id for client_id in result.ids if client_id not in self.planned]
+        self._take(result, positions, newcomers)
+        self.newcomer_plans += 1
+        return len(newcomers)
+
+    async def _plan(self, positions: dict[str, np.ndarray], *, measured: bool) -> Replan:
+        """The policy's advice for the clients at ``positions`` on walkable floor (worker thread)."""
         ids = list(positions)
         nodes = self._nodes_or_none(np.array([positions[i] for i in ids]).reshape(-1, 2))
         keep = nodes >= 0
         ids = [i for i, k in zip(ids, keep) if k]
-        current = np.array([self.assigned.get(i, -1) for i in ids], dtype=int)
+        current = np.array([self.assigned[i] if i in self.planned else -1 for i in ids], dtype=int)
         paths = [self.paths.get(i, ()) for i in ids] if self.gate_fields is not None else None
         closure = self.hazards.closure()
         self.closed_exits = closure.closed_exits
-        result = await asyncio.to_thread(self._replan, ids, nodes[keep], current, closure, self.tables, paths)
-        self.fields, self.tables = result.fields, result.tables
-        for k, (client_id, exit_index) in enumerate(zip(result.ids, result.exits.tolist())):
-            if client_id in self.assigned or client_id in positions:
-                self.assigned[client_id] = exit_index
-                if result.gates is not None:
-                    self.paths[client_id], self.gates[client_id] = result.paths[k], result.gates[k]
-        self.replans += 1
+        result = await asyncio.to_thread(self._replan, ids, nodes[keep], current, closure, self.tables, paths,
+                                         measured)
         self.replan_seconds = result.seconds
         return result
 
+    def _take(self, result: Replan, positions: dict[str, np.ndarray], ids: list[str]) -> None:
+        """Swap in the advice of ``result`` for the clients ``ids`` (those that left meanwhile are dropped)."""
+        index = {client_id: k for k, client_id in enumerate(result.ids)}
+        for client_id in ids:
+            if client_id in self.assigned or client_id in positions:
+                k = index[client_id]
+                self.assigned[client_id] = int(result.exits[k])
+                self.planned.add(client_id)
+                if result.gates is not None:
+                    self.paths[client_id], self.gates[client_id] = result.paths[k], result.gates[k]
+
     def _replan(self, ids: list[str], nodes: np.ndarray, current: np.ndarray, closure: Closure,
-                tables: list[RouteTable], paths: list[Path] | None) -> Replan:
+                tables: list[RouteTable], paths: list[Path] | None, measured: bool) -> Replan:
         """The policy's advice for clients at ``nodes`` (on ``paths``) and the route tables of its fields
         (worker thread)."""
         start = time.perf_counter()
@@ -196,7 +225,7 @@ class Navigator:
             net = self.gate_fields.net
             paths = [ahead(net, p, r) for p, r in zip(paths, net.region_of(xy))]
         state = LiveState(xy=xy, current=current, closure=closure, time_s=time.monotonic() - self.started,
-                          paths=paths)
+                          paths=paths, measured=measured)
         advice = self.policy.plan(state)
         if advice.fields is not self.fields:
             tables = self._tables(advice.fields, self._crowd(self.grid), previous=tables)

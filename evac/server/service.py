@@ -33,6 +33,10 @@ TICK_FRESH_PERIODS = 5
 SITE_MARGIN_M = 100.0
 """A pose up to this far (m) outside the floorplan's bounds is accepted (a device that has left the building:
 no route); farther is no position on this site and is refused (422)."""
+NEWCOMERS_EVERY_S = 1.0
+"""Between re-plans, clients that arrived are placed by the policy this often (s); until then a client is
+sent to its nearest exit. Their first route comes from a plan that saw them, as in the experiments, where
+the plan at t = 0 places everyone."""
 WORKER_ERRORS = {BadImage.status: BadImage, InvalidInput.status: InvalidInput}
 """The request errors a worker can report for a frame, by status."""
 
@@ -117,14 +121,18 @@ class EvacService:
         return {c.id: c.pose.xy for c in self.registry.clients.values() if c.pose is not None and c.left_by < 0}
 
     async def _replan_forever(self) -> None:
-        """Every 1/replan_hz, or at once when the hazards change: re-plan every client's exit."""
+        """Every 1/replan_hz, or at once when the hazards change: re-plan every client's exit; in between,
+        every :data:`NEWCOMERS_EVERY_S`, place the clients that arrived since (nobody else is moved)."""
         period = 1.0 / self.config.replan_hz
         while True:
             started = time.monotonic()
+            self._replan_now.clear()  # a hazard changed during the re-plan wakes the next one at once
             await self.navigator.replan(self.positions())
-            with contextlib.suppress(asyncio.TimeoutError):
-                await asyncio.wait_for(self._replan_now.wait(), max(0.0, period - (time.monotonic() - started)))
-            self._replan_now.clear()
+            while not self._replan_now.is_set() and (left := period - (time.monotonic() - started)) > 0:
+                with contextlib.suppress(asyncio.TimeoutError):
+                    await asyncio.wait_for(self._replan_now.wait(), min(left, NEWCOMERS_EVERY_S))
+                if not self._replan_now.is_set() and period - (time.monotonic() - started) > NEWCOMERS_EVERY_S:
+                    await self.navigator.place_newcomers(self.positions())
 
     def hazards_json(self) -> dict:
         """``GET /v1/hazards``: the hazards in force."""
@@ -292,7 +300,8 @@ class EvacService:
                   "departures": int(out)} for region, n, out in zip(self.plan.exits, assigned, self.departures)]
         return {"clients": clients, "exits": exits, "policy": self.navigator.policy.name,
                 "route_changes": self.route_changes(), "hazards": self.hazards_json()["hazards"],
-                "replan_s": round(self.navigator.replan_seconds, 4),
+                "replan_s": round(self.navigator.replan_seconds, 4), "replans": self.navigator.replans,
+                "newcomer_plans": self.navigator.newcomer_plans,
                 "density_version": self.navigator.density_version,
                 "field_age_s": round(now - self.navigator.computed_at, 3),
                 "frames_per_s": self.metrics.frames_per_second(),
@@ -314,6 +323,8 @@ class EvacService:
             LiveValue(name="ticks", help="Density and field recomputations", value=self.navigator.ticks, counter=True),
             LiveValue(name="replans", help="Re-plans of every client's exit by the advice policy",
                       value=self.navigator.replans, counter=True),
+            LiveValue(name="newcomer_plans", help="Plans between re-plans that placed clients who had arrived",
+                      value=self.navigator.newcomer_plans, counter=True),
             LiveValue(name="replan_seconds", help="Time the last re-plan took", value=self.navigator.replan_seconds),
             LiveValue(name="departures", help="Clients counted out of the building (a pose in an open exit); "
                       "per exit in /v1/state", value=int(self.departures.sum()), counter=True),

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from evac import floorplan
-from evac.core.arguments import add_floorplan_argument, add_json_switch, add_quiet_argument, print_result
+from evac.core.arguments import add_floorplan_argument, add_json_switch, add_quiet_argument, print_result, random_seed
 from evac.core.errors import EvacError
 from evac.routing.grid import build_graph
 from evac.sim.experiment import (Engine, Experiment, lower_bound_s, paired, remaining_curve, run_experiment,
@@ -50,7 +50,7 @@ def register(subparsers) -> None:
                         help=f"{'|'.join(s.value for s in ScenarioName)}, or a YAML file with crowd shares per "
                         "rectangle and hazards with start times (see evac.sim.scenario; default: uniform)")
     parser.add_argument("--trials", type=int, default=20, help="trials per point")
-    parser.add_argument("--seed", type=int, default=0, help="base seed; trial k uses seed + k")
+    parser.add_argument("--seed", type=random_seed, default=0, help="base seed; trial k uses seed + k")
     parser.add_argument("--engine", default="own", metavar="own|jupedsim", help="simulator (comma list with --sweep)")
     parser.add_argument("--server", metavar="URL",
                         help="closed loop: every simulated person is a WebSocket pose client of the evac server at "

@@ -6,10 +6,11 @@ import argparse
 import json
 from dataclasses import asdict
 
-from evac.core.arguments import (add_floorplan_argument, add_json_switch, add_quiet_argument, print_result,
+from evac.core.arguments import (add_floorplan_argument, add_json_switch, add_quiet_argument, print_result, random_seed,
                                  subcommand_group)
 from evac.synth.bench import bench
 from evac.core.errors import FootageError
+from evac.synth.effects import VIDEO_EXPOSURE_MS
 from evac.synth.footage import render_walk
 from evac.synth.walk import WalkKind
 
@@ -38,8 +39,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "nearest exit")
     p.add_argument("--seconds", type=float, default=None, help="clip length cap (default: the whole walk)")
     p.add_argument("--fps", type=float, default=10.0, help="frames per second")
-    p.add_argument("--seed", type=int, default=0, help="walk seed (route, pace, head motion, drift, noise)")
-    p.add_argument("--scene-seed", type=int, default=0,
+    p.add_argument("--seed", type=random_seed, default=0, help="walk seed (route, pace, head motion, drift, noise)")
+    p.add_argument("--scene-seed", type=random_seed, default=0,
                    help="building appearance seed; keep it equal for the mapping and the query walks")
     p.add_argument("--width", type=int, default=640, help="image width (px)")
     p.add_argument("--height", type=int, default=480, help="image height (px)")
@@ -48,6 +49,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="OpenCV distortion; write --distortion=-0.3,0.1,0,0 when K1 is negative")
     p.add_argument("--noise", action="store_true", help="sensor noise")
     p.add_argument("--blur", action="store_true", help="motion blur")
+    p.add_argument("--exposure-ms", type=float, default=VIDEO_EXPOSURE_MS, metavar="MS",
+                   help="exposure of a blurred frame (default: one interval of 30 fps video, whatever --fps)")
     p.add_argument("--exposure-drift", action="store_true", help="slowly drifting exposure")
     p.add_argument("--jpeg-quality", type=int, default=95, help="JPEG quality of the frames (1-100)")
     p.add_argument("--depth", action="store_true", help="also write depth/ (uint16 PNG, millimetres)")
@@ -62,7 +65,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "verified_matches_neighbours_median, load_average_1min.")
     add_floorplan_argument(b, positional_alias=True)
     b.add_argument("--frames", type=int, default=60, help="frames rendered and matched (>= 2)")
-    b.add_argument("--seed", type=int, default=0, help="walk seed")
+    b.add_argument("--seed", type=random_seed, default=0, help="walk seed")
     add_json_switch(b, help="print the figures as JSON on stdout")
     add_quiet_argument(b)
     b.set_defaults(func=run_bench)
@@ -73,8 +76,8 @@ def run(args: argparse.Namespace) -> int:
     out = render_walk(args.floorplan, args.out, walk=args.walk, seconds=args.seconds, fps=args.fps,
                       seed=args.seed, scene_seed=args.scene_seed, width=args.width, height=args.height, hfov=args.hfov,
                       distortion=parse_distortion(args.distortion), noise=args.noise, blur=args.blur,
-                      exposure_drift=args.exposure_drift, jpeg_quality=args.jpeg_quality, depth=args.depth,
-                      video=args.video, progress=not args.quiet)
+                      exposure_drift=args.exposure_drift, exposure_ms=args.exposure_ms,
+                      jpeg_quality=args.jpeg_quality, depth=args.depth, video=args.video, progress=not args.quiet)
     meta_path = out / "meta.json"
     if not meta_path.is_file():
         raise FootageError(f"rendering finished without writing {meta_path}")

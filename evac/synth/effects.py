@@ -1,7 +1,9 @@
 """Camera effects applied to rendered frames: motion blur, exposure drift, sensor noise.
 
 All are off by default. Blur averages renders at poses spread over the exposure
-time; exposure drift is a slow auto-exposure-like gain; noise is Gaussian read
+time, which is the camera's, not the rate frames are kept at: a device films at 30 fps or more
+and exposes a frame for at most one of its intervals, so a walk kept at 5 fps still has 33 ms
+exposures (``VIDEO_EXPOSURE_MS``). Exposure drift is a slow auto-exposure-like gain; noise is Gaussian read
 noise plus signal-dependent shot noise. Each is seeded per frame.
 """
 
@@ -15,6 +17,10 @@ from scipy.spatial.transform import Rotation, Slerp
 from evac.core.trajectory import Trajectory
 from evac.synth.noise import value_noise
 
+VIDEO_EXPOSURE_MS = 1000.0 / 30.0
+"""Longest exposure of a frame of 30 fps video (one frame interval): the default blur, the harshest
+a device filming at 30 fps or faster can have, whatever rate its frames are sent at."""
+
 
 @dataclass(frozen=True)
 class Effects:
@@ -22,9 +28,9 @@ class Effects:
 
     Attributes:
         noise: add sensor noise.
-        blur: motion blur over ``shutter`` of the frame interval.
+        blur: motion blur over ``exposure_ms``.
         exposure_drift: slowly varying exposure gain (about +-25 %).
-        shutter: exposure time as a fraction of the frame interval (blur only).
+        exposure_ms: exposure time in milliseconds (blur only).
         blur_pixels: blurred frames average renders spaced about this many pixels of image motion apart.
         max_blur_samples: at most this many renders per blurred frame.
     """
@@ -32,7 +38,7 @@ class Effects:
     noise: bool = False
     blur: bool = False
     exposure_drift: bool = False
-    shutter: float = 0.5
+    exposure_ms: float = VIDEO_EXPOSURE_MS
     blur_pixels: float = 2.0
     max_blur_samples: int = 16
 
@@ -51,14 +57,14 @@ def sensor_noise(linear: np.ndarray, *, seed: int, frame: int) -> np.ndarray:
     return linear + sigma * rng.standard_normal(linear.shape, dtype=np.float32)
 
 
-def blur_poses(trajectory: Trajectory, index: int, *, fps: float, focal: float, effects: Effects) -> np.ndarray:
+def blur_poses(trajectory: Trajectory, index: int, *, focal: float, effects: Effects) -> np.ndarray:
     """Poses (k, 4, 4) spread over the exposure of frame ``index`` (centred on its timestamp).
 
     ``k`` grows with the image motion during the exposure (rotation, and translation seen at 1 m,
     times the focal length ``focal`` in pixels) so that the average shows a smear, not ghosts.
     """
     t = trajectory.timestamps
-    half = 0.5 * effects.shutter / fps
+    half = 0.5e-3 * effects.exposure_ms
     ends = _interpolate(trajectory, np.clip(t[index] + np.array([-half, half]), t[0], t[-1]))
     turn = Rotation.from_matrix(ends[0, :3, :3].T @ ends[1, :3, :3]).magnitude()
     motion = focal * (turn + np.linalg.norm(ends[1, :3, 3] - ends[0, :3, 3]))

@@ -33,13 +33,13 @@ from evac.floorplan.io import load
 from evac.floorplan.model import Floorplan
 from evac.synth.building import build_building
 from evac.synth.device import device_trajectory
-from evac.synth.effects import Effects, blur_poses, exposure_gain, sensor_noise
+from evac.synth.effects import VIDEO_EXPOSURE_MS, Effects, blur_poses, exposure_gain, sensor_noise
 from evac.synth.renderer import Renderer, to_bgr8
 from evac.synth.walk import WalkKind, make_walk
 
 SYNTH_VERSION = 10
 """Bump when rendering or walks change, so cached footage is rendered again."""
-BLUR_VERSION = 2
+BLUR_VERSION = 3
 """Bump when motion blur changes (keys only blurred footage, so other cached footage stays valid)."""
 DEPTH_SCALE = 1000.0
 """Depth PNG units per metre."""
@@ -59,6 +59,7 @@ class FootageSpec:
         width, height, hfov: pinhole camera (hfov in degrees).
         distortion: OpenCV (k1, k2, p1, p2); the images are rendered through it exactly.
         noise, blur, exposure_drift: camera effects.
+        exposure_ms: exposure of a blurred frame (the camera's, not 1/fps: see ``VIDEO_EXPOSURE_MS``).
         jpeg_quality: JPEG quality of the frames.
         depth: also write depth PNGs.
         video: also write video.mp4.
@@ -76,6 +77,7 @@ class FootageSpec:
     noise: bool = False
     blur: bool = False
     exposure_drift: bool = False
+    exposure_ms: float = VIDEO_EXPOSURE_MS
     jpeg_quality: int = 95
     depth: bool = False
     video: bool = False
@@ -87,6 +89,9 @@ class FootageSpec:
             raise FootageError(f"distortion must be four numbers k1,k2,p1,p2, got {self.distortion!r}") from None
         if self.walk not in {k.value for k in WalkKind}:
             raise FootageError(f"unknown walk {self.walk!r}; use one of {[k.value for k in WalkKind]}")
+        for name in ("seed", "scene_seed"):
+            if not 0 <= getattr(self, name) < 2**32:
+                raise FootageError(f"{name.replace('_', ' ')} must be an integer in 0..2^32-1, got {getattr(self, name)}")
         if self.seconds is not None and not (np.isfinite(self.seconds) and self.seconds > 0):
             raise FootageError(f"seconds must be positive, got {self.seconds}")
         if not (np.isfinite(self.fps) and 0 < self.fps <= 240):
@@ -97,6 +102,8 @@ class FootageSpec:
             raise FootageError(f"hfov must lie in [10, 150] degrees, got {self.hfov}")
         if len(self.distortion) != 4 or not np.isfinite(self.distortion).all():
             raise FootageError(f"distortion must be four finite numbers k1,k2,p1,p2, got {self.distortion}")
+        if not (np.isfinite(self.exposure_ms) and 0 < self.exposure_ms <= 1000):
+            raise FootageError(f"exposure must lie in (0, 1000] ms, got {self.exposure_ms}")
         if not 1 <= self.jpeg_quality <= 100:
             raise FootageError(f"jpeg quality must lie in 1..100, got {self.jpeg_quality}")
 
@@ -108,14 +115,20 @@ class FootageSpec:
 
     def effects(self) -> Effects:
         """The camera effects these parameters switch on."""
-        return Effects(noise=self.noise, blur=self.blur, exposure_drift=self.exposure_drift)
+        return Effects(noise=self.noise, blur=self.blur, exposure_drift=self.exposure_drift,
+                       exposure_ms=self.exposure_ms)
 
 
 def footage_key(plan: Floorplan, spec: FootageSpec) -> str:
     """Cache key: every parameter, the floor (grid, exits, doors) and the synth version."""
     digest = hashlib.sha256()
-    versions = {"version": SYNTH_VERSION, **({"blur_version": BLUR_VERSION} if spec.blur else {})}
-    digest.update(json.dumps({"spec": asdict(spec), **versions}, sort_keys=True).encode())
+    fields = asdict(spec)
+    if spec.blur:
+        versions = {"version": SYNTH_VERSION, "blur_version": BLUR_VERSION}
+    else:  # the exposure only shapes blur: unblurred footage keeps its key
+        versions = {"version": SYNTH_VERSION}
+        del fields["exposure_ms"]
+    digest.update(json.dumps({"spec": fields, **versions}, sort_keys=True).encode())
     digest.update(plan.checksum().encode())
     for door in plan.doors:
         digest.update(door.name.encode())
@@ -248,7 +261,7 @@ def _frame(renderer: Renderer, truth: Trajectory, index: int, spec: FootageSpec,
         return frame.image, frame.depth
     linear = frame.linear
     if effects.blur:
-        poses = blur_poses(truth, index, fps=spec.fps, focal=renderer.camera.fx, effects=effects)
+        poses = blur_poses(truth, index, focal=renderer.camera.fx, effects=effects)
         extra = [renderer.render(pose).linear for pose in poses]
         linear = np.mean(extra, axis=0)
     if effects.exposure_drift:
