@@ -11,6 +11,7 @@ from __future__ import annotations
 import pickle
 from dataclasses import replace
 
+import faiss
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -20,6 +21,7 @@ from evac.core.camera import Camera
 import evac.localize.localizer as localizer_module
 from evac.localize.candidates import VoteConfig, descriptor_matches, descriptor_vote_candidates
 from evac.localize.localizer import Localizer
+from evac.localize.mapview import probes_for_recall
 from evac.localize.matching import QueryFrame, match_by_bow
 from evac.localize.timing import StageTimer
 from evac.localize.tracker import Tracker, TrackingState
@@ -386,3 +388,25 @@ def test_points_in_reach_are_the_matched_points_near_enough_to_be_matched(locali
         found = world.points_in_reach(centre)
         assert np.array_equal(found, expected)
         assert 0 < len(found) < len(usable) or centre[0] == 60.0
+
+
+def test_the_descriptor_index_searches_the_fewest_lists_that_reach_its_recall():
+    rng = np.random.default_rng(3)
+    descriptors = rng.integers(0, 256, (20_000, 32), dtype=np.uint8)
+    noise = np.packbits(rng.random((1000, 256)) < 0.15, axis=1)  # about 38 of 256 bits changed
+    queries = descriptors[rng.choice(len(descriptors), 1000, replace=False)] ^ noise
+    index = faiss.IndexBinaryIVF(faiss.IndexBinaryFlat(256), 256, 64)
+    index.train(descriptors)
+    index.add(descriptors)
+    exact = faiss.IndexBinaryFlat(256)
+    exact.add(descriptors)
+    nearest = exact.search(queries, 1)[0][:, 0]
+
+    def recall(probes: int) -> float:
+        index.nprobe = probes
+        return float(np.mean(index.search(queries, 1)[0][:, 0] == nearest))
+
+    for target in (0.5, 0.9):
+        probes = probes_for_recall(index, descriptors, queries, recall=target)
+        assert recall(probes) >= target and (probes == 1 or recall(probes - 1) < target)
+    assert probes_for_recall(index, descriptors, queries, recall=1.01) == index.nlist

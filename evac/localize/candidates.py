@@ -80,7 +80,8 @@ class VoteConfig:
         candidates: keyframes returned at most.
         max_distance: Hamming distance of a query descriptor's nearest map point to count as a vote.
         ratio: nearest / second-nearest distance cap (an ambiguous descriptor votes for nothing).
-        probes: inverted lists of the descriptor index searched per query descriptor.
+        probes: least inverted lists of the descriptor index searched per query descriptor (more where the
+            index needs them for :data:`evac.localize.mapview.DESCRIPTOR_RECALL`).
         min_points: as :attr:`CandidateConfig.min_points`.
         direct: the matches themselves are verified first, as a candidate of their own (PnP on them, then the
             projections), before the keyframes they vote for: on the tuning floors' walks relocalization went
@@ -113,7 +114,7 @@ def descriptor_matches(descriptors: np.ndarray, world: LocalizationMap, *,
     if len(descriptors) == 0 or world.keyframe_point_counts.max(initial=0) == 0:
         return Matches.empty()
     index, indexed_points = world.descriptor_index()
-    index.nprobe = config.probes
+    index.nprobe = max(config.probes, world.descriptor_probes)
     distances, rows = index.search(np.ascontiguousarray(descriptors, dtype=np.uint8), 2)
     nearest, second = distances[:, 0], np.where(rows[:, 1] >= 0, distances[:, 1], np.iinfo(np.int32).max)
     voting = np.flatnonzero((rows[:, 0] >= 0) & (nearest <= config.max_distance) & (nearest < config.ratio * second))

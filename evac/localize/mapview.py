@@ -23,6 +23,19 @@ from evac.mapping.vocabulary import BowVector
 REACH_FACTOR = 1.2
 """A map point is matched from at most this factor times the far end of its distance range (ORB-SLAM's
 ``MapPoint::isInFrustum``)."""
+POINTS_PER_LIST = 400
+"""Map points per inverted list of the descriptor index beyond its least number of lists (the density of the
+128 lists set on the small floor's map of 52,000 points): a search then scans about as many points on any map.
+With 128 lists on the whole school's 570,000 points the search was most of a relocalization (126 of 183 ms
+per failing frame, docs/results/localization.md)."""
+TRAIN_POINTS_PER_LIST = 64
+"""The index's k-means is trained on at most this many points per list (a sample), so a large map loads fast."""
+DESCRIPTOR_RECALL = 0.91
+"""The index searches the fewest lists (at least ``VoteConfig.probes``) that find a map point's exact nearest
+descriptor for this share of a sample of the map's own observations: the least recall that 128 lists and 4
+probes, the setting tuned on them, give on the tuning maps (small floor 0.925, hall-0 0.913)."""
+RECALL_SAMPLE = 1000
+"""Observations the recall is measured on when the index is built."""
 REACH_BANDS_M = (2.0, 4.0, 8.0, 16.0, 32.0, 64.0)
 """Upper reaches (m) of the bands :meth:`LocalizationMap.points_in_reach` keeps one k-d tree per (the points
 beyond the last band form one more)."""
@@ -70,7 +83,10 @@ class LocalizationMap:
         point_keyframe_offsets: (P + 1,) CSR offsets into ``point_keyframes``.
         point_keyframes: keyframes observing each point, point after point.
         matchable_points: the points matched at all (parallax at least ``min_parallax_deg``), ascending.
-        descriptor_index_lists: inverted lists of :meth:`descriptor_index` (k-means cells).
+        descriptor_index_lists: least number of inverted lists (k-means cells) of :meth:`descriptor_index`;
+            a larger map gets one per :data:`POINTS_PER_LIST` points.
+        descriptor_probes: the fewest lists the index must search for :data:`DESCRIPTOR_RECALL` (set when
+            it is built).
         reach_bands: per band of reach, (matched map points in it, k-d tree of their positions, the band's
             largest reach m), for :meth:`points_in_reach`.
     """
@@ -91,6 +107,7 @@ class LocalizationMap:
     point_keyframes: np.ndarray = field(init=False, repr=False)
     matchable_points: np.ndarray = field(init=False, repr=False)
     descriptor_index_lists: int = 128
+    descriptor_probes: int = field(default=1, init=False)
     reach_bands: list[tuple[np.ndarray, cKDTree, float]] = field(init=False, repr=False)
     _descriptor_index: faiss.IndexBinaryIVF | None = field(default=None, init=False, repr=False)
     _indexed_points: np.ndarray | None = field(default=None, init=False, repr=False)
@@ -152,7 +169,7 @@ class LocalizationMap:
 
     def descriptor_index(self) -> tuple[faiss.IndexBinaryIVF, np.ndarray]:
         """Approximate Hamming index (faiss ``IndexBinaryIVF``) over the matched map points' descriptors,
-        built on first use (~0.6 s for 52,000 points).
+        built on first use (~0.6 s for 52,000 points), with :attr:`descriptor_probes`.
 
         Returns:
             (index, point id of each indexed row).
@@ -160,12 +177,26 @@ class LocalizationMap:
         if self._descriptor_index is None:
             points = self.matchable_points
             descriptors = np.ascontiguousarray(self.bundle.point_descriptors[points], dtype=np.uint8)
-            lists = max(1, min(self.descriptor_index_lists, len(points) // 39))  # faiss wants 39 points per list
+            lists = max(self.descriptor_index_lists, len(points) // POINTS_PER_LIST)
+            lists = max(1, min(lists, len(points) // 39))  # faiss wants 39 points per list
             index = faiss.IndexBinaryIVF(faiss.IndexBinaryFlat(8 * DESCRIPTOR_BYTES), 8 * DESCRIPTOR_BYTES, lists)
-            index.train(descriptors)
+            rng = np.random.default_rng(0)
+            sample = rng.choice(len(points), min(len(points), TRAIN_POINTS_PER_LIST * lists), replace=False)
+            index.train(descriptors[np.sort(sample)])
             index.add(descriptors)
+            self.descriptor_probes = self._probes_for_recall(index, descriptors, rng)
             self._descriptor_index, self._indexed_points = index, points
         return self._descriptor_index, self._indexed_points
+
+    def _probes_for_recall(self, index: faiss.IndexBinaryIVF, descriptors: np.ndarray,
+                           rng: np.random.Generator) -> int:
+        """:func:`probes_for_recall` on a sample of the map's observed keyframe descriptors."""
+        observed = np.flatnonzero(self.feature_mapped)
+        if len(observed) == 0:
+            return 1
+        sample = np.sort(rng.choice(observed, min(len(observed), RECALL_SAMPLE), replace=False))
+        queries = np.ascontiguousarray(self.bundle.feature_descriptors[sample], dtype=np.uint8)
+        return probes_for_recall(index, descriptors, queries, recall=DESCRIPTOR_RECALL)
 
     def points_in_reach(self, centre: np.ndarray) -> np.ndarray:
         """The matched map points (parallax at least ``min_parallax_deg``) a camera at ``centre`` is near
@@ -240,3 +271,17 @@ class LocalizationMap:
         both = both[np.lexsort((-both[:, 2], both[:, 0]))]
         starts = np.searchsorted(both[:, 0], np.arange(self.bundle.num_keyframes + 1))
         return [both[starts[k]:starts[k + 1], 1] for k in range(self.bundle.num_keyframes)]
+
+
+def probes_for_recall(index: faiss.IndexBinaryIVF, descriptors: np.ndarray, queries: np.ndarray, *,
+                      recall: float) -> int:
+    """The fewest inverted lists ``index`` (holding ``descriptors``) must search to return the exact nearest
+    descriptor (by Hamming distance) of at least ``recall`` of ``queries``."""
+    exact = faiss.IndexBinaryFlat(8 * DESCRIPTOR_BYTES)
+    exact.add(descriptors)
+    nearest = exact.search(queries, 1)[0][:, 0]
+    for probes in range(1, index.nlist + 1):
+        index.nprobe = probes
+        if np.mean(index.search(queries, 1)[0][:, 0] == nearest) >= recall:
+            return probes
+    return index.nlist

@@ -141,9 +141,14 @@ def decode_gray(data: bytes) -> np.ndarray:
 
 
 def init_worker(factory: BackendFactory, args: tuple) -> None:
-    """Pool initializer: one thread for OpenCV, then build the backend once for this process."""
+    """Pool initializer: one thread for OpenCV and faiss (the workers are the parallelism; OpenMP threads
+    of two workers spinning on two cores slowed the whole-school map's start-up and frames), then build the
+    backend once for this process."""
+    import faiss  # here: the master never searches descriptors
+
     global _backend
     cv2.setNumThreads(1)
+    faiss.omp_set_num_threads(1)
     _backend = factory(*args)
 
 
