@@ -1,5 +1,5 @@
 """How many people a door passes when everyone turns the same way behind it, in both engines
-(docs/results/simulation.md, "A door's flow depends on where its people turn").
+(docs/results/simulation.md, "Re-planned every 20 s", the side finding).
 
 A 20 m x 15.5 m room of 300 people opens by one door onto the middle of a 3 m corridor with an exit
 at each end and one straight across from the door. Everyone is sent straight across, all to the
