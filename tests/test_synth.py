@@ -8,12 +8,14 @@ import cv2
 import numpy as np
 import pytest
 from scipy import ndimage
+from skimage.morphology import skeletonize
 
 from evac import floorplan
 from evac.core.camera import Camera, read_camera
 from evac.cli import main
 from evac.core.trajectory import Trajectory, pose_errors, read_tum
 from evac.floorplan.bundled import path as bundled_path
+from evac.floorplan.generate import generate
 from evac.synth import Renderer, WalkKind, build_building, cached_walk, make_walk, read_depth, render_walk
 from evac.synth.bench import gray, orb_matches, verified_count
 from evac.synth.device import device_trajectory
@@ -21,7 +23,7 @@ from evac.synth.effects import VIDEO_EXPOSURE_MS, Effects, blur_poses
 from evac.synth.motion import camera_poses
 from evac.synth.route import RoutePlanner
 from evac.synth.building import corridor_rooms
-from evac.synth.walk import PlaceKind, find_places
+from evac.synth.walk import PlaceKind, find_places, tour_both_ways
 
 CAMERA = Camera.from_hfov(640, 480, 65)
 
@@ -237,6 +239,40 @@ def test_mapping_walk_enters_every_room(small_renderer, small_walks):
     positions = small_walks[WalkKind.MAPPING, 0].positions[:, :2]
     for centre in rooms:
         assert np.linalg.norm(positions - centre, axis=1).min() < 0.5
+
+
+def _one_way_corridor_points(plan, building, walk) -> float:
+    """Fraction of corridor centre-line points the walk passes (within the corridor's half-width) one way only."""
+    planner = RoutePlanner(plan)
+    corridor = np.isin(building.room_of_cell, list(corridor_rooms(building))) & (planner.clearance >= 0.5)
+    rc = np.argwhere(skeletonize(corridor))
+    points = plan.cell_to_world(rc[:, 0], rc[:, 1])
+    step = np.diff(walk.positions[:, :2], axis=0)
+    moving = np.linalg.norm(step, axis=1) > 0.02
+    where, heading = walk.positions[1:, :2][moving], np.arctan2(step[moving, 1], step[moving, 0])
+    one_way = 0
+    for point, reach in zip(points, planner.clearance_at(points)):
+        near = heading[np.linalg.norm(where - point, axis=1) < reach]
+        spread = np.abs((near[:, None] - near[None] + np.pi) % (2 * np.pi) - np.pi)
+        one_way += not (spread.size and spread.max() > np.radians(135))
+    return one_way / len(points)
+
+
+@pytest.mark.parametrize("kind, seed", [("hall", 0), ("school", 5)])
+def test_mapping_walk_walks_every_corridor_both_ways(kind, seed):
+    plan = generate(kind, seed)
+    building = build_building(plan)
+    walk = make_walk(building, WalkKind.MAPPING, fps=2.5, seed=0)
+    assert _one_way_corridor_points(plan, building, walk) <= 0.02  # a visit-every-place tour left 3-26 %
+
+
+def test_the_tour_takes_every_edge_once_in_each_direction():
+    edges = {0: {1, 3}, 1: {0, 2, 3}, 2: {1, 3}, 3: {0, 1, 2, 4}, 4: {3}}  # two cycles and a leaf
+    costs = np.arange(25, dtype=float).reshape(5, 5) % 7
+    order = tour_both_ways(edges, 0, costs)
+    steps = list(zip(order[:-1], order[1:]))
+    assert order[0] == order[-1] == 0
+    assert sorted(steps) == sorted((a, b) for a, ends in edges.items() for b in ends)
 
 
 def test_device_poses_drift_slowly_from_the_start_frame(small_walks):

@@ -37,7 +37,7 @@ from evac.synth.effects import VIDEO_EXPOSURE_MS, Effects, blur_poses, exposure_
 from evac.synth.renderer import Renderer, to_bgr8
 from evac.synth.walk import WalkKind, make_walk
 
-SYNTH_VERSION = 10
+SYNTH_VERSION = 11
 """Bump when rendering or walks change, so cached footage is rendered again."""
 BLUR_VERSION = 3
 """Bump when motion blur changes (keys only blurred footage, so other cached footage stays valid)."""

@@ -1,14 +1,16 @@
 """Walks through a building: a systematic mapping tour, or an evacuee-like query walk.
 
-- ``mapping``: start at an exit, visit every room (walk in, walk a loop around
-  the room's middle looking ahead so every wall is seen from moving viewpoints,
-  walk it back the other way looking across the room, walk out), every
-  corridor junction and end (look both ways) and the inside of every exit
-  (sidestep across in front of it, look around), in a short tour order that
-  returns to the start exit (so corridors are walked both ways), like someone
-  recording a building to map it. (Turning on the spot gives no parallax, so
-  walls seen only that way could not be triangulated; walls seen only from
-  along them cannot be matched from across the room.)
+- ``mapping``: start at an exit and walk every corridor between neighbouring
+  places once each way (Tarry's algorithm on the graph of places), so no
+  corridor is seen facing one way only; on first reaching a place, visit it:
+  a room (walk in, walk a loop around the room's middle looking ahead so every
+  wall is seen from moving viewpoints, walk it back the other way looking
+  across the room, walk out), a corridor junction or end (look both ways), the
+  inside of an exit (sidestep across in front of it, look around); return to
+  the start exit, like someone recording a building to map it. (Turning on
+  the spot gives no parallax, so walls seen only that way could not be
+  triangulated; walls seen only from along them cannot be matched from across
+  the room.)
 - ``query``: start somewhere else on the floor (seeded), look around briefly,
   and walk the cheapest route to the nearest exit, glancing around at junctions.
 """
@@ -20,6 +22,7 @@ from enum import Enum
 
 import numpy as np
 from scipy import ndimage
+from scipy.sparse import csgraph
 from skimage.morphology import skeletonize
 
 from evac.core.trajectory import Trajectory
@@ -45,6 +48,8 @@ EXIT_SIDESTEP = 0.6
 """Mapping walks sidestep this far (m) each way in front of each exit."""
 ROOM_LOOP_WALL_GAP = 1.3
 """A mapping walk's loop round a room keeps this far (m) from the room's walls."""
+BETWEEN_SLACK = 2.0
+"""A corridor place lies between two others when passing it costs at most this much (m) more."""
 
 
 class WalkKind(str, Enum):
@@ -145,26 +150,89 @@ def _corridor_places(plan: Floorplan, corridor: np.ndarray, planner: RoutePlanne
 
 
 def mapping_legs(planner: RoutePlanner, places: list[Place], rng: np.random.Generator) -> list[Leg]:
-    """Tour every place from a random exit and back to it, nearest-first then improved by 2-opt."""
+    """From a random exit along every corridor both ways, into every room, and back to the exit."""
     exits = [i for i, p in enumerate(places) if p.kind == PlaceKind.EXIT]
     if not exits:
         raise RouteError("the floorplan has no exit the walk could start from")
     start = exits[int(rng.integers(len(exits)))]
     nodes = np.array([planner.node(p.xy) for p in places])
     costs = planner.costs_from(nodes)[:, nodes]
-    reachable = np.isfinite(costs[start])
-    order = _tour(np.where(np.isfinite(costs), costs, 1e9), start, np.flatnonzero(reachable))
+    costs = np.minimum(costs, costs.T)
+    members = np.flatnonzero(np.isfinite(costs[start]))
+    order = tour_both_ways(_place_graph(costs, places, members), start, costs)
+    paths: dict[tuple[int, int], np.ndarray] = {}
     legs: list[Leg] = [LookAround(LOOKS[PlaceKind.EXIT])]
-    for a, b in zip(order[:-1], order[1:]):
-        arrival = planner.smooth(planner.path(int(nodes[a]), int(nodes[b])))
-        legs.append(Stroll(arrival))
-        loop = _room_loop(planner, places[b], rng) if places[b].kind == PlaceKind.ROOM else None
-        sweep = _exit_sweep(planner, places[b]) if places[b].kind == PlaceKind.EXIT else None
-        if loop is not None:
-            legs += _room_legs(planner, places[b], loop)
-        else:
-            legs += ([Stroll(sweep, gaze=places[b].faces)] if sweep is not None else []) + [_look(places[b].kind, rng)]
+    visited = {start}
+    for step, (a, b) in enumerate(zip(order[:-1], order[1:])):
+        if (a, b) not in paths:
+            paths[a, b] = planner.smooth(planner.path(int(nodes[a]), int(nodes[b])))
+            paths[b, a] = paths[a, b][::-1]
+        legs.append(Stroll(paths[a, b]))
+        if b not in visited or step == len(order) - 2:  # the start exit is visited on coming back
+            legs += _stop_legs(planner, places[b], rng)
+        visited.add(b)
     return legs
+
+
+def _stop_legs(planner: RoutePlanner, place: Place, rng: np.random.Generator) -> list[Leg]:
+    """What the mapping walk does on reaching a place: a room's loops, an exit's sidestep, a look round."""
+    loop = _room_loop(planner, place, rng) if place.kind == PlaceKind.ROOM else None
+    if loop is not None:
+        return _room_legs(planner, place, loop)
+    sweep = _exit_sweep(planner, place) if place.kind == PlaceKind.EXIT else None
+    return ([Stroll(sweep, gaze=place.faces)] if sweep is not None else []) + [_look(place.kind, rng)]
+
+
+def _place_graph(costs: np.ndarray, places: list[Place], members: np.ndarray) -> dict[int, set[int]]:
+    """Neighbouring places: corridor places with no other one between them, and each room with its nearest.
+
+    Corridor places (junctions, ends, exits) ``a`` and ``b`` are neighbours when passing by any other
+    costs more than BETWEEN_SLACK over the cheapest path; a minimum spanning tree keeps the graph
+    connected. Rooms hang off their nearest corridor place, so each is walked into and out of once.
+    """
+    corridor = np.array([i for i in members if places[i].kind != PlaceKind.ROOM])
+    rooms = [int(i) for i in members if places[i].kind == PlaceKind.ROOM]
+    edges: dict[int, set[int]] = {int(i): set() for i in members}
+
+    def link(a: int, b: int) -> None:
+        edges[a].add(b)
+        edges[b].add(a)
+
+    sub = costs[np.ix_(corridor, corridor)]
+    for i, j in zip(*np.triu_indices(len(corridor), 1)):
+        detour = sub[i] + sub[:, j] - sub[i, j]
+        detour[[i, j]] = np.inf
+        if detour.min() > BETWEEN_SLACK:
+            link(int(corridor[i]), int(corridor[j]))
+    tree = csgraph.minimum_spanning_tree(sub).tocoo()
+    for i, j in zip(tree.row, tree.col):
+        link(int(corridor[i]), int(corridor[j]))
+    for room in rooms:
+        link(room, int(corridor[np.argmin(costs[room, corridor])]))
+    return edges
+
+
+def tour_both_ways(edges: dict[int, set[int]], start: int, costs: np.ndarray) -> list[int]:
+    """A closed walk from ``start`` along every edge once in each direction (Tarry's algorithm).
+
+    It never takes an edge twice the same way, and leaves a place by the edge it first came in by
+    only when no other is left; of the others it takes the cheapest.
+    """
+    todo = {(a, b) for a, ends in edges.items() for b in ends}
+    came_from: dict[int, int | None] = {start: None}
+    order = [start]
+    while True:
+        here = order[-1]
+        back = came_from[here]
+        options = [b for b in edges[here] if (here, b) in todo and b != back]
+        if not options and back is not None and (here, back) in todo:
+            options = [back]
+        if not options:
+            return order
+        nxt = min(options, key=lambda b: costs[here, b])
+        todo.discard((here, nxt))
+        came_from.setdefault(nxt, here)
+        order.append(nxt)
 
 
 def _exit_sweep(planner: RoutePlanner, place: Place) -> np.ndarray | None:
@@ -255,27 +323,3 @@ def _stops_along(path: np.ndarray, points: list[np.ndarray]) -> list[int]:
         if distance[index] <= JUNCTION_REACH and 0 < index < len(path) - 1:
             stops.append(index)
     return sorted(set(stops))
-
-
-def _tour(costs: np.ndarray, start: int, members: np.ndarray) -> list[int]:
-    """A round trip from ``start`` through ``members`` and back: nearest neighbour, then 2-opt."""
-    todo = set(int(m) for m in members) - {start}
-    order = [start]
-    while todo:
-        here = order[-1]
-        nxt = min(todo, key=lambda j: costs[here, j])
-        order.append(nxt)
-        todo.remove(nxt)
-    improved = True
-    while improved:
-        improved = False
-        for i in range(1, len(order) - 1):
-            for j in range(i + 1, len(order)):
-                a, b = order[i - 1], order[i]
-                c, d = order[j], order[j + 1] if j + 1 < len(order) else start
-                before = costs[a, b] + costs[c, d]
-                after = costs[a, c] + costs[b, d]
-                if after < before - 1e-9:
-                    order[i : j + 1] = order[i : j + 1][::-1]
-                    improved = True
-    return order + [start]
