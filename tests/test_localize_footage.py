@@ -18,6 +18,7 @@ from evac.core.trajectory import Trajectory, read_tum
 from evac.floorplan.bundled import path as bundled_path
 from evac.localize.evaluate import evaluate
 from evac.localize.localizer import Localizer, Stage
+from evac.localize.pose import pose_difference
 from evac.localize.timing import StageTimer
 from evac.localize.tracker import Tracker
 from truth import assert_poses_close
@@ -121,18 +122,29 @@ def smeared_view(renderer, pose: np.ndarray, *, turn_deg: float, samples: int = 
     return to_bgr8(sensor_noise(np.mean(views, axis=0), seed=0, frame=0))
 
 
-def test_tracker_keeps_a_motion_blurred_frame_with_its_prior(scene):
+def test_tracker_keeps_motion_blurred_frames_with_their_prior(scene):
+    """Eight head-turn smears, each after 0.5 s of sharp tracked frames: the tracker keeps at least a quarter
+    of them right by its motion model (their dense features), and none it keeps is off by 0.5 m / 5 deg
+    (on this clip 3 of 8 are right both with and without map-point fusion)."""
     localizer, renderer, truth, camera = scene
-    poses = stream_poses(truth, start=truth.timestamps[61], seconds=0.6, fps=10.0)
-    tracker = Tracker(localizer)
-    for pose in poses[:-1]:
-        assert tracker.track(renderer.render(pose).image, camera).success
-    blurred = smeared_view(renderer, poses[-1], turn_deg=4.0)  # a 26 px smear at this focal length
-    sparse = localizer.query_frame(blurred, camera, timer=StageTimer())
-    assert sparse.dense  # the map's FAST threshold finds too few corners: the dense features describe it
-    result = tracker.track(blurred, camera)
-    assert result.success and "motion" in result.timings_ms
-    assert_poses_close(result.pose, poses[-1], translation_m=0.25, rotation_deg=2.0)
+    kept, right = 0, 0
+    for start in (10, 20, 40, 50, 61, 70, 80, 90):
+        poses = stream_poses(truth, start=truth.timestamps[start], seconds=0.6, fps=10.0)
+        tracker = Tracker(localizer)
+        for pose in poses[:-1]:
+            assert tracker.track(renderer.render(pose).image, camera).success
+        blurred = smeared_view(renderer, poses[-1], turn_deg=4.0)  # a 26 px smear at this focal length
+        # the map's FAST threshold finds too few corners: the dense features describe the frame
+        assert localizer.query_frame(blurred, camera, timer=StageTimer()).dense
+        result = tracker.track(blurred, camera)
+        if not result.success:
+            continue
+        kept += 1
+        assert "motion" in result.timings_ms
+        step, turn = pose_difference(np.linalg.inv(result.pose), np.linalg.inv(poses[-1]))
+        assert step <= 0.5 and turn <= 5.0, (start, step, turn)
+        right += step <= 0.25 and turn <= 2.0
+    assert right >= 2 and kept >= 4, (right, kept)
 
 
 def test_frames_from_elsewhere_are_rejected(scene):

@@ -51,6 +51,8 @@ def test_keyframes_and_points_match_ground_truth(built, small_plan):
     assert bundle.num_points > 1000 and np.median(distance) < 0.05
     assert bundle.stats["mean_reprojection_px"] < 1.5 and len(bundle.covisibility) > 0
     assert (work / "map" / "overview.png").stat().st_size > 10_000
+    fusion = bundle.stats["fusion"]  # fusion ran and lengthened the tracks
+    assert fusion["observations_added"] > 0 and fusion["mean_views_after"] > fusion["mean_views_before"]
 
 
 @pytest.mark.slow
@@ -59,7 +61,7 @@ def test_map_info_json_and_keyframe_export(built, capsys):
     capsys.readouterr()
     assert evac(["map", "info", "--map", str(work / "map"), "--json", "--keyframes", str(work / "kf.txt")]) == 0
     info = json.loads(capsys.readouterr().out)
-    for key in ("keyframes", "map_points", "mean_reprojection_px", "alignment_residual_m", "build_seconds"):
+    for key in ("keyframes", "map_points", "mean_reprojection_px", "alignment_residual_m", "build_seconds", "fusion"):
         assert info[key] is not None
     exported = read_tum(work / "kf.txt")
     assert len(exported) == info["keyframes"]

@@ -66,6 +66,9 @@ class TrackerConfig:
             frames/s stays below; at 5 Hz, 50 deg/s).
         verify_gap_s: the same for a frame that comes this long (s) after the last one (below 4 frames/s; on
             the TUM frames a pose tracked 1 s after the last moved 0.13 m but was 0.29 m / 5.8 deg off).
+        verify_inlier_share: the same for a pose tracked on fewer than this share of the last frame's inliers
+            (after a fast head turn the browser client's frames were tracked 0.28-0.52 m off on 34-56
+            inliers for seven frames, where relocalization found 375-403 and < 5 cm).
     """
 
     motion: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=15.0, ratio=0.8,
@@ -87,6 +90,7 @@ class TrackerConfig:
     verify_step_m: float = 0.3
     verify_turn_deg: float = 10.0
     verify_gap_s: float = 0.25
+    verify_inlier_share: float = 0.25
 
 
 @dataclass
@@ -167,7 +171,8 @@ class Tracker:
             else:
                 result, dense = self.track_blurred(image, frame, timer=timer)
         tracked = result is not None
-        if tracked and (self.largepose_difference(result) or (dt_s is not None and dt_s > self.config.verify_gap_s)):
+        if tracked and (self.largepose_difference(result) or self.inliers_dropped(result)
+                        or (dt_s is not None and dt_s > self.config.verify_gap_s)):
             result, frame, tracked = self.verified(result, frame, dense, timer=timer, image=image)
         elif tracked:
             frame = dense or frame
@@ -245,6 +250,10 @@ class Tracker:
         """Whether a tracked pose moved more than ``verify_step_m`` / ``verify_turn_deg`` since the last frame."""
         step, turn = pose_difference(np.linalg.inv(result.pose), self.cam_from_world)
         return step > self.config.verify_step_m or turn > self.config.verify_turn_deg
+
+    def inliers_dropped(self, result: LocalizationResult) -> bool:
+        """Whether a tracked pose rests on fewer than ``verify_inlier_share`` of the last frame's inliers."""
+        return result.inliers < self.config.verify_inlier_share * len(self.tracked)
 
     def verified(self, result: LocalizationResult, frame: QueryFrame, dense: QueryFrame | None, *,
                  timer: StageTimer, image: np.ndarray | None) -> tuple[LocalizationResult, QueryFrame, bool]:

@@ -27,6 +27,7 @@ from evac.mapping.bundle import MapBundle, save_bundle
 from evac.mapping.colmap import model_poses
 from evac.mapping.features import OrbConfig
 from evac.mapping.frames import named_poses, open_footage
+from evac.mapping.fusion import FusionConfig, fuse
 from evac.mapping.keyframes import Keyframe, KeyframePolicy, keyframes_at, select_keyframes
 from evac.mapping.points import covisibility_edges, representative_descriptors, viewing_geometry
 from evac.mapping.priors import PriorConfig, adjust_with_position_priors
@@ -51,6 +52,7 @@ class BuildConfig:
         keyframes: when a frame becomes a keyframe (overlap with the reference, parallax in px, gaps in frames).
         pairs: which keyframe pairs are matched (sequential window, BoW-retrieved revisits) and kept.
         triangulation: point acceptance (reprojection px, views, ray angle deg, depth m) and bundle adjustment.
+        fusion: points searched for by projection in nearby keyframes, merged and extended (ORB-SLAM's fuse).
         sfm: structure from motion when there are no device poses (pycolmap).
         priors: the position-prior bundle adjustment of SfM poses placed by anchors.
         alignment: floor plane, height levelling and wall ICP of the map-to-floorplan alignment.
@@ -65,6 +67,7 @@ class BuildConfig:
     keyframes: KeyframePolicy = KeyframePolicy()
     pairs: PairConfig = PairConfig()
     triangulation: TriangulationConfig = TriangulationConfig()
+    fusion: FusionConfig = FusionConfig()
     sfm: SfmConfig = SfmConfig()
     priors: PriorConfig = PriorConfig()
     alignment: align.MapAlignmentConfig = align.MapAlignmentConfig()
@@ -235,8 +238,9 @@ def main(footage: str | Path, camera: str | Path | Camera, floorplan_path: str |
                                                     anchor_source, metric=metric,
                                                     height_window_s=config.alignment.height_window_s,
                                                     gravity_aligned=gravity_aligned)
-    cloud, poses, reprojection = _points_from_poses(flat, matches, registered, poses, cam, config,
-                                                    refine_poses=not metric and placement is None)
+    cloud, poses, reprojection, fused = _points_from_poses(flat, matches, registered, poses, cam, config,
+                                                           refine_poses=not metric and placement is None,
+                                                           progress=progress)
     laps.lap("reconstruction")
     if len(cloud.xyz) < 50:
         raise MapBuildError(f"only {len(cloud.xyz)} map points could be triangulated")
@@ -257,7 +261,7 @@ def main(footage: str | Path, camera: str | Path | Camera, floorplan_path: str |
     bundle.stats = {"mean_reprojection_px": reprojection, "alignment_residual_m": transform.residual_m,
                     "build_seconds": seconds, "stage_seconds": laps.seconds, "keyframes_selected": len(keyframes),
                     "keyframe_pairs": len(pairs), "matches": len(matches), "sfm_models": sfm_models,
-                    "sfm_reprojection_px": sfm_reprojection}
+                    "sfm_reprojection_px": sfm_reprojection, "fusion": fused}
     check = _self_check(bundle, plan, transform.residual_m, all_anchors, frames.timestamps, config.selfcheck)
     bundle.stats["selfcheck"] = check.summary()
     if not check.passed:
@@ -401,8 +405,8 @@ def _placed_poses(raw: np.ndarray, timestamps: np.ndarray, anchor_rows: np.ndarr
 
 
 def _points_from_poses(flat: FlatFeatures, matches: np.ndarray, registered: np.ndarray, poses: np.ndarray,
-                       camera: Camera, config: BuildConfig, *, refine_poses: bool = False
-                       ) -> tuple[PointCloud, np.ndarray, float]:
+                       camera: Camera, config: BuildConfig, *, refine_poses: bool = False, progress: bool = True
+                       ) -> tuple[PointCloud, np.ndarray, float, dict | None]:
     """Triangulate the tracks among the registered keyframes with their poses, then bundle-adjust.
 
     With ``refine_poses`` (SfM poses placed by the anchors) the poses are then freed in a
@@ -410,28 +414,39 @@ def _points_from_poses(flat: FlatFeatures, matches: np.ndarray, registered: np.n
     afresh with the refined poses.
 
     Returns:
-        (point cloud, poses (R, 4, 4) of the registered keyframes, mean reprojection error px).
+        (point cloud, poses (R, 4, 4) of the registered keyframes, mean reprojection error px, what fusion
+        did (None when off)).
     """
     count = len(flat.offsets) - 1
     tracks = build_tracks(matches[np.isin(flat.keyframe[matches], registered).all(axis=1)], flat.keyframe)
     full = np.repeat(np.eye(4)[None], count, axis=0)
     full[registered] = poses
-    cloud, reprojection = _triangulate_and_adjust(tracks, flat, full, camera, config)
+    cloud, reprojection, fused = _triangulate_and_adjust(tracks, flat, full, registered, camera, config,
+                                                         progress=progress)
     if refine_poses:
         full[registered] = adjust_with_position_priors(cloud, flat.xy, flat.keyframe, flat.offsets, full, registered,
                                                        camera, config=config.priors,
                                                        triangulation=config.triangulation)
-        cloud, reprojection = _triangulate_and_adjust(tracks, flat, full, camera, config)
-    return cloud, full[registered], reprojection
+        cloud, reprojection, fused = _triangulate_and_adjust(tracks, flat, full, registered, camera, config,
+                                                             progress=progress)
+    return cloud, full[registered], reprojection, fused
 
 
-def _triangulate_and_adjust(tracks: Tracks, flat: FlatFeatures, poses: np.ndarray, camera: Camera, config: BuildConfig
-                            ) -> tuple[PointCloud, float]:
-    """Points of the tracks with the poses (K, 4, 4) held fixed, and the mean reprojection error px."""
+def _triangulate_and_adjust(tracks: Tracks, flat: FlatFeatures, poses: np.ndarray, registered: np.ndarray,
+                            camera: Camera, config: BuildConfig, *, progress: bool = True
+                            ) -> tuple[PointCloud, float, dict | None]:
+    """Points of the tracks with the poses (K, 4, 4) held fixed, fused (:mod:`mapping.fusion`) and
+    triangulated again, then bundle-adjusted; the mean reprojection error px and what fusion did."""
     cloud = triangulate_tracks(tracks, flat.xy, flat.keyframe, poses, camera, config.triangulation)
+    fused = None
+    if config.fusion.enabled:
+        longer, stats = fuse(cloud, flat.xy, flat.octave, flat.descriptors, flat.offsets, poses, registered, camera,
+                             config.orb, config.fusion, progress=progress)
+        cloud, fused = triangulate_tracks(longer, flat.xy, flat.keyframe, poses, camera, config.triangulation), \
+            stats.summary()
     cloud, _, reprojection = bundle_adjust(cloud, flat.xy, flat.keyframe, flat.offsets, poses, camera,
                                            config.triangulation)
-    return cloud, reprojection
+    return cloud, reprojection, fused
 
 
 def _align(poses: np.ndarray, points: np.ndarray, plan: floorplan.Floorplan, config: align.MapAlignmentConfig, *,

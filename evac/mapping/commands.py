@@ -268,6 +268,7 @@ def info_dict(manifest: dict) -> dict:
         "observations": counts["observations"],
         "covisibility_edges": counts["covisibility_edges"],
         "words": counts["words"],
+        "fusion": stats.get("fusion"),
         "alignment_method": alignment.get("method"),
         "anchor_rmse_m": _finite(alignment.get("anchor_rmse_m")),
         "format_version": manifest["format_version"],
