@@ -66,9 +66,10 @@ class TrackerConfig:
             frames/s stays below; at 5 Hz, 50 deg/s).
         verify_gap_s: the same for a frame that comes this long (s) after the last one (below 4 frames/s; on
             the TUM frames a pose tracked 1 s after the last moved 0.13 m but was 0.29 m / 5.8 deg off).
-        verify_inlier_share: the same for a pose tracked on fewer than this share of the last frame's inliers
-            (after a fast head turn the browser client's frames were tracked 0.28-0.52 m off on 34-56
-            inliers for seven frames, where relocalization found 375-403 and < 5 cm).
+        verify_inlier_share: the same for a pose tracked on fewer than this share of the last frame's inliers,
+            except that the relocalized pose replaces it only on more inliers (after a fast head turn the
+            browser client's frames were tracked 0.28-0.52 m off on 34-56 inliers for seven frames, where
+            relocalization found 375-403 and < 5 cm).
     """
 
     motion: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=15.0, ratio=0.8,
@@ -171,9 +172,10 @@ class Tracker:
             else:
                 result, dense = self.track_blurred(image, frame, timer=timer)
         tracked = result is not None
-        if tracked and (self.largepose_difference(result) or self.inliers_dropped(result)
-                        or (dt_s is not None and dt_s > self.config.verify_gap_s)):
-            result, frame, tracked = self.verified(result, frame, dense, timer=timer, image=image)
+        moved = tracked and (self.largepose_difference(result) or (dt_s is not None and dt_s > self.config.verify_gap_s))
+        if moved or (tracked and self.inliers_dropped(result)):
+            result, frame, tracked = self.verified(result, frame, dense, timer=timer, image=image,
+                                                   outvote=not moved)
         elif tracked:
             frame = dense or frame
         elif image is None:
@@ -256,11 +258,14 @@ class Tracker:
         return result.inliers < self.config.verify_inlier_share * len(self.tracked)
 
     def verified(self, result: LocalizationResult, frame: QueryFrame, dense: QueryFrame | None, *,
-                 timer: StageTimer, image: np.ndarray | None) -> tuple[LocalizationResult, QueryFrame, bool]:
-        """A tracked pose after a large motion, checked against relocalization.
+                 timer: StageTimer, image: np.ndarray | None, outvote: bool = False
+                 ) -> tuple[LocalizationResult, QueryFrame, bool]:
+        """A tracked pose after a large motion (or on few inliers), checked against relocalization.
 
         Arguments:
             frame, dense: the image's frame and its dense frame (when tracking extracted one, then tracked on it).
+            outvote: the relocalized pose replaces the tracked one only on more inliers (a pose tracked on few
+                inliers; on a blurred frame relocalization can be no better supported and further off).
 
         Returns:
             (result, its frame, whether it is the tracked one): the relocalized pose when there is one; else the
@@ -271,7 +276,7 @@ class Tracker:
             checked, checked_frame = localizer.relocalize(frame, timer=timer), frame
         else:
             checked, checked_frame = localizer.relocalize_image(image, frame, timer=timer, dense=dense)
-        if checked.success:
+        if checked.success and (not outvote or checked.inliers > result.inliers):
             return checked, checked_frame, False
         frame = dense or frame
         hypothesis = PoseHypothesis(cam_from_world=np.linalg.inv(result.pose), matches=result.matches,
