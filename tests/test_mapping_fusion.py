@@ -69,7 +69,7 @@ def test_fusion_merges_split_points_and_adds_views_without_taking_look_alikes():
     assert stats.views_before == 2.0 and stats.views_after == 8.0
 
 
-def test_fusion_leaves_far_or_turned_keyframes_alone():
+def test_fusion_leaves_far_keyframes_alone():
     rng = np.random.default_rng(4)
     truth, xy, octave, descriptors, offsets, poses, points = _scene(rng)
     obs_point = np.repeat(np.arange(150), 2)

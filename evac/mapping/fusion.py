@@ -31,7 +31,7 @@ from evac.mapping.triangulation import PointCloud, world_to_camera
 @dataclass(frozen=True, kw_only=True)
 class FusionConfig:
     """Which keyframes a point is searched in and when a feature is taken (ORB-SLAM's rules where named;
-    the others this project's, chosen on the tuning floors).
+    the keyframe radius and turn this project's, set once and checked on the tuning floors).
 
     Attributes:
         enabled: fuse at all (False: the tracks of the pairwise matches, as before fusion).
