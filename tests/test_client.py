@@ -29,8 +29,10 @@ def walk(query_footage):
 
 @pytest.fixture(scope="module")
 def oracle(small_yaml, query_footage):
-    """One oracle worker taking 0.2 s a frame, with room for one frame: a burst overloads it."""
-    with oracle_server(small_yaml, query_footage, delay_s=0.2, workers=1, queue_per_worker=1) as url:
+    """One oracle worker taking 0.2 s a frame, with room for one frame: a burst overloads it (a 1 s frame budget,
+    so that a frame waiting behind one other is answered)."""
+    with oracle_server(small_yaml, query_footage, delay_s=0.2, workers=1, queue_per_worker=1,
+                       frame_budget_s=1.0) as url:
         yield url
 
 

@@ -26,6 +26,14 @@ def test_report_without_ground_truth_is_refused(tmp_path, capsys):
     assert code == 2 and "--report needs --gt" in capsys.readouterr().err
 
 
+def test_device_poses_without_tracking_are_refused(tmp_path, capsys):
+    camera = write_camera(tmp_path / "camera.yaml", Camera.from_hfov(640, 480, 65.0))
+    code = main(["localize", "--map", str(tmp_path), "--footage", str(tmp_path), "--camera", str(camera),
+                 "--out", str(tmp_path / "out.txt"), "--device-poses", str(tmp_path / "poses.txt")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "--device-poses needs --mode track" in err[0]
+
+
 def test_positional_map_still_works_and_warns_once(tmp_path, capsys):
     camera = write_camera(tmp_path / "camera.yaml", Camera.from_hfov(640, 480, 65.0))
     code = main(["localize", str(tmp_path / "nomap"), "--footage", str(tmp_path), "--camera", str(camera),

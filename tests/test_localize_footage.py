@@ -20,7 +20,8 @@ from evac.localize.evaluate import evaluate
 from evac.localize.localizer import Localizer, Stage
 from evac.localize.pose import pose_difference
 from evac.localize.timing import StageTimer
-from evac.localize.tracker import Tracker
+from evac.localize.tracker import Tracker, TrackerConfig
+from evac.synth.device import device_trajectory
 from truth import assert_poses_close
 
 pytestmark = pytest.mark.slow
@@ -145,6 +146,31 @@ def test_tracker_keeps_motion_blurred_frames_with_their_prior(scene):
         assert step <= 0.5 and turn <= 5.0, (start, step, turn)
         right += step <= 0.25 and turn <= 2.0
     assert right >= 2 and kept >= 4, (right, kept)
+
+
+def test_tracker_places_unmapped_views_by_the_device_odometry(scene):
+    """Five sharp frames, then five blank ones (a view the map never saw): with the device's own (drifting)
+    poses the blank frames are placed by its odometry from the last fix, as long as that fix is recent;
+    without them they are lost."""
+    localizer, renderer, truth, camera = scene
+    poses = stream_poses(truth, start=truth.timestamps[61], seconds=2.0, fps=5.0)
+    stamps = np.arange(len(poses)) / 5.0
+    device = device_trajectory(Trajectory(timestamps=stamps, poses=poses), seed=1).poses
+    images = [renderer.render(pose).image for pose in poses[:5]]
+    images += [np.full_like(images[0], 128)] * 5
+
+    def run(tracker: Tracker, device_poses) -> list:
+        return [tracker.track(image, camera, dt_s=None if i == 0 else 0.2,
+                              device_pose=None if device_poses is None else device_poses[i])
+                for i, image in enumerate(images)]
+
+    placed = run(Tracker(localizer), device)
+    assert all(r.success and not r.odometry for r in placed[:5])
+    assert all(r.success and r.odometry and r.inliers == 0 for r in placed[5:])
+    assert_poses_close(np.stack([r.pose for r in placed]), poses, translation_m=0.05, rotation_deg=1.0)
+    assert not any(r.success for r in run(Tracker(localizer), None)[5:])
+    recent = run(Tracker(localizer, config=TrackerConfig(odometry_s=0.5)), device)
+    assert [r.success for r in recent[5:]] == [True, True, False, False, False]
 
 
 def test_frames_from_elsewhere_are_rejected(scene):

@@ -77,9 +77,10 @@ def test_frame_reply_has_the_pose_of_the_frame_and_a_route_to_an_exit(http, walk
     response = post_frame(http, headers, frames[3], camera, timestamp=float(truth.timestamps[3]))
     assert response.status_code == 200, response.text
     reply = response.json()
-    assert set(reply) == {"success", "pose", "confidence", "position_std_m", "frame_ts", "route", "alignment",
-                          "density_version"}
-    assert reply["success"] is True and reply["frame_ts"] == pytest.approx(truth.timestamps[3])
+    assert set(reply) == {"success", "pose", "confidence", "position_std_m", "odometry", "frame_ts", "route",
+                          "alignment", "density_version"}
+    assert reply["success"] is True and reply["odometry"] is False
+    assert reply["frame_ts"] == pytest.approx(truth.timestamps[3])
     assert reply["confidence"] == 1.0 and reply["position_std_m"] == 0.0 and reply["alignment"] is None
     np.testing.assert_allclose(reply["pose"]["position"], truth.poses[3][:3, 3], atol=1e-3)
     forward = truth.poses[3][:3, 2]

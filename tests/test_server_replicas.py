@@ -89,6 +89,34 @@ def live_inputs(small_yaml):
     return sample_map(small_yaml, seconds=40.0, fps=2.5, progress=False), walks
 
 
+@pytest.mark.slow
+def test_a_worker_places_an_unmapped_view_by_the_device_odometry(live_inputs):
+    """A device that sends its own poses: after five frames the map places, three blank views (which it cannot)
+    are answered from the device's odometry and flagged so; without the device's poses they are not placed."""
+    import cv2
+
+    from evac.core.camera import read_camera
+    from evac.server.backends import map_localizer
+
+    map_dir, walks = live_inputs
+    walk = walks[0]
+    camera = read_camera(walk / "camera.yaml")
+    truth, device = read_tum(walk / "groundtruth.txt"), read_tum(walk / "device_poses.txt")
+    images = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in sorted((walk / "frames").iterdir())[:5]]
+    images += [np.zeros_like(images[0])] * 3
+    backend = map_localizer(str(map_dir))
+    for client, poses in (("tracks itself", device.poses), ("camera only", None)):
+        answers = [backend.localize(image, camera, client_id=client, timestamp=float(truth.timestamps[i]),
+                                    device_pose=None if poses is None else poses[i]) for i, image in enumerate(images)]
+        assert all(a.success and not a.odometry for a in answers[:5])
+        if poses is None:
+            assert not any(a.success for a in answers[5:])
+            continue
+        assert all(a.success and a.odometry for a in answers[5:])
+        errors = [np.linalg.norm(a.pose[:3, 3] - truth.poses[5 + i, :3, 3]) for i, a in enumerate(answers[5:])]
+        assert max(errors) < 0.1, errors
+
+
 @pytest.fixture(scope="module")
 def ray_cluster(tmp_path_factory):
     """A local Ray cluster with 2 CPUs on loopback, in a temporary folder; its address."""

@@ -76,6 +76,8 @@ class Reply:
         pose: this frame's pose (None when not localized).
         confidence: the localizer's confidence in [0, 1]; None for a pose report.
         position_std_m: standard deviation of the camera centre, metres (None when unknown).
+        odometry: the pose is the device's own odometry from its last visual fix (None for a pose report or
+            from older servers).
         frame_ts: device timestamp of the frame or pose answered.
         route: from the device's latest known position (None before the first, or off the walkable floor).
         alignment: the device frame's alignment (None before the first fit).
@@ -93,6 +95,7 @@ class Reply:
     alignment: Alignment | None
     density_version: int
     latency_s: float | None = None
+    odometry: bool | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -143,7 +146,7 @@ def reply_from(data: dict, *, seq: int | None, latency_s: float | None) -> Reply
         pose=None if pose is None else PoseEstimate(position=tuple(pose["position"]),
                                                     orientation=tuple(pose["orientation"]),
                                                     heading_deg=float(pose["heading_deg"])),
-        confidence=data.get("confidence"), position_std_m=data.get("position_std_m"),
+        confidence=data.get("confidence"), position_std_m=data.get("position_std_m"), odometry=data.get("odometry"),
         route=None if route is None else Route(exit=route["exit"], eta_s=float(route["eta_s"]),
                                                waypoints=tuple(tuple(p) for p in route["waypoints"]),
                                                instructions=tuple(route["instructions"]),

@@ -38,6 +38,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     truth.add_argument("--gt-kapture", type=Path, metavar="KAPTURE_DIR",
                        help="ground-truth poses from a kapture folder (sensors/trajectories.txt, tied to the frames by "
                        "the image file names of sensors/records_camera.txt)")
+    parser.add_argument("--device-poses", type=Path, metavar="POSES.txt",
+                        help="with --mode track: the device's own camera poses (TUM, e.g. its visual-inertial "
+                        "odometry): its motion predicts each frame and places frames the map cannot, for a few "
+                        "seconds from the last visual fix")
     parser.add_argument("--out", required=True, type=Path, metavar="OUT.txt", help="output TUM trajectory")
     add_report_argument(parser, help="write the accuracy report as JSON to this file (needs --gt)")
     add_conf_arguments(parser, LOCALIZER_CONFS, what="localizer")
@@ -53,6 +57,8 @@ def run(args: argparse.Namespace) -> int:
     """Localize, write the trajectory, and report."""
     if args.report is not None and args.gt is None and args.gt_kapture is None:
         raise LocalizeError("--report needs --gt or --gt-kapture (the report compares with ground truth)")
+    if args.device_poses is not None and args.mode != LocalizeMode.TRACK.value:
+        raise LocalizeError("--device-poses needs --mode track (relocalization treats every frame on its own)")
     config = resolve_conf(args, LOCALIZER_CONFS)
     cv2.setNumThreads(args.threads)
     faiss.omp_set_num_threads(args.threads)
@@ -61,14 +67,19 @@ def run(args: argparse.Namespace) -> int:
     truth = read_tum(args.gt) if args.gt is not None else None
     if args.gt_kapture is not None:
         truth = named_poses(footage, read_kapture(args.gt_kapture), source=args.gt_kapture)
+    device_poses = read_tum(args.device_poses) if args.device_poses is not None else None
     localizer = Localizer(args.map, config=config)
-    result = localize_footage(localizer, footage, camera, mode=LocalizeMode(args.mode), progress=not args.quiet)
+    result = localize_footage(localizer, footage, camera, mode=LocalizeMode(args.mode), device_poses=device_poses,
+                              progress=not args.quiet)
     write_tum(args.out, result.trajectory)
-    summary = {"frames": result.frames, "localized": len(result.trajectory)}
+    summary = {"frames": result.frames, "localized": len(result.trajectory), "odometry": int(result.odometry.sum())}
     if truth is not None:
         summary = evaluate(result.trajectory, truth, frames=result.frames, ms_per_frame=result.ms_per_frame).to_json()
         summary["funnel"], per_frame = funnel(result.stages, result.timestamps, result.candidates, result.trajectory,
                                               truth, localizer.world.bundle.keyframe_poses)
+        summary["odometry"] = int(result.odometry.sum())
+        for record, by_odometry in zip(per_frame, result.odometry):
+            record["odometry"] = bool(by_odometry)
         if args.report is not None:
             write_json(args.report, summary | {"per_frame": per_frame})
     print_result(summary, as_json=args.json)

@@ -189,6 +189,8 @@ class LocalizationResult:
         matches: the inlier correspondences (query feature, map point); for trackers.
         stage: how far the frame got (:class:`Stage`).
         candidates: the keyframes tried, in order (BoW candidates, then the vote's).
+        odometry: the pose is the device's own odometry from the last visual fix (:class:`evac.localize.tracker.Tracker`), not a
+            visual fix (``inliers`` and ``confidence`` 0).
     """
 
     success: bool
@@ -201,6 +203,7 @@ class LocalizationResult:
     matches: Matches = field(default_factory=Matches.empty, repr=False)
     stage: Stage = Stage.RETRIEVAL
     candidates: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64), repr=False)
+    odometry: bool = False
 
     @property
     def x(self) -> float | None:

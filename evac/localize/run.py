@@ -34,6 +34,7 @@ class FootageRun:
         timestamps: (frames,) every frame's timestamp.
         stages: (frames,) how far each frame got (:class:`evac.localize.localizer.Stage` values).
         candidates: per frame, the keyframes relocalization tried (empty for tracked frames).
+        odometry: (frames,) True where the pose came from the device's odometry (tracking with device poses).
     """
 
     trajectory: Trajectory
@@ -42,10 +43,12 @@ class FootageRun:
     timestamps: np.ndarray
     stages: np.ndarray
     candidates: list[np.ndarray]
+    odometry: np.ndarray
 
 
 def localize_footage(localizer: Localizer, footage: Footage, camera: Camera, *,
-                     mode: LocalizeMode = LocalizeMode.RELOCALIZE, progress: bool = True) -> FootageRun:
+                     mode: LocalizeMode = LocalizeMode.RELOCALIZE, device_poses: Trajectory | None = None,
+                     progress: bool = True) -> FootageRun:
     """Localize each frame; time only the localization (not the decoding).
 
     Arguments:
@@ -53,6 +56,9 @@ def localize_footage(localizer: Localizer, footage: Footage, camera: Camera, *,
         footage: the frames.
         camera: their intrinsics.
         mode: relocalize every frame, or track the stream.
+        device_poses: when tracking, the device's own poses of the frames (its visual-inertial odometry), by
+            timestamp: its motion predicts each frame, and places frames nothing else does
+            (:class:`evac.localize.tracker.Tracker`).
         progress: a progress bar on stderr (drawn only on a terminal, see :mod:`evac.core.progress`).
 
     Returns:
@@ -60,12 +66,13 @@ def localize_footage(localizer: Localizer, footage: Footage, camera: Camera, *,
     """
     tracker = Tracker(localizer) if mode is LocalizeMode.TRACK else None
     stamps, poses, times, previous = [], [], [], None
-    every, stages, candidates = [], [], []
+    every, stages, candidates, odometry = [], [], [], []
     for _, stamp, image in progress_bar(footage.frames(), show=progress, total=len(footage),
                                         desc=f"localize ({mode.value})", unit="frame"):
         start = time.perf_counter()
         if tracker is not None:
-            result = tracker.track(image, camera, dt_s=None if previous is None else stamp - previous)
+            result = tracker.track(image, camera, dt_s=None if previous is None else stamp - previous,
+                                   device_pose=device_pose_at(device_poses, stamp))
         else:
             result = localizer.localize(image, camera)
         previous = stamp
@@ -73,6 +80,7 @@ def localize_footage(localizer: Localizer, footage: Footage, camera: Camera, *,
         every.append(stamp)
         stages.append(int(result.stage))
         candidates.append(result.candidates)
+        odometry.append(result.odometry)
         if result.success:
             stamps.append(stamp)
             poses.append(result.pose)
@@ -80,4 +88,12 @@ def localize_footage(localizer: Localizer, footage: Footage, camera: Camera, *,
                             poses=np.stack(poses) if poses else np.zeros((0, 4, 4)))
     return FootageRun(trajectory=trajectory, ms_per_frame=np.asarray(times), frames=len(footage),
                       timestamps=np.asarray(every, dtype=float), stages=np.asarray(stages, dtype=int),
-                      candidates=candidates)
+                      candidates=candidates, odometry=np.asarray(odometry, dtype=bool))
+
+
+def device_pose_at(device_poses: Trajectory | None, stamp: float, *, tolerance_s: float = 1e-3) -> np.ndarray | None:
+    """The device's own pose of the frame at ``stamp`` (None without device poses or one at that time)."""
+    if device_poses is None:
+        return None
+    found, poses = device_poses.at(np.array([stamp]), tolerance=tolerance_s)
+    return poses[0] if found[0] else None

@@ -5,17 +5,22 @@ window -> refinement -> local-map tracking (points of the keyframes that see the
 their covisible keyframes) -> refinement. A lost (or, if blurred, weakly tracked) frame is tracked again
 from its dense features and with a looser chi-square test. When that fails, or before the first
 fix, the frame is relocalized from scratch by the :class:`Localizer`.
+
+A device that tracks itself (visual-inertial odometry) can pass its own pose of each frame: its motion
+since the last frame then replaces the constant-velocity prediction, and a frame neither tracking nor
+relocalization places (a view the mapping walk never saw, e.g. turning on the spot towards an unmapped
+wall) is placed by that odometry from the last visual fix, for a few seconds and metres.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 
 import numpy as np
 
 from evac.core.camera import Camera
-from evac.localize.localizer import (LocalizationResult, Localizer, PoseHypothesis, extend_by_projection,
+from evac.localize.localizer import (LocalizationResult, Localizer, PoseHypothesis, Stage, extend_by_projection,
                                 refine_with_matches)
 from evac.localize.matching import Matches, ProjectionConfig, QueryFrame, match_by_projection, viewing_keyframes
 from evac.localize.pose import CHI2_2DOF_95, PnPConfig, pose_difference, spatial_support
@@ -70,6 +75,14 @@ class TrackerConfig:
             except that the relocalized pose replaces it only on more inliers (after a fast head turn the
             browser client's frames were tracked 0.28-0.52 m off on 34-56 inliers for seven frames, where
             relocalization found 375-403 and < 5 cm).
+        odometry_s: a lost frame of a device that reports its own poses is placed by them from the last visual
+            fix while that fix is at most this old (s) ...
+        odometry_m: ... and the device has moved at most this far (m) since it (visual-inertial odometry drifts
+            about 1 % of the distance walked: a few centimetres).
+        odometry_gate_m: while the odometry can place a frame, a visual pose further than this (m) from where it
+            places it is refused (a look-alike place: relocalization on a hall's repeated bays put frames 11 m off,
+            and tracking held on to it) ...
+        odometry_gate_deg: ... or turned more than this (deg) from it.
     """
 
     motion: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=15.0, ratio=0.8,
@@ -92,6 +105,10 @@ class TrackerConfig:
     verify_turn_deg: float = 10.0
     verify_gap_s: float = 0.25
     verify_inlier_share: float = 0.25
+    odometry_s: float = 5.0
+    odometry_m: float = 3.0
+    odometry_gate_m: float = 0.5
+    odometry_gate_deg: float = 5.0
 
 
 @dataclass
@@ -107,6 +124,11 @@ class Tracker:
             (re)localization, when the motion is unknown and the wide window is searched.
         tracked: map points matched in the last frame.
         tracked_descriptors: (len(tracked), 32) the last frame's descriptors of those matches.
+        device_pose: the device's own camera-to-device-world pose of the last frame (None when it sent none).
+        world_from_device: the device's world in the map's, from the last visual fix (None: no fix to
+            place frames from by odometry).
+        since_fix_s: time since that fix (s).
+        since_fix_m: the device's path length since that fix (m).
     """
 
     localizer: Localizer
@@ -116,11 +138,16 @@ class Tracker:
     velocity: np.ndarray | None = None
     tracked: Matches = field(default_factory=Matches.empty)
     tracked_descriptors: np.ndarray = field(default_factory=lambda: np.zeros((0, 32), np.uint8))
+    device_pose: np.ndarray | None = None
+    world_from_device: np.ndarray | None = None
+    since_fix_s: float = 0.0
+    since_fix_m: float = 0.0
 
     def reset(self) -> None:
         """Forget the device's motion (e.g. after a long gap)."""
         self.state, self.cam_from_world, self.velocity = TrackingState.NOT_INITIALIZED, None, None
         self.forget_matches()
+        self.forget_odometry()
 
     def start_from(self, world_from_cam: np.ndarray, *, motion: np.ndarray | None = None) -> None:
         """Track on from a pose known elsewhere (a prior carried by the request) instead of this
@@ -134,12 +161,18 @@ class Tracker:
         """
         self.state, self.cam_from_world, self.velocity = TrackingState.OK, np.linalg.inv(world_from_cam), motion
         self.forget_matches()
+        self.forget_odometry()  # the pose may itself have come from odometry: no fix to chain it from
 
     def forget_matches(self) -> None:
         """Drop the last frame's matches."""
         self.tracked, self.tracked_descriptors = Matches.empty(), np.zeros((0, 32), np.uint8)
 
-    def track(self, image: np.ndarray, camera: Camera, *, dt_s: float | None = None) -> LocalizationResult:
+    def forget_odometry(self) -> None:
+        """Drop the device's last pose and the fix its odometry places frames from."""
+        self.device_pose, self.world_from_device = None, None
+
+    def track(self, image: np.ndarray, camera: Camera, *, dt_s: float | None = None,
+              device_pose: np.ndarray | None = None) -> LocalizationResult:
         """Localize the next frame of the stream.
 
         Arguments:
@@ -147,13 +180,60 @@ class Tracker:
             camera: its intrinsics.
             dt_s: time since the previous frame (s), when known: after ``verify_gap_s`` a tracked pose is
                 checked against relocalization.
+            device_pose: the device's own camera-to-device-world pose of the frame (OpenCV axes), when it
+                tracks itself.
 
         Returns:
-            The frame's result (``success`` False when neither tracking nor relocalization verified).
+            The frame's result (``success`` False when neither tracking, relocalization nor odometry placed it).
         """
         timer = StageTimer()
-        return self.track_query(self.localizer.query_frame(image, camera, timer=timer), timer=timer, image=image,
-                                dt_s=dt_s)
+        motion = self.follow_device(device_pose, dt_s)
+        if motion is not None and self.state is TrackingState.OK:
+            self.velocity = motion
+        odometry = self.odometry_pose(device_pose)
+        result = self.track_query(self.localizer.query_frame(image, camera, timer=timer), timer=timer, image=image,
+                                  dt_s=dt_s)
+        if result.success and odometry is not None and not self.agrees(result.pose, odometry):
+            result = replace(result, success=False, pose=None, stage=Stage.GATES)
+        if result.success:
+            self.world_from_device = None if device_pose is None else result.pose @ np.linalg.inv(device_pose)
+            self.since_fix_s = self.since_fix_m = 0.0
+        elif odometry is not None:
+            result = self.placed_by_odometry(result, odometry)
+        else:
+            self.world_from_device = None
+        return result
+
+    def follow_device(self, device_pose: np.ndarray | None, dt_s: float | None) -> np.ndarray | None:
+        """Keep the frame's device pose and add its motion to the odometry since the fix; returns the camera
+        motion since the last frame (``T_cw(t) @ inv(T_cw(t-1))``), None without both device poses."""
+        previous, self.device_pose = self.device_pose, device_pose
+        if previous is None or device_pose is None:
+            self.world_from_device = None
+            return None
+        self.since_fix_s += dt_s or 0.0
+        self.since_fix_m += float(np.linalg.norm(device_pose[:3, 3] - previous[:3, 3]))
+        return np.linalg.inv(device_pose) @ previous
+
+    def odometry_pose(self, device_pose: np.ndarray | None) -> np.ndarray | None:
+        """Where the device's odometry places the frame from the last visual fix (camera-to-world); None
+        without a fix within ``odometry_s`` and ``odometry_m``."""
+        config = self.config
+        if (self.world_from_device is None or device_pose is None or self.since_fix_s > config.odometry_s
+                or self.since_fix_m > config.odometry_m):
+            return None
+        return self.world_from_device @ device_pose
+
+    def agrees(self, pose: np.ndarray, odometry: np.ndarray) -> bool:
+        """Whether a visual pose lies within ``odometry_gate_m`` / ``odometry_gate_deg`` of the odometry's."""
+        step, turn = pose_difference(np.linalg.inv(pose), np.linalg.inv(odometry))
+        return bool(step <= self.config.odometry_gate_m and turn <= self.config.odometry_gate_deg)
+
+    def placed_by_odometry(self, lost: LocalizationResult, pose: np.ndarray) -> LocalizationResult:
+        """A lost (or refused) frame placed at the odometry's ``pose``; tracking goes on from there."""
+        self.state, self.cam_from_world, self.velocity = TrackingState.OK, np.linalg.inv(pose), None
+        self.forget_matches()
+        return replace(lost, success=True, pose=pose, inliers=0, confidence=0.0, odometry=True)
 
     def track_features(self, features: Features, camera: Camera) -> LocalizationResult:
         """Localize the next frame from ORB features already extracted (undistorted pixels): as

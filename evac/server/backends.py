@@ -48,7 +48,8 @@ class MapLocalizer:
 
     def localize(self, image: np.ndarray, camera: Camera, *, client_id: str, timestamp: float,
                  device_pose: np.ndarray | None = None, prior: Prior | None = None) -> Localized:
-        """Track the client's next frame (relocalizing when lost, after a gap, or with no motion model)."""
+        """Track the client's next frame (relocalizing when lost, after a gap, or with no motion model; with the
+        device's own pose, placing it by the device's odometry when the map cannot)."""
         tracker = self.trackers.setdefault(client_id, Tracker(localizer=self.localizer))
         previous = self.last_timestamp.get(client_id)
         remembered = tracker.state is TrackingState.OK and recent(previous, timestamp)
@@ -58,11 +59,12 @@ class MapLocalizer:
         elif not remembered:
             tracker.reset()
         self.last_timestamp[client_id] = timestamp
-        result = tracker.track(image, camera, dt_s=None if previous is None else timestamp - previous)
+        result = tracker.track(image, camera, dt_s=None if previous is None else timestamp - previous,
+                               device_pose=device_pose)
         if not result.success:
             return Localized(success=False, inliers=int(result.inliers))
         return Localized(success=True, pose=result.pose, inliers=int(result.inliers),
-                         confidence=float(result.confidence),
+                         confidence=float(result.confidence), odometry=result.odometry,
                          position_std_m=float(result.position_std_m) if np.isfinite(result.position_std_m) else None)
 
     def forget(self, client_id: str) -> None:

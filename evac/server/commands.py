@@ -38,6 +38,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--no-pinning", action="store_true",
                        help="send each frame to the least busy worker instead of the client's own (frames are "
                        "then tracked from the prior they carry)")
+    serve.add_argument("--frame-budget", type=positive_float, default=ServerConfig.frame_budget_s, metavar="S",
+                       help="a camera frame that could not be answered within this many seconds (the frames queued "
+                       "ahead of it at the worker's mean frame time) is answered as dropped or 503 instead of waiting")
     serve.add_argument("--host", default="127.0.0.1", help="address to listen on")
     serve.add_argument("--port", type=int, default=8000, help="TCP port to listen on")
     serve.add_argument("--policy", default="best", metavar="NAME",
@@ -79,6 +82,7 @@ def run_serve(args: argparse.Namespace) -> int:
     resolve(args.policy)
     config = ServerConfig(floorplan=args.floorplan, map_dir=args.map, allow_leaks=args.allow_leaks,
                           workers=args.replicas or args.workers, policy=args.policy, tick_hz=args.tick_hz,
+                          frame_budget_s=args.frame_budget,
                           replan_hz=args.replan_hz, client_ttl_s=args.client_ttl,
                           beta=args.beta, gamma=args.gamma, localizer=resolve_conf(args, LOCALIZER_CONFS),
                           backend=args.backend, ray_address=args.ray_address, pin_clients=not args.no_pinning,

@@ -17,6 +17,11 @@ if TYPE_CHECKING:
 
 BACKENDS = ("process", "ray")
 """Where localization workers can run (:attr:`ServerConfig.backend`)."""
+FRAME_BUDGET_S = 0.4
+"""Default frame budget (s): the frame target's p99 latency. With 2 workers, 6 headsets x 4 Hz on the whole-school
+map, a 1 s budget answered 22.7-23.8 frames/s at p99 426-735 ms; 0.4 s answered 23.5-23.6 at p99 308-331 ms (walks
+101-104, where it was chosen), and 23.0-23.1 at p99 381-393 ms on walks 103-106 (1 s there: 21.5-23.9 at 381-771 ms),
+refusing 0.4-0.9 % of the frames with 503 + Retry-After."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -31,8 +36,9 @@ class ServerConfig:
         workers: localization workers (processes, or Ray replicas).
         queue_per_worker: frames waiting or running per worker before the server answers 503.
         policy: the advice policy (:class:`evac.routing.policy.PolicyName`; ``best`` is the recommended one).
-        frame_budget_s: a frame that would be answered later than this (s; the frames queued ahead of it at
-            the worker's mean frame time) is refused with 503 instead of waiting.
+        frame_budget_s: a frame that would wait for a busy worker and be answered later than this (s; the frames
+            queued ahead of it at the worker's mean frame time) is refused with 503 instead of waiting
+            (``evac serve --frame-budget``).
         tick_hz: rate (Hz) at which the density map and the routes' ETAs are recomputed.
         replan_hz: rate (Hz) at which the policy re-plans every client's exit (and at once on a hazard change);
             by default the simulations' cadence (:data:`evac.routing.policy.REPLAN_EVERY_S`), so the server serves
@@ -72,7 +78,7 @@ class ServerConfig:
     workers: int = 2
     queue_per_worker: int = 4
     policy: str = "best"
-    frame_budget_s: float = 1.0
+    frame_budget_s: float = FRAME_BUDGET_S
     tick_hz: float = 5.0
     replan_hz: float = 1.0 / REPLAN_EVERY_S
     client_ttl_s: float = 10.0

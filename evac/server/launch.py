@@ -199,7 +199,7 @@ class ServerProcess:
                    "--policy", config.policy, "--tick-hz", str(config.tick_hz),
                    "--replan-hz", str(config.replan_hz), "--client-ttl", str(config.client_ttl_s),
                    "--beta", repr(config.beta), "--gamma", repr(config.gamma), "--state", str(self.state_dir),
-                   "--token-ttl", repr(config.token_ttl_s)]
+                   "--token-ttl", repr(config.token_ttl_s), "--frame-budget", repr(config.frame_budget_s)]
         if config.keys_file is not None:
             command += ["--keys", str(config.keys_file)]
         if config.certfile is not None:

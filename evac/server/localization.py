@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from evac.core.camera import Camera, CameraError
+from evac.server.config import FRAME_BUDGET_S
 from evac.server.errors import BadImage, ImageTooLarge, InvalidInput, Overloaded
 
 IMAGE_SIGNATURES = (b"\xff\xd8\xff", b"\x89PNG\r\n\x1a\n")
@@ -87,6 +88,7 @@ class Localized:
         inliers: 2D-3D inliers of the pose.
         confidence: the localizer's confidence in [0, 1] (0 on failure).
         position_std_m: first-order standard deviation of the camera centre (m; None when unknown).
+        odometry: the pose is the device's own odometry from its last visual fix, not a visual fix.
     """
 
     success: bool
@@ -94,6 +96,7 @@ class Localized:
     inliers: int = 0
     confidence: float = 0.0
     position_std_m: float | None = None
+    odometry: bool = False
 
 
 @dataclass(frozen=True)
@@ -309,8 +312,9 @@ class LocalizationPool:
         args: its arguments (e.g. the map directory).
         workers: number of workers.
         queue_per_worker: frames waiting or running per worker before :class:`Overloaded`.
-        budget_s: a frame whose expected answer time (frames ahead of it and itself, at the worker's mean
-            frame time) is above this is refused with :class:`Overloaded` instead of waiting.
+        budget_s: a frame that would wait for a busy worker and whose expected answer time (frames ahead of it
+            and itself, at the worker's mean frame time) is above this is refused with :class:`Overloaded`
+            instead of waiting (an idle worker always takes a frame, however slow its frames are).
         retry_after_s: what an overloaded client is told to wait.
         pinned: a client's frames go to its own worker; False: to the worker with the fewest frames in
             flight (frames then need their prior to be tracked rather than relocalized).
@@ -321,7 +325,7 @@ class LocalizationPool:
     args: tuple = ()
     workers: int = 2
     queue_per_worker: int = 4
-    budget_s: float = 1.0
+    budget_s: float = FRAME_BUDGET_S
     retry_after_s: int = 1
     pinned: bool = True
     launcher: Launcher | None = None
@@ -382,7 +386,8 @@ class LocalizationPool:
         """Run a frame on its worker; Overloaded when that worker's queue is full or the frame, after
         ``waited_s`` already spent waiting, would be answered later than ``budget_s``."""
         index, shard = self.shard_for(worker)
-        if shard.depth >= self.queue_per_worker or waited_s + (shard.depth + 1) * self.frame_s[index] > self.budget_s:
+        late = shard.depth > 0 and waited_s + (shard.depth + 1) * self.frame_s[index] > self.budget_s
+        if shard.depth >= self.queue_per_worker or late:
             raise Overloaded(f"localization worker {index} is busy ({shard.depth} frames queued, "
                              f"{self.frame_s[index]:.2f} s each): retry later", retry_after_s=self.retry_after_s)
         shard.depth += 1

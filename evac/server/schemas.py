@@ -88,6 +88,9 @@ class Reply(BaseModel):
                                      "null for a pose report")
     position_std_m: float | None = Field(description="first-order standard deviation of the camera centre, metres; "
                                          "null when not localized or for a pose report")
+    odometry: bool | None = Field(default=None, description="true when the frame's pose is the device's own "
+                                  "odometry (its device_pose) from its last visual fix, for a view the map does not "
+                                  "cover; null for a pose report")
     frame_ts: float = Field(description="the timestamp of the frame or pose this answer refers to")
     route: RouteOut | None = Field(description="from the client's latest known position; null before the first "
                                    "or when it is off the walkable floor")

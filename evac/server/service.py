@@ -185,6 +185,7 @@ class EvacService:
             "confidence": None if localized is None else round(localized.confidence, 4),
             "position_std_m": None if localized is None or localized.position_std_m is None
             else round(localized.position_std_m, 4),
+            "odometry": None if localized is None else localized.odometry,
             "frame_ts": frame_ts,
             "route": route,
             "alignment": self.alignment(client),
@@ -257,7 +258,8 @@ class EvacService:
         if localized.success:
             self.accept_pose(client, Pose.from_matrix(localized.pose), frame_ts=upload.timestamp,
                              source=PoseSource.FRAME)
-            if upload.device_pose is not None and client.alignment_due(self.config.alignment_interval_s):
+            if (upload.device_pose is not None and not localized.odometry
+                    and client.alignment_due(self.config.alignment_interval_s)):
                 await self.feed_alignment(client, upload, localized.pose)
         return self.reply(client, success=localized.success, frame_ts=upload.timestamp, localized=localized)
 
