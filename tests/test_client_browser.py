@@ -100,6 +100,17 @@ def browser(video: Path, *args: str, **options) -> Iterator:
             context.close()
 
 
+def read_qr(grey: np.ndarray) -> str:
+    """The text of a QR code in a grey image ('' when unread). The dashboard draws the code at 132 px, a
+    fractional module size: on 1,000 client links that differ only in the server's port, drawn so, OpenCV's
+    classic detector missed 35 (a CI run's port among them) and its ArUco-based one none, so both are tried."""
+    for detector in (cv2.QRCodeDetector(), cv2.QRCodeDetectorAruco()):
+        text = detector.detectAndDecode(grey)[0]
+        if text:
+            return text
+    return ""
+
+
 def enrolment_link(page, url: str) -> str:
     """The client link the dashboard's QR code holds, the dashboard opened with an enrolment key."""
     page.goto(f"{url}/#key={TEST_KEYS.enrolment}")
@@ -109,8 +120,7 @@ def enrolment_link(page, url: str) -> str:
     while True:  # the code may still be redrawn for the key just after it first loads
         shot = page.locator("#client-qr").screenshot()
         grey = cv2.imdecode(np.frombuffer(shot, np.uint8), cv2.IMREAD_GRAYSCALE)
-        grey = cv2.copyMakeBorder(grey, 16, 16, 16, 16, cv2.BORDER_CONSTANT, value=255)
-        link = cv2.QRCodeDetector().detectAndDecode(grey)[0]
+        link = read_qr(cv2.copyMakeBorder(grey, 16, 16, 16, 16, cv2.BORDER_CONSTANT, value=255))
         if link or time.monotonic() > deadline:
             assert link, f"no readable QR code on the dashboard within {QR_WAIT_S:.0f} s"
             return link
