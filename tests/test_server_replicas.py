@@ -75,6 +75,22 @@ def test_unpinned_frames_of_one_client_spread_over_the_workers(query_footage, pi
         assert all(o.localized.success for o in outcomes)
 
 
+def test_an_idle_worker_takes_a_frame_slower_than_the_budget(query_footage):
+    """Frames that take longer than the budget, one after another: the worker is idle for each, so each is
+    localized (refusing them would leave the device without answers for as long as frames stay slow)."""
+    pool = LocalizationPool(factory=oracle_backend, args=(decoded_digests(query_footage), 0.3), workers=1,
+                            budget_s=0.1)
+
+    async def run() -> list:
+        await pool.start()
+        try:
+            return [await pool.localize(job, worker=0) for job in frame_jobs(query_footage, 3)]
+        finally:
+            pool.stop()
+
+    assert all(o.localized.success for o in asyncio.run(run()))
+
+
 QUERY_WALKS = ({"seconds": 10.0, "fps": 5.0, "seed": 11}, {"seconds": 10.0, "fps": 5.0, "seed": 12})
 """Two query walks of the small floor: one through the short sample map's area, one mostly beyond it."""
 
