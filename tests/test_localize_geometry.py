@@ -14,7 +14,8 @@ from evac.core.errors import AlignmentError
 from evac.localize.errors import LocalizeError
 from evac.localize.evaluate import evaluate
 from evac.core.geometry import project
-from evac.localize.pose import PnPConfig, estimate_pose, pose_uncertainty, refine_pose, spatial_support
+from evac.localize.pose import (PnPConfig, estimate_pose, pose_information, refine_pose, spatial_support,
+                                standard_deviations)
 from truth import assert_poses_close
 
 CAMERA = Camera.from_hfov(640, 480, 70.0)
@@ -177,13 +178,13 @@ def test_evaluation_refuses_missing_ground_truth():
         evaluate(trajectory(np.zeros((1, 3)), np.array([7.0])), truth, frames=3, ms_per_frame=np.ones(3))
 
 
-def test_pose_uncertainty_flags_a_small_planar_patch():
+def test_the_first_order_uncertainty_flags_a_small_planar_patch():
     rng = np.random.default_rng(8)
     truth, points2d, points3d, octaves = scene(rng, outliers=0)
-    spread, _ = pose_uncertainty(truth, points2d, points3d, octaves, CAMERA)
+    spread, _ = standard_deviations(pose_information(truth, points2d, points3d, octaves, CAMERA))
     centre = points2d.mean(axis=0)
     patch = np.linalg.norm(points2d - centre, axis=1) < 40  # the same points, seen only in a 80 px disc
-    narrow, _ = pose_uncertainty(truth, points2d[patch], points3d[patch], octaves[patch], CAMERA)
+    narrow, _ = standard_deviations(pose_information(truth, points2d[patch], points3d[patch], octaves[patch], CAMERA))
     assert spread < 0.02 and narrow > 5 * spread
 
 

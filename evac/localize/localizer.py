@@ -26,7 +26,7 @@ from evac.localize.mapview import LocalizationMap
 from evac.localize.matching import (BowMatchConfig, Matches, ProjectionConfig, QueryFrame, match_by_bow,
                                match_by_projection, viewing_keyframes)
 from evac.localize.pose import (CHI2_2DOF_95, PnPConfig, chi2_inliers, estimate_pose, pose_difference,
-                                pose_uncertainty, refine_pose, spatial_support)
+                                pose_information, refine_pose, spatial_support, standard_deviations)
 from evac.localize.timing import StageTimer
 from evac.mapping.bundle import MapBundle, load_bundle
 from evac.mapping.selfcheck import require_passed
@@ -73,7 +73,7 @@ class LocalizerConfig:
             the corridor agreed on a pose 1.2 m off with 58 inliers; the right keyframe gave 73).
         max_position_std_m: largest first-order camera-centre uncertainty accepted (a pose resting on a
             small, nearly planar patch can fit 50+ inliers and still be a metre off; see
-            :func:`localize.pose.pose_uncertainty`).
+            :func:`localize.pose.standard_deviations`).
         view_max_position_std_m: the same for a pose extended by the view projection: its third to half more
             inliers shrink the uncertainty of the same geometry (as 1 / sqrt(inliers)). At 0.05 the small
             floor's seed 2 walk placed 3 frames 1.2-1.6 m off at its south-west door (0.045-0.049 m, after the
@@ -185,6 +185,8 @@ class LocalizationResult:
         keyframe: the matched keyframe (None when none was).
         confidence: in [0, 1]: the inlier count over 2 x ``min_inliers``, capped at 1 (0 on failure).
         position_std_m: first-order standard deviation of the camera centre (m; inf on failure).
+        information: (6, 6) the pose's first-order information (:func:`evac.localize.pose.pose_information`;
+            None on failure).
         timings_ms: milliseconds per stage.
         matches: the inlier correspondences (query feature, map point); for trackers.
         stage: how far the frame got (:class:`Stage`).
@@ -199,6 +201,7 @@ class LocalizationResult:
     keyframe: int | None = None
     confidence: float = 0.0
     position_std_m: float = float("inf")
+    information: np.ndarray | None = field(default=None, repr=False)
     timings_ms: dict[str, float] = field(default_factory=dict)
     matches: Matches = field(default_factory=Matches.empty, repr=False)
     stage: Stage = Stage.RETRIEVAL
@@ -231,11 +234,12 @@ class LocalizationResult:
 @dataclass
 class PoseHypothesis:
     """A refined world-to-camera pose with its inlier correspondences (and, once assessed, its
-    uncertainty and spatial support); ``viewed``: extended by every map point in view."""
+    information, uncertainty and spatial support); ``viewed``: extended by every map point in view."""
 
     cam_from_world: np.ndarray
     matches: Matches
     keyframe: int
+    information: np.ndarray | None = None
     position_std_m: float = float("inf")
     spread: int = 0
     viewed: bool = False
@@ -546,17 +550,19 @@ class Localizer:
         return self.result(hypothesis, timer=timer)
 
     def assess(self, frame: QueryFrame, hypothesis: PoseHypothesis, *, timer: StageTimer) -> PoseHypothesis:
-        """The hypothesis with its first-order camera-centre uncertainty and spatial support filled in."""
+        """The hypothesis with its first-order information, camera-centre uncertainty and spatial support
+        filled in."""
         matches = hypothesis.matches
         if len(matches) < 4:
             return hypothesis
         with timer.stage("uncertainty"):
-            position_std, _ = pose_uncertainty(hypothesis.cam_from_world, frame.features.xy[matches.features],
-                                               self.world.bundle.points_xyz[matches.points],
-                                               frame.features.octave[matches.features], frame.camera,
-                                               scale_factor=self.world.scale_factor)
+            information = pose_information(hypothesis.cam_from_world, frame.features.xy[matches.features],
+                                           self.world.bundle.points_xyz[matches.points],
+                                           frame.features.octave[matches.features], frame.camera,
+                                           scale_factor=self.world.scale_factor)
         spread = spatial_support(frame.features.xy[matches.features], frame.camera)
-        return replace(hypothesis, position_std_m=position_std, spread=spread)
+        return replace(hypothesis, information=information, position_std_m=standard_deviations(information)[0],
+                       spread=spread)
 
     def acceptable(self, hypothesis: PoseHypothesis, frame: QueryFrame, *, voted: bool = False) -> bool:
         """Enough inliers, spread over the image, and a well-constrained camera centre (after :meth:`assess`).
@@ -578,5 +584,5 @@ class Localizer:
         confidence = min(1.0, inliers / (2.0 * self.config.min_inliers))
         return LocalizationResult(success=True, pose=np.linalg.inv(hypothesis.cam_from_world), inliers=inliers,
                                   keyframe=hypothesis.keyframe, confidence=confidence,
-                                  position_std_m=hypothesis.position_std_m,
+                                  position_std_m=hypothesis.position_std_m, information=hypothesis.information,
                                   timings_ms=dict(timer.stages), matches=hypothesis.matches, stage=Stage.LOCALIZED)

@@ -165,34 +165,42 @@ def refine_pose(cam_from_world: np.ndarray, points2d: np.ndarray, points3d: np.n
                                                                   config=config))
 
 
-def pose_uncertainty(cam_from_world: np.ndarray, points2d: np.ndarray, points3d: np.ndarray, octaves: np.ndarray,
-                     camera: Camera, *, scale_factor: float = 1.2) -> tuple[float, float]:
-    """First-order uncertainty of a pose from its inlier correspondences.
+def pose_information(cam_from_world: np.ndarray, points2d: np.ndarray, points3d: np.ndarray, octaves: np.ndarray,
+                     camera: Camera, *, scale_factor: float = 1.2) -> np.ndarray:
+    """Gauss-Newton information ``J^T W J`` (6 x 6) of a pose from its inlier correspondences.
 
-    Gauss-Newton covariance ``(J^T W J)^-1`` of the camera centre and orientation (perturbed in the
-    world frame), with the keypoints' ORB sigma (``scale_factor ** octave`` pixels) as noise; the
-    Jacobian is taken numerically. A pose resting on a small, nearly planar patch comes out with a
-    large uncertainty even when its reprojection errors are small.
-
-    Returns:
-        (camera-centre standard deviation in metres, rotation standard deviation in degrees), each the
-        root of the summed variances over the three axes; inf when the problem is degenerate.
+    The pose is perturbed in the world frame: rotation vector ``d[:3]`` about the camera centre
+    (``R <- exp(d[:3]) R`` of camera-to-world) and centre shift ``d[3:]`` (m); the keypoints' ORB sigma
+    (``scale_factor ** octave`` pixels) is the noise. The Jacobian is taken numerically.
     """
     world_from_cam = np.linalg.inv(cam_from_world)
     sigma = np.power(scale_factor, np.asarray(octaves, dtype=float))[:, None]
 
     def residuals(delta: np.ndarray) -> np.ndarray:
-        pose = world_from_cam.copy()
-        pose[:3, :3] = Rotation.from_rotvec(delta[:3]).as_matrix() @ pose[:3, :3]
-        pose[:3, 3] = pose[:3, 3] + delta[3:]
-        uv, _ = project(camera, np.linalg.inv(pose), points3d)
+        uv, _ = project(camera, np.linalg.inv(perturbed(world_from_cam, delta)), points3d)
         return ((uv - points2d) / sigma).ravel()
 
     step = 1e-6
     base = residuals(np.zeros(6))
     jacobian = np.column_stack([(residuals(step * np.eye(6)[k]) - base) / step for k in range(6)])
+    return jacobian.T @ jacobian
+
+
+def perturbed(world_from_cam: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """A camera-to-world pose moved by a world-frame perturbation (rotation vector, centre shift)."""
+    pose = np.array(world_from_cam, dtype=float)
+    pose[:3, :3] = Rotation.from_rotvec(delta[:3]).as_matrix() @ pose[:3, :3]
+    pose[:3, 3] = pose[:3, 3] + delta[3:]
+    return pose
+
+
+def standard_deviations(information: np.ndarray) -> tuple[float, float]:
+    """First-order uncertainty of a pose from its :func:`pose_information`: (camera-centre standard deviation in
+    metres, rotation standard deviation in degrees), each the root of the summed variances over the three axes;
+    inf when it is degenerate. A pose resting on a small, nearly planar patch comes out with a large uncertainty
+    even when its reprojection errors are small."""
     try:
-        covariance = np.linalg.inv(jacobian.T @ jacobian)
+        covariance = np.linalg.inv(information)
     except np.linalg.LinAlgError:
         return float("inf"), float("inf")
     variances = np.clip(np.diag(covariance), 0.0, None)

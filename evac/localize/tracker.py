@@ -9,7 +9,9 @@ fix, the frame is relocalized from scratch by the :class:`Localizer`.
 A device that tracks itself (visual-inertial odometry) can pass its own pose of each frame: its motion
 since the last frame then replaces the constant-velocity prediction, and a frame neither tracking nor
 relocalization places (a view the mapping walk never saw, e.g. turning on the spot towards an unmapped
-wall) is placed by that odometry from the last visual fix, for a few seconds and metres.
+wall) is placed by that odometry from the last visual fix, for a few seconds and metres. Each visual fix is
+fused with the odometry's prediction (:class:`evac.localize.fusion.PoseFilter`): where the view constrains the
+pose poorly, the device's motion holds it.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from enum import Enum
 import numpy as np
 
 from evac.core.camera import Camera
+from evac.localize.fusion import DriftModel, PoseFilter
 from evac.localize.localizer import (LocalizationResult, Localizer, PoseHypothesis, Stage, extend_by_projection,
                                 refine_with_matches)
 from evac.localize.matching import Matches, ProjectionConfig, QueryFrame, match_by_projection, viewing_keyframes
@@ -83,6 +86,7 @@ class TrackerConfig:
             places it is refused (a look-alike place: relocalization on a hall's repeated bays put frames 11 m off,
             and tracking held on to it) ...
         odometry_gate_deg: ... or turned more than this (deg) from it.
+        drift: the odometry's drift, by which a visual fix is weighed against it.
     """
 
     motion: ProjectionConfig = field(default_factory=lambda: ProjectionConfig(window_px=15.0, ratio=0.8,
@@ -109,6 +113,7 @@ class TrackerConfig:
     odometry_m: float = 3.0
     odometry_gate_m: float = 0.5
     odometry_gate_deg: float = 5.0
+    drift: DriftModel = field(default_factory=DriftModel)
 
 
 @dataclass
@@ -129,6 +134,8 @@ class Tracker:
             place frames from by odometry).
         since_fix_s: time since that fix (s).
         since_fix_m: the device's path length since that fix (m).
+        fused: the pose fused from the visual fixes and the odometry since the first of them (None without
+            device poses).
     """
 
     localizer: Localizer
@@ -142,6 +149,7 @@ class Tracker:
     world_from_device: np.ndarray | None = None
     since_fix_s: float = 0.0
     since_fix_m: float = 0.0
+    fused: PoseFilter | None = None
 
     def reset(self) -> None:
         """Forget the device's motion (e.g. after a long gap)."""
@@ -169,7 +177,7 @@ class Tracker:
 
     def forget_odometry(self) -> None:
         """Drop the device's last pose and the fix its odometry places frames from."""
-        self.device_pose, self.world_from_device = None, None
+        self.device_pose, self.world_from_device, self.fused = None, None, None
 
     def track(self, image: np.ndarray, camera: Camera, *, dt_s: float | None = None,
               device_pose: np.ndarray | None = None) -> LocalizationResult:
@@ -191,18 +199,37 @@ class Tracker:
         if motion is not None and self.state is TrackingState.OK:
             self.velocity = motion
         odometry = self.odometry_pose(device_pose)
+        if odometry is None:
+            self.fused = None
+        elif self.fused is not None:
+            self.fused.predict(odometry, dt_s=dt_s or 0.0)
         result = self.track_query(self.localizer.query_frame(image, camera, timer=timer), timer=timer, image=image,
                                   dt_s=dt_s)
         if result.success and odometry is not None and not self.agrees(result.pose, odometry):
             result = replace(result, success=False, pose=None, stage=Stage.GATES)
-        if result.success:
-            self.world_from_device = None if device_pose is None else result.pose @ np.linalg.inv(device_pose)
+        if result.success and device_pose is not None:
+            result = self.fuse(result)
+            self.world_from_device = result.pose @ np.linalg.inv(device_pose)
             self.since_fix_s = self.since_fix_m = 0.0
+        elif result.success:
+            self.world_from_device = None
         elif odometry is not None:
             result = self.placed_by_odometry(result, odometry)
         else:
             self.world_from_device = None
         return result
+
+    def fuse(self, result: LocalizationResult) -> LocalizationResult:
+        """A visual fix fused with the odometry's prediction (or starting the filter); tracking goes on from
+        the fused pose."""
+        if result.information is None:
+            return result
+        if self.fused is None:
+            self.fused = PoseFilter.from_fix(result.pose, result.information, drift=self.config.drift)
+            return result
+        pose = self.fused.fuse(result.pose, result.information)
+        self.cam_from_world = np.linalg.inv(pose)
+        return replace(result, pose=pose, position_std_m=self.fused.position_std_m)
 
     def follow_device(self, device_pose: np.ndarray | None, dt_s: float | None) -> np.ndarray | None:
         """Keep the frame's device pose and add its motion to the odometry since the fix; returns the camera
