@@ -47,7 +47,7 @@ def test_a_turn_and_a_shift_that_a_flat_wall_cannot_tell_apart_are_held_by_the_o
     assert error(wrong, LOOKING_NORTH)[0] == pytest.approx(0.4, rel=1e-3)
     filtered = PoseFilter.from_fix(LOOKING_NORTH, information_of(LOOKING_NORTH, wall_all_around()),
                                    drift=DriftModel())
-    filtered.predict(LOOKING_NORTH, dt_s=0.2)  # turning on the spot: the odometry does not move
+    filtered.predict(np.eye(4), dt_s=0.2)  # standing still: the odometry does not move
     fused = filtered.fuse(wrong, information_of(wrong, wall))
     assert error(fused, LOOKING_NORTH)[0] < 0.1
 
@@ -59,25 +59,57 @@ def wall_all_around() -> np.ndarray:
     return local @ LOOKING_NORTH[:3, :3].T + LOOKING_NORTH[:3, 3]
 
 
+def walk_north(steps: int, *, step_m: float = 0.28) -> list[np.ndarray]:
+    """Camera-to-world poses of a walk from ``LOOKING_NORTH`` straight ahead."""
+    poses = []
+    for k in range(steps + 1):
+        pose = LOOKING_NORTH.copy()
+        pose[1, 3] += step_m * k
+        poses.append(pose)
+    return poses
+
+
+def motions(poses: list[np.ndarray]) -> list[np.ndarray]:
+    """Each pose in the previous one's camera frame (what an odometry reports)."""
+    return [np.linalg.inv(a) @ b for a, b in zip(poses, poses[1:])]
+
+
 def test_well_constrained_fixes_remove_the_odometry_drift():
-    """Carried 20 m by odometry that drifted 0.3 m and 2 deg, the filter returns to the truth within a few
-    well-constrained fixes: the odometry does not hold a drifted pose against the map."""
-    points = wall_all_around()
-    drift = DriftModel()
-    filtered = PoseFilter.from_fix(LOOKING_NORTH, information_of(LOOKING_NORTH, points), drift=drift)
-    drifted = perturbed(LOOKING_NORTH, np.array([0.0, 0.0, np.radians(2.0), 0.3, 0.0, 0.0]))
-    for k in range(1, 72):  # 20 m in 0.28 m steps, ending at the drifted pose
-        step = LOOKING_NORTH.copy()
-        step[:3, 3] = drifted[:3, 3] + np.array([0.0, -0.28 * (71 - k), 0.0])
-        step[:3, :3] = drifted[:3, :3]
-        filtered.predict(step, dt_s=0.2)
-    assert error(filtered.pose, LOOKING_NORTH)[0] == pytest.approx(0.3, abs=1e-6)
+    """Carried 20 m by odometry that drifted 0.3 m sideways and 2 deg, the filter returns to the truth within a
+    few well-constrained fixes: the odometry does not hold a drifted pose against the map."""
+    truth = walk_north(71)
+    drifted = [perturbed(pose, np.array([0.0, 0.0, np.radians(2.0) * k / 71, 0.3 * k / 71, 0.0, 0.0]))
+               for k, pose in enumerate(truth)]
+    filtered = PoseFilter.from_fix(truth[0], information_of(truth[0], wall_all_around()), drift=DriftModel())
+    for motion in motions(drifted):
+        filtered.predict(motion, dt_s=0.2)
+    assert error(filtered.pose, truth[-1])[0] == pytest.approx(0.3, abs=1e-6)
+    points = wall_all_around() + truth[-1][:3, 3] - LOOKING_NORTH[:3, 3]
     fixes = 0
-    while error(filtered.pose, LOOKING_NORTH)[0] > 0.02 or error(filtered.pose, LOOKING_NORTH)[1] > 0.2:
-        filtered.predict(filtered.pose, dt_s=0.2)
-        filtered.fuse(LOOKING_NORTH, information_of(LOOKING_NORTH, points))
+    while error(filtered.pose, truth[-1])[0] > 0.02 or error(filtered.pose, truth[-1])[1] > 0.2:
+        filtered.predict(np.eye(4), dt_s=0.2)
+        filtered.fuse(truth[-1], information_of(truth[-1], points))
         fixes += 1
         assert fixes <= 5
+
+
+def test_the_odometry_scale_error_is_learnt_from_the_fixes():
+    """An odometry that reports 10 % too short a distance: fixed every step on a 20 m walk, the filter learns
+    the scale and its predictions come within a centimetre of the truth (they start 2.8 cm short per step)."""
+    truth = walk_north(71)
+    short = [np.array(m) for m in motions(truth)]
+    for motion in short:
+        motion[:3, 3] *= 0.9
+    filtered = PoseFilter.from_fix(truth[0], information_of(truth[0], wall_all_around()), drift=DriftModel())
+    misses = []
+    for k, motion in enumerate(short, start=1):
+        predicted = filtered.predict(motion, dt_s=0.2)
+        misses.append(error(predicted, truth[k])[0])
+        points = wall_all_around() + truth[k][:3, 3] - LOOKING_NORTH[:3, 3]
+        filtered.fuse(truth[k], information_of(truth[k], points))
+    assert misses[0] == pytest.approx(0.028, abs=1e-3)
+    assert max(misses[-10:]) < 0.01
+    assert filtered.scale_error == pytest.approx(1 / 0.9 - 1, abs=0.02)
 
 
 def test_a_heading_error_grows_the_position_uncertainty_along_the_walk():
@@ -85,10 +117,11 @@ def test_a_heading_error_grows_the_position_uncertainty_along_the_walk():
     y variance grows by the heading variance times 4 m^2 (plus the drift of the step)."""
     drift = DriftModel()
     heading = np.radians(1.0) ** 2
-    filtered = PoseFilter(pose=LOOKING_NORTH.copy(), covariance=np.diag([0, 0, heading, 0, 0, 0]) + 1e-12, drift=drift)
-    moved = LOOKING_NORTH.copy()
-    moved[0, 3] += 2.0
-    filtered.predict(moved, dt_s=1.0)
+    filtered = PoseFilter(pose=LOOKING_NORTH.copy(), scale_error=0.0,
+                          covariance=np.diag([0, 0, heading, 0, 0, 0, 0]) + 1e-12, drift=drift)
+    sideways = np.eye(4)
+    sideways[0, 3] = 2.0  # the camera's x is the world's
+    filtered.predict(sideways, dt_s=1.0)
     noise = drift.process_noise(walked_m=2.0, dt_s=1.0)
     assert filtered.covariance[4, 4] == pytest.approx(heading * 4.0 + noise[4, 4], rel=1e-6)
     assert filtered.covariance[3, 3] == pytest.approx(noise[3, 3], rel=1e-3)  # along the step: no change

@@ -130,12 +130,10 @@ class Tracker:
         tracked: map points matched in the last frame.
         tracked_descriptors: (len(tracked), 32) the last frame's descriptors of those matches.
         device_pose: the device's own camera-to-device-world pose of the last frame (None when it sent none).
-        world_from_device: the device's world in the map's, from the last visual fix (None: no fix to
-            place frames from by odometry).
-        since_fix_s: time since that fix (s).
+        fused: the pose fused from the visual fixes and the device's odometry since the first of them (None:
+            no fix to place frames from by odometry).
+        since_fix_s: time since the last visual fix (s).
         since_fix_m: the device's path length since that fix (m).
-        fused: the pose fused from the visual fixes and the odometry since the first of them (None without
-            device poses).
     """
 
     localizer: Localizer
@@ -146,10 +144,9 @@ class Tracker:
     tracked: Matches = field(default_factory=Matches.empty)
     tracked_descriptors: np.ndarray = field(default_factory=lambda: np.zeros((0, 32), np.uint8))
     device_pose: np.ndarray | None = None
-    world_from_device: np.ndarray | None = None
+    fused: PoseFilter | None = None
     since_fix_s: float = 0.0
     since_fix_m: float = 0.0
-    fused: PoseFilter | None = None
 
     def reset(self) -> None:
         """Forget the device's motion (e.g. after a long gap)."""
@@ -177,7 +174,7 @@ class Tracker:
 
     def forget_odometry(self) -> None:
         """Drop the device's last pose and the fix its odometry places frames from."""
-        self.device_pose, self.world_from_device, self.fused = None, None, None
+        self.device_pose, self.fused = None, None
 
     def track(self, image: np.ndarray, camera: Camera, *, dt_s: float | None = None,
               device_pose: np.ndarray | None = None) -> LocalizationResult:
@@ -198,34 +195,26 @@ class Tracker:
         motion = self.follow_device(device_pose, dt_s)
         if motion is not None and self.state is TrackingState.OK:
             self.velocity = motion
-        odometry = self.odometry_pose(device_pose)
-        if odometry is None:
-            self.fused = None
-        elif self.fused is not None:
-            self.fused.predict(odometry, dt_s=dt_s or 0.0)
+        odometry = self.odometry_pose(motion, dt_s)
         result = self.track_query(self.localizer.query_frame(image, camera, timer=timer), timer=timer, image=image,
                                   dt_s=dt_s)
         if result.success and odometry is not None and not self.agrees(result.pose, odometry):
             result = replace(result, success=False, pose=None, stage=Stage.GATES)
         if result.success and device_pose is not None:
             result = self.fuse(result)
-            self.world_from_device = result.pose @ np.linalg.inv(device_pose)
             self.since_fix_s = self.since_fix_m = 0.0
         elif result.success:
-            self.world_from_device = None
+            self.fused = None
         elif odometry is not None:
             result = self.placed_by_odometry(result, odometry)
-        else:
-            self.world_from_device = None
         return result
 
     def fuse(self, result: LocalizationResult) -> LocalizationResult:
         """A visual fix fused with the odometry's prediction (or starting the filter); tracking goes on from
         the fused pose."""
-        if result.information is None:
-            return result
-        if self.fused is None:
-            self.fused = PoseFilter.from_fix(result.pose, result.information, drift=self.config.drift)
+        if self.fused is None or result.information is None:
+            self.fused = None if result.information is None else PoseFilter.from_fix(
+                result.pose, result.information, drift=self.config.drift)
             return result
         pose = self.fused.fuse(result.pose, result.information)
         self.cam_from_world = np.linalg.inv(pose)
@@ -236,20 +225,21 @@ class Tracker:
         motion since the last frame (``T_cw(t) @ inv(T_cw(t-1))``), None without both device poses."""
         previous, self.device_pose = self.device_pose, device_pose
         if previous is None or device_pose is None:
-            self.world_from_device = None
+            self.fused = None
             return None
         self.since_fix_s += dt_s or 0.0
         self.since_fix_m += float(np.linalg.norm(device_pose[:3, 3] - previous[:3, 3]))
         return np.linalg.inv(device_pose) @ previous
 
-    def odometry_pose(self, device_pose: np.ndarray | None) -> np.ndarray | None:
-        """Where the device's odometry places the frame from the last visual fix (camera-to-world); None
-        without a fix within ``odometry_s`` and ``odometry_m``."""
+    def odometry_pose(self, motion: np.ndarray | None, dt_s: float | None) -> np.ndarray | None:
+        """Where the device's ``motion`` since the last frame carries the fused pose (camera-to-world); None
+        (and the filter dropped) without a fix within ``odometry_s`` and ``odometry_m``."""
         config = self.config
-        if (self.world_from_device is None or device_pose is None or self.since_fix_s > config.odometry_s
+        if (self.fused is None or motion is None or self.since_fix_s > config.odometry_s
                 or self.since_fix_m > config.odometry_m):
+            self.fused = None
             return None
-        return self.world_from_device @ device_pose
+        return self.fused.predict(np.linalg.inv(motion), dt_s=dt_s or 0.0).copy()
 
     def agrees(self, pose: np.ndarray, odometry: np.ndarray) -> bool:
         """Whether a visual pose lies within ``odometry_gate_m`` / ``odometry_gate_deg`` of the odometry's."""
