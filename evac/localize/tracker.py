@@ -193,9 +193,9 @@ class Tracker:
         """
         timer = StageTimer()
         motion = self.follow_device(device_pose, dt_s)
-        if motion is not None and self.state is TrackingState.OK:
-            self.velocity = motion
         odometry = self.odometry_pose(motion, dt_s)
+        if motion is not None and self.state is TrackingState.OK:  # the filter's prediction when it has one
+            self.velocity = motion if odometry is None else np.linalg.inv(odometry) @ np.linalg.inv(self.cam_from_world)
         result = self.track_query(self.localizer.query_frame(image, camera, timer=timer), timer=timer, image=image,
                                   dt_s=dt_s)
         if result.success and odometry is not None and not self.agrees(result.pose, odometry):
